@@ -1,0 +1,107 @@
+"""Notebooks: committed copies are clean, and each runs end to end on CI parameters.
+
+The parameters for the smoke runs live in ``data/ci.yaml``: a mapping from notebook
+stem (``01_one_point``) to the papermill parameters that shrink its full-size defaults.
+An entry may carry ``expected_status`` (a string or a list) for a notebook whose
+``summary.json`` legitimately reports a status other than ``"converged"``.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK_DIR = REPO_ROOT / "notebooks"
+CI_PARAMS_PATH = REPO_ROOT / "data" / "ci.yaml"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+NOTEBOOK_IDS = [path.stem for path in NOTEBOOKS]
+KERNEL_NAME = "python3"
+
+by_notebook = pytest.mark.parametrize("notebook_path", NOTEBOOKS, ids=NOTEBOOK_IDS)
+
+
+def load_ci_params() -> dict:
+    """Read ``data/ci.yaml``; an empty file counts as no entries."""
+    with CI_PARAMS_PATH.open(encoding="utf-8") as stream:
+        entries = yaml.safe_load(stream) or {}
+    assert isinstance(entries, dict), f"{CI_PARAMS_PATH} must map notebook stems to parameters"
+    return entries
+
+
+@pytest.fixture(scope="session")
+def python3_kernel() -> str:
+    """Make sure papermill finds a ``python3`` kernel running this interpreter's venv."""
+    from jupyter_client.kernelspec import find_kernel_specs
+
+    if KERNEL_NAME not in find_kernel_specs():
+        from ipykernel.kernelspec import install
+
+        install(user=False, prefix=sys.prefix)
+    return KERNEL_NAME
+
+
+@by_notebook
+def test_committed_notebook_is_clean(notebook_path: Path) -> None:
+    notebook = nbformat.read(notebook_path, as_version=4)
+    nbformat.validate(notebook)
+
+    for index, cell in enumerate(notebook.cells):
+        if cell.cell_type != "code":
+            continue
+        assert not cell.get("outputs"), f"cell {index} has outputs: strip them before commit"
+        assert cell.get("execution_count") is None, f"cell {index} has an execution count"
+
+    tagged = [cell for cell in notebook.cells if "parameters" in cell.metadata.get("tags", [])]
+    assert len(tagged) == 1, f"expected one cell tagged 'parameters', found {len(tagged)}"
+    assert tagged[0].cell_type == "code", "the 'parameters' cell must be a code cell"
+
+    kernelspec = notebook.metadata.get("kernelspec")
+    assert kernelspec and kernelspec.get("name"), "notebook metadata needs a kernelspec"
+
+
+@by_notebook
+def test_notebook_has_ci_entry(notebook_path: Path) -> None:
+    assert CI_PARAMS_PATH.exists(), f"{CI_PARAMS_PATH.relative_to(REPO_ROOT)} is missing"
+    entries = load_ci_params()
+    assert notebook_path.stem in entries, f"no entry for {notebook_path.stem} in data/ci.yaml"
+    assert isinstance(entries[notebook_path.stem] or {}, dict)
+
+
+def test_ci_entries_name_existing_notebooks() -> None:
+    if not CI_PARAMS_PATH.exists():
+        pytest.skip("data/ci.yaml does not exist yet")
+    stale = sorted(set(load_ci_params()) - set(NOTEBOOK_IDS))
+    assert not stale, f"data/ci.yaml has entries for missing notebooks: {stale}"
+
+
+@pytest.mark.notebook
+@by_notebook
+def test_notebook_runs(notebook_path: Path, tmp_path: Path, python3_kernel: str) -> None:
+    import papermill
+
+    entries = load_ci_params()
+    assert notebook_path.stem in entries, f"no entry for {notebook_path.stem} in data/ci.yaml"
+    parameters = dict(entries[notebook_path.stem] or {})
+    expected = parameters.pop("expected_status", [])
+    allowed = {"converged", *([expected] if isinstance(expected, str) else expected)}
+    parameters["output_dir"] = str(tmp_path)
+
+    papermill.execute_notebook(
+        str(notebook_path),
+        str(tmp_path / "out.ipynb"),
+        parameters=parameters,
+        kernel_name=python3_kernel,
+        cwd=str(NOTEBOOK_DIR),
+        progress_bar=False,
+    )
+
+    summary_path = tmp_path / "summary.json"
+    assert summary_path.exists(), "the notebook did not write summary.json into output_dir"
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    assert summary.get("status") in allowed, (
+        f"status {summary.get('status')!r} not in {sorted(allowed)}"
+    )
