@@ -1,0 +1,3 @@
+01_one_point:
+  duration: 0.6
+  mode: "continuous"

@@ -1,0 +1,43 @@
+"""Exceptions raised by vslib.
+
+Every error names the problem (a wrong shape, a non-positive gain, a feature behind
+the camera, ...) so that a notebook or a simulation never goes on with a silent NaN.
+"""
+
+__all__ = [
+    "VslibError",
+    "ConfigError",
+    "ShapeError",
+    "GainError",
+    "FeatureBehindCameraError",
+    "FeatureOutOfViewError",
+    "SingularEstimateError",
+]
+
+
+class VslibError(Exception):
+    """Base class of every vslib error."""
+
+
+class ConfigError(VslibError, ValueError):
+    """An experiment configuration is invalid (unknown key, wrong shape, bad value)."""
+
+
+class ShapeError(VslibError, ValueError):
+    """An array argument has the wrong shape."""
+
+
+class GainError(VslibError, ValueError):
+    """A gain is not positive (definite) or not finite."""
+
+
+class FeatureBehindCameraError(VslibError, ValueError):
+    """A feature has non-positive depth: it is behind (or in the plane of) the camera."""
+
+
+class FeatureOutOfViewError(VslibError, ValueError):
+    """A feature projects outside the image."""
+
+
+class SingularEstimateError(VslibError, ValueError):
+    """An estimate is degenerate: zero fixed parameter, non-positive estimated depth."""
