@@ -1,0 +1,129 @@
+"""The adaptive image-based controller for point features (Sec. III.B, III.E;
+Eqs. (38), (46), (61)).
+
+``tau = G(q) - K1 qd - sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s``        (38), (61)
+
+``dtheta_hat/dt = -Gamma^-1 (Yp^T qd + sum_j Wp_j^T K3 ep_j)``                 (46)
+
+Both use one pass over the kinematics. With ``w_s = D(y_s)^T B dy_s + e3 dy_s^T B dy_s/2``
+the visual torque is ``-sum_s dh/dq^T Theta_hat_s^T w_s`` and ``Yp^T qd`` has the entries
+``-w_s[r] (dh/dq qd)[c]`` in the ``Theta`` layout (see `vslib.points`), so neither ``A_hat``
+nor ``Yp`` is formed explicitly in the control step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ShapeError
+from .estimation import AdaptiveLaw, feature_gain
+from .gains import as_gain
+from .points import lift_pose
+from .robots import as_joint_vector
+
+__all__ = ["PointController"]
+
+
+class PointController:
+    """Adaptive controller (38)/(61) and adaptive law (46) for ``S`` image points.
+
+    Parameters
+    ----------
+    feature : PointFeature
+    yd : array_like
+        Desired image points, ``(2,)`` or ``(S, 2)`` (pixels).
+    K1 : float or array_like
+        Joint damping, positive definite ``n x n`` (scalar means ``K1 I``).
+    B : float or array_like
+        Image-error gain, positive definite ``2 x 2`` (the same for every point).
+    K3 : float or array_like
+        Weight of the stored frames' projection errors, ``2 x 2``.
+    Gamma : float or array_like
+        Estimator gain, positive definite ``n_params x n_params``.
+    gravity : callable, optional
+        ``G(q)``; default the arm's own model (the paper assumes ``G`` is known).
+
+    Examples
+    --------
+    >>> from vslib.robots import PaperArm
+    >>> from vslib.points import PointFeature
+    >>> ctrl = PointController(PointFeature(PaperArm()), [320.0, 240.0], 40, 1e-5, 1e-3, 5000)
+    >>> ctrl.K1.shape, ctrl.law.Gamma.shape
+    ((3, 3), (38, 38))
+    """
+
+    def __init__(self, feature, yd, K1, B, K3, Gamma, gravity=None):
+        self.feature = feature
+        self.arm = feature.arm
+        self.n = feature.n
+        self.yd = feature._image(yd, "yd")
+        self.K1 = as_gain(K1, self.n, "K1")
+        self.B = as_gain(B, 2, "B")
+        self.K3 = feature_gain(K3, feature, "K3")
+        self.law = AdaptiveLaw(Gamma, feature.n_params)
+        self.gravity = gravity if gravity is not None else self.arm._gravity
+
+    def _check(self, q, qd, y, theta_hat):
+        q = as_joint_vector(q, self.n, "q")
+        qd = as_joint_vector(qd, self.n, "qd")
+        image = self.feature._image(y)
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if theta_hat.shape != (self.feature.n_params,):
+            raise ShapeError(
+                f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
+            )
+        if not np.all(np.isfinite(theta_hat)):
+            raise ShapeError("theta_hat: contains non-finite values")
+        return q, qd, image, theta_hat
+
+    def _terms(self, q, image, theta_hat):
+        """Shared pass: ``(lifted, d_lifted, Theta_hat, w)``."""
+        feature = self.feature
+        lifted, d_lifted = lift_pose(self.arm, q)
+        theta_matrices = np.append(theta_hat, feature.fixed_sign)[feature._index]
+        weights = feature._weights(image, image - self.yd, self.B)
+        return lifted, d_lifted, theta_matrices, weights
+
+    def _step(self, q, qd, image, theta_hat, frames):
+        lifted, d_lifted, theta_matrices, weights = self._terms(q, image, theta_hat)
+        # Theta_hat_s dh/dq stacked: (S, 3, n); the visual torque is -sum_s (.)^T w_s
+        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
+        tau = self.gravity(q) - self.K1 @ qd + visual
+        regressor_qd = self.feature._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[
+            0
+        ]
+        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        depth_hat = theta_matrices[:, 2, :] @ lifted
+        return tau, theta_hat_dot, depth_hat
+
+    def torque(self, q, qd, y, theta_hat):
+        """Joint torque of Eq. (38) (Eq. (61) for several points), shape ``(n,)``."""
+        q, qd, image, theta_hat = self._check(q, qd, y, theta_hat)
+        _, d_lifted, theta_matrices, weights = self._terms(q, image, theta_hat)
+        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
+        return self.gravity(q) - self.K1 @ qd + visual
+
+    def step(self, q, qd, y, theta_hat, frames):
+        """One control step: ``(tau, dtheta_hat/dt, depth_hat)``, Eqs. (38) and (46).
+
+        Parameters
+        ----------
+        q, qd : array_like, shape (n,)
+            Measured joint angles and velocities.
+        y : array_like
+            Measured image points, ``(2,)`` or ``(S, 2)``.
+        theta_hat : array_like, shape (n_params,)
+            Current estimate.
+        frames : FrameSet
+            The stored frames of the estimator.
+
+        Returns
+        -------
+        tau : ndarray, shape (n,)
+        theta_hat_dot : ndarray, shape (n_params,)
+        depth_hat : ndarray, shape (S,)
+            The estimated scaled depths ``Theta_hat_3 h``; the simulator stops when one is
+            not positive.
+        """
+        q, qd, image, theta_hat = self._check(q, qd, y, theta_hat)
+        return self._step(q, qd, image, theta_hat, frames)

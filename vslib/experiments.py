@@ -1,0 +1,113 @@
+"""Build closed-loop systems from validated experiment configurations (Sec. V).
+
+`vslib.config` reads and checks the YAML files in ``data/experiments``; this module turns
+one into the objects of the library: the arm, the true camera, the feature model, the
+controller with the paper's gains and the initial estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera, intrinsic_matrix
+from .config import load_config
+from .control import PointController
+from .estimation import make_policy
+from .points import PointFeature
+from .robots import PaperArm
+from .simulate import PointServoSystem
+
+__all__ = ["ROBOT_MODELS", "make_robot", "make_camera", "build_point_system"]
+
+#: Robot constructors by the names used in the configuration files.
+ROBOT_MODELS = {"paper_arm": PaperArm}
+
+
+def make_robot(name):
+    """The robot model called ``name`` in a configuration."""
+    try:
+        return ROBOT_MODELS[name]()
+    except KeyError:
+        raise ValueError(f"unknown robot {name!r} (known: {sorted(ROBOT_MODELS)})") from None
+
+
+def make_camera(camera_config):
+    """The true `Camera` of a configuration's ``camera.true`` section."""
+    intrinsics = camera_config["intrinsics"]
+    T_ec = np.eye(4)
+    T_ec[:3, :3] = camera_config["T_ec"]["rotation"]
+    T_ec[:3, 3] = camera_config["T_ec"]["translation"]
+    return Camera(
+        intrinsics["au"],
+        intrinsics["av"],
+        intrinsics["u0"],
+        intrinsics["v0"],
+        T_ec,
+        width=camera_config["width"],
+        height=camera_config["height"],
+        skew=intrinsics.get("skew", 0.0),
+    )
+
+
+def build_point_system(config, policy=None, gain_scale=1.0):
+    """A `PointServoSystem` from a configuration (a path or a validated dict).
+
+    Parameters
+    ----------
+    config : str, Path or dict
+        An experiment file of ``data/experiments`` or the output of `load_config`.
+    policy : str, optional
+        Override the frame-selection policy (``"time"`` or ``"motion"``).
+    gain_scale : float, optional
+        Multiply all four gains by this (see `PointServoSystem.with_gains`).
+
+    Returns
+    -------
+    PointServoSystem
+    """
+    if not isinstance(config, dict):
+        config = load_config(config)
+    arm = make_robot(config["robot"])
+    camera = make_camera(config["camera"]["true"])
+    points = config["features"]["points"]["true"]
+    feature = PointFeature(arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz))
+    theta = feature.true_parameters(camera.M, points)
+    estimate = config["camera"]["initial_estimate"]
+    intrinsics = estimate["intrinsics"]
+    K_hat = intrinsic_matrix(
+        intrinsics["au"],
+        intrinsics["av"],
+        intrinsics["u0"],
+        intrinsics["v0"],
+        intrinsics.get("skew", 0.0),
+    )
+    theta_hat0 = feature.initial_estimate(
+        K_hat, estimate["T_ce"], config["features"]["points"]["initial_estimate"]
+    )
+    joints = config["joints"]
+    yd = np.array([camera.project(arm.fkine(joints["desired"]), x)[0] for x in points])
+    gains = config["gains"]
+    controller = PointController(feature, yd, gains["K1"], gains["B"], gains["K3"], gains["Gamma"])
+    frames = config["frames"]
+    system = PointServoSystem(
+        arm=arm,
+        camera=camera,
+        points=points,
+        controller=controller,
+        theta=theta,
+        theta_hat0=theta_hat0,
+        q0=joints["initial"].copy(),
+        qd0=joints["initial_velocity"].copy(),
+        policy=make_policy(
+            policy or frames["policy"],
+            frames["k"],
+            spacing=frames["spacing"],
+            threshold=frames["threshold"],
+            when_full=frames["when_full"],
+        ),
+        sampling_period=config["sampling_period"],
+        image_margin=config["image_margin"],
+        name=config["experiment"],
+        substeps=config["sampled"]["substeps"],
+    )
+    return system.with_gains(gain_scale) if gain_scale != 1.0 else system

@@ -1,0 +1,358 @@
+"""Point features: linear parameterization, depth-independent interaction matrix and
+regressors (Sec. II.C, Sec. III; Eqs. (3)-(14), (38)-(43)).
+
+The structure that makes everything linear
+------------------------------------------
+With ``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and ``M = (Omega, chi)``, Eq. (8) reads
+
+    cz [y; 1] = Omega R x + Omega xi + chi = Theta h(q),
+
+where ``h(q) = [vec(R) (row-major, 9); xi (3); 1]`` is known from the kinematics and
+``Theta`` is the 3 x 13 matrix whose row ``r`` is
+``[Omega_r0 x_0, Omega_r0 x_1, ..., Omega_r2 x_2, Omega_r0, Omega_r1, Omega_r2, chi_r]``.
+Its 39 entries are the paper's products ``phi_p`` (Eq. (7)): 27 ``Omega_ij x_k``,
+9 ``Omega_ij`` and 3 ``chi_i``. Every quantity of the controller is a small product
+with ``Theta``: the depth ``Theta_3 h``, ``a^T = Theta_3 dh/dq`` (Eq. (10)),
+``A = D(y) Theta dh/dq`` with ``D(y) = [[1, 0, -u], [0, 1, -v]]`` (Eq. (12)), the
+projection error ``ep = -D(y) Theta h`` (Eq. (41)).
+
+Parameter layout (our choice; the paper gives none)
+---------------------------------------------------
+For ``S`` points sharing one camera: ``phi = [Omega (x) x_1 (27), ..., Omega (x) x_S (27),
+vec(Omega) (9), chi (3)]``, with ``Omega_ij x_k`` at ``27 s + 9 i + 3 j + k``. The last
+entry is ``chi_3 = M34 = pz``, the parameter fixed by Eq. (9). The paper's (9) is garbled
+(both cases read ``pz > 0``); we divide by ``|pz|``: ``theta = phi[:-1] / |pz|`` and the
+fixed estimate is ``sign(pz) = +-1``, so the scaled depth ``cz / |pz|`` stays positive.
+One point has ``n_params = 38``; ``S`` points have ``27 S + 11``.
+
+What the paper overcounts
+-------------------------
+Only the parameters whose regressor columns are not identically zero can ever be
+identified. For the 3-DOF arm, ``R_33`` and ``xi_3`` vanish for every ``q`` (link 3 and
+the joint axes keep the end-effector z axis horizontal), so the 6 parameters
+``Omega_i3 x_3`` and ``Omega_i3`` never enter the projection: at most 32 of the 38 are
+identifiable, whatever the number of frames (Prop. 3 claims 38 with 19 frames). See
+`vslib.checks.identifiability_rank` and the notebook ``01_one_point``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import FeatureBehindCameraError, ShapeError, SingularEstimateError
+from .robots import as_joint_vector, inverse_pose_derivatives
+
+__all__ = ["PointFeature", "n_point_parameters", "lift_pose"]
+
+#: Length of the lifted pose vector ``h(q) = [vec(R); xi; 1]``.
+N_LIFT = 13
+
+
+def n_point_parameters(n_points):
+    """Number of estimated parameters for ``n_points`` points: ``27 S + 12 - 1``."""
+    return 27 * int(n_points) + 11
+
+
+def lift_pose(arm, q):
+    """``h(q) = [vec(R); xi; 1]`` (13,) and ``dh/dq`` (13, n), from Eq. (2) and (8).
+
+    ``cz [y; 1] = Theta h(q)`` for every point; see the module docstring.
+    """
+    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives(arm, q)
+    lifted = np.empty(N_LIFT)
+    lifted[:9] = rotation.ravel()
+    lifted[9:12] = xi
+    lifted[12] = 1.0
+    d_lifted = np.zeros((N_LIFT, arm.n))
+    d_lifted[:9] = d_rotation.reshape(arm.n, 9).T
+    d_lifted[9:12] = d_xi.T
+    return lifted, d_lifted
+
+
+def _layout(n_points):
+    """Index of each ``Theta_s[r, c]`` entry in ``phi``, shape ``(S, 3, 13)``."""
+    index = np.empty((n_points, 3, N_LIFT), dtype=np.intp)
+    offset_omega = 27 * n_points
+    for s in range(n_points):
+        for r in range(3):
+            index[s, r, :9] = 27 * s + 9 * r + np.arange(9)
+            index[s, r, 9:12] = offset_omega + 3 * r + np.arange(3)
+            index[s, r, 12] = offset_omega + 9 + r
+    return index
+
+
+class PointFeature:
+    """Model of ``S`` fixed points seen by the eye-in-hand camera of ``arm``.
+
+    All quantities are the paper's, scaled by ``|pz|`` (Eq. (9)): with the true
+    parameters of `true_parameters`, ``depth`` is ``cz / |pz|`` and ``ydot = A qd / depth``.
+    Methods take ``theta`` of shape ``(n_params,)`` and, for ``S > 1``, image points as
+    ``(S, 2)`` or ``(2 S,)`` arrays, and return stacked results.
+
+    Parameters
+    ----------
+    arm : DHArm
+        The robot (kinematics only are used).
+    n_points : int, optional
+        Number of points ``S`` sharing the camera (Sec. III.E); default 1.
+    fixed_sign : {+1, -1}, optional
+        ``sign(pz)``, the fixed value of the normalized ``M34`` (Eq. (9)). Known once the
+        system is set up (Remark 1); ``+1`` when the end-effector origin lies in front of
+        the camera.
+
+    Examples
+    --------
+    >>> from vslib.robots import PaperArm
+    >>> PointFeature(PaperArm()).n_params
+    38
+    """
+
+    def __init__(self, arm, n_points=1, fixed_sign=1.0):
+        if int(n_points) != n_points or n_points < 1:
+            raise ValueError(f"n_points must be a positive integer, got {n_points}")
+        if fixed_sign not in (1, -1, 1.0, -1.0):
+            raise SingularEstimateError(f"fixed_sign must be +1 or -1, got {fixed_sign}")
+        self.arm = arm
+        self.n = arm.n
+        self.n_points = int(n_points)
+        self.n_params = n_point_parameters(self.n_points)
+        self.fixed_sign = float(fixed_sign)
+        #: Size of one feature's image error and the number of stacked error components.
+        self.error_size = 2
+        self.n_errors = 2 * self.n_points
+        self._index = _layout(self.n_points)
+        self._index_flat = self._index.reshape(-1)
+        self._n_phi = self.n_params + 1
+
+    def __repr__(self):
+        return f"PointFeature(n={self.n}, n_points={self.n_points}, n_params={self.n_params})"
+
+    # -- parameters -----------------------------------------------------------------
+    def parameter_names(self):
+        """Human-readable names of the ``n_params`` estimated parameters (1-based indices)."""
+        names = [""] * self._n_phi
+        for s in range(self.n_points):
+            for i in range(3):
+                for j in range(3):
+                    for k in range(3):
+                        suffix = f"x{s + 1}_{k + 1}" if self.n_points > 1 else f"x{k + 1}"
+                        names[27 * s + 9 * i + 3 * j + k] = f"Omega{i + 1}{j + 1}*{suffix}"
+        offset = 27 * self.n_points
+        for i in range(3):
+            for j in range(3):
+                names[offset + 3 * i + j] = f"Omega{i + 1}{j + 1}"
+            names[offset + 9 + i] = f"chi{i + 1}"
+        return names[:-1]
+
+    def products(self, M, x):
+        """Unscaled products ``phi`` (``n_params + 1``) of Eq. (7) for ``M`` and points ``x``."""
+        M = np.asarray(M, dtype=float)
+        if M.shape != (3, 4):
+            raise ShapeError(f"M: expected shape (3, 4), got {M.shape}")
+        points = self._points(x)
+        omega, chi = M[:, :3], M[:, 3]
+        phi = np.empty(self._n_phi)
+        for s, point in enumerate(points):
+            phi[27 * s : 27 * (s + 1)] = np.einsum("ij,k->ijk", omega, point).ravel()
+        offset = 27 * self.n_points
+        phi[offset : offset + 9] = omega.ravel()
+        phi[offset + 9 :] = chi
+        return phi
+
+    def true_parameters(self, M, x):
+        """``theta = phi[:-1] / |pz|`` for the projection matrix ``M`` and points ``x``, Eq. (9).
+
+        Raises
+        ------
+        SingularEstimateError
+            If ``pz = M34`` is zero (the normalization is undefined) or its sign differs
+            from ``fixed_sign``.
+        """
+        phi = self.products(M, x)
+        pz = phi[-1]
+        if pz == 0 or not np.isfinite(pz):
+            raise SingularEstimateError(
+                f"M34 = pz = {pz}: the end-effector origin lies in the camera's focal plane, "
+                "so the normalization of Eq. (9) is undefined"
+            )
+        if np.sign(pz) != self.fixed_sign:
+            raise SingularEstimateError(
+                f"sign(M34) = {np.sign(pz):+.0f} but the feature was built with fixed_sign "
+                f"{self.fixed_sign:+.0f}"
+            )
+        return phi[:-1] / abs(pz)
+
+    def initial_estimate(self, K_hat, T_ce_hat, x_hat):
+        """``theta_hat(0)`` from estimates of ``K``, ``T_ec^-1`` and the points, over ``|M34|``.
+
+        The paper's initial ``T_hat`` is only approximately a rotation; it is used as given.
+        """
+        M_hat = np.asarray(K_hat, dtype=float) @ np.asarray(T_ce_hat, dtype=float)[:3, :]
+        return self.true_parameters(M_hat, x_hat)
+
+    def projection_matrix(self, theta):
+        """``M`` recovered from ``theta`` (up to the scale ``|pz|``), shape (3, 4)."""
+        phi = self._phi(theta)
+        offset = 27 * self.n_points
+        return np.column_stack([phi[offset : offset + 9].reshape(3, 3), phi[offset + 9 :]])
+
+    def theta_matrices(self, theta):
+        """``Theta_s`` (``S``, 3, 13) with ``cz_s [y_s; 1] = Theta_s h(q)``."""
+        return self._phi(theta)[self._index]
+
+    # -- checks ---------------------------------------------------------------------
+    def _phi(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.n_params,):
+            raise ShapeError(f"theta: expected shape ({self.n_params},), got {theta.shape}")
+        return np.append(theta, self.fixed_sign)
+
+    def _points(self, x):
+        points = np.asarray(x, dtype=float)
+        if points.shape == (3,) and self.n_points == 1:
+            points = points[None, :]
+        if points.shape != (self.n_points, 3):
+            raise ShapeError(f"x: expected shape ({self.n_points}, 3), got {points.shape}")
+        return points
+
+    def _image(self, y, name="y"):
+        image = np.asarray(y, dtype=float)
+        if image.size != 2 * self.n_points:
+            raise ShapeError(
+                f"{name}: expected {2 * self.n_points} image coordinates "
+                f"(shape ({self.n_points}, 2) or ({2 * self.n_points},)), got shape {image.shape}"
+            )
+        image = image.reshape(self.n_points, 2)
+        if not np.all(np.isfinite(image)):
+            raise ShapeError(f"{name}: contains non-finite values {image.ravel()}")
+        return image
+
+    def _q(self, q):
+        return as_joint_vector(q, self.n)
+
+    def _squeeze(self, value):
+        return value[0] if self.n_points == 1 else value
+
+    # -- kinematic quantities (Eqs. (6), (10), (12)) --------------------------------
+    def homogeneous(self, q, theta):
+        """``Theta_s h(q) = cz_s [y_s; 1]`` (scaled), shape ``(S, 3)``."""
+        lifted, _ = lift_pose(self.arm, self._q(q))
+        return self.theta_matrices(theta) @ lifted
+
+    def project(self, q, theta):
+        """Image points predicted by ``theta`` at ``q``: ``(2,)`` or ``(S, 2)``.
+
+        Raises `FeatureBehindCameraError` when a predicted depth is not positive.
+        """
+        homogeneous = self.homogeneous(q, theta)
+        depth = homogeneous[:, 2]
+        if np.any(depth <= 0):
+            raise FeatureBehindCameraError(f"predicted depth {depth} is not positive")
+        return self._squeeze(homogeneous[:, :2] / depth[:, None])
+
+    def depth(self, q, theta):
+        """Scaled depth ``cz / |pz|`` of each point, Eq. (6): a float, or ``(S,)``."""
+        depth = self.homogeneous(q, theta)[:, 2]
+        return float(depth[0]) if self.n_points == 1 else depth
+
+    def depth_rate(self, q, theta):
+        """``a`` with ``d(cz)/dt = a^T qd`` (scaled), Eq. (10): ``(n,)`` or ``(S, n)``."""
+        _, d_lifted = lift_pose(self.arm, self._q(q))
+        rates = self.theta_matrices(theta)[:, 2, :] @ d_lifted
+        return self._squeeze(rates)
+
+    def interaction_matrix(self, q, y, theta):
+        """Depth-independent interaction matrix ``A`` (scaled), Eq. (12): ``(2 S, n)``.
+
+        ``A = D(y) Theta dh/dq`` with ``D(y) = [[1, 0, -u], [0, 1, -v]]``; with the true
+        parameters ``ydot = A qd / depth`` (Eq. (11)).
+        """
+        image = self._image(y)
+        _, d_lifted = lift_pose(self.arm, self._q(q))
+        theta_dq = self.theta_matrices(theta) @ d_lifted  # (S, 3, n)
+        interaction = theta_dq[:, :2, :] - image[:, :, None] * theta_dq[:, 2:3, :]
+        return interaction.reshape(2 * self.n_points, self.n)
+
+    def point_jacobian(self, q, x):
+        """``d(R x + xi)/dq`` (3, n) of each point, Prop. 1 / Eq. (13): ``(3, n)`` or ``(S, 3, n)``.
+
+        Computed from ``dR/dq`` and ``dxi/dq``; the paper's printed form of (13) has the
+        wrong sign and order (see EQUATIONS.md), ours is checked against finite
+        differences in the tests.
+        """
+        points = self._points(x)
+        _, _, d_rotation, d_xi = inverse_pose_derivatives(self.arm, self._q(q))
+        jac = np.einsum("kjl,sl->sjk", d_rotation, points) + d_xi.T[None, :, :]
+        return self._squeeze(jac)
+
+    # -- regressors (Eqs. (40), (41), (43)) -------------------------------------------
+    def _scatter(self, per_point):
+        """Sum ``(..., S, 3, 13)`` Theta-layout gradients into ``phi``; split off the fixed one."""
+        lead = per_point.shape[:-3]
+        flat = per_point.reshape(lead + (-1,))
+        out = np.zeros(lead + (self._n_phi,))
+        if self.n_points == 1:
+            out[..., self._index_flat] = flat
+        else:
+            np.add.at(out, (..., self._index_flat), flat)
+        return out[..., :-1], out[..., -1]
+
+    @staticmethod
+    def _weights(image, dy, B):
+        """``w_s = D(y_s)^T B dy_s + e3 (dy_s^T B dy_s) / 2`` (3 per point): the control
+        torque is ``-sum_s dh/dq^T Theta_s^T w_s``, Eq. (38) and (61)."""
+        b_dy = dy @ B.T  # (S, 2)
+        weights = np.empty((image.shape[0], 3))
+        weights[:, :2] = b_dy
+        weights[:, 2] = np.einsum("si,si->s", 0.5 * dy - image, b_dy)
+        return weights
+
+    def _gain(self, B):
+        B = np.asarray(B, dtype=float)
+        if B.ndim == 0:
+            B = B * np.eye(2)
+        if B.shape != (2, 2):
+            raise ShapeError(f"B: expected a scalar or shape (2, 2), got {B.shape}")
+        return B
+
+    def control_regressor(self, q, y, dy, B):
+        """``Yp`` (n, n_params) of Eq. (40) for the image error ``dy = y - yd``.
+
+        For every ``theta_hat``,
+        ``Yp (theta_hat - theta) = -((A_hat - A)^T + (a_hat - a) dy^T / 2) B dy``.
+        For ``S`` points the right side is summed over the points (Eq. (61)).
+        ``B`` is a scalar or a 2 x 2 matrix.
+        """
+        image = self._image(y)
+        error = self._image(dy, "dy")
+        _, d_lifted = lift_pose(self.arm, self._q(q))
+        weights = self._weights(image, error, self._gain(B))  # (S, 3)
+        # d/dTheta_s[r, c] of -dh/dq^T Theta_s^T w_s is -w_s[r] dh/dq[c, :]
+        per_point = -np.einsum("sr,cm->msrc", weights, d_lifted)
+        return self._scatter(per_point)[0]
+
+    def estimation_regressor(self, q, y):
+        """``Wp`` (2 S, n_params) of Eq. (43): ``ep(theta_hat) = Wp (theta_hat - theta)``."""
+        return self._estimation_terms(self._q(q), self._image(y))[0]
+
+    def _estimation_terms(self, q, image):
+        """``(Wp, w_fixed)`` with ``ep(theta_hat) = Wp theta_hat + w_fixed * fixed_sign``."""
+        lifted, _ = lift_pose(self.arm, q)
+        n_points = self.n_points
+        # ep_s = -D(y_s) Theta_s h: d ep_s[e] / d Theta_s[r, c] = -D_s[e, r] h_c
+        per_point = np.zeros((2 * n_points, n_points, 3, N_LIFT))
+        for s in range(n_points):
+            per_point[2 * s, s, 0] = -lifted
+            per_point[2 * s + 1, s, 1] = -lifted
+            per_point[2 * s : 2 * s + 2, s, 2] = image[s][:, None] * lifted[None, :]
+        return self._scatter(per_point)
+
+    def projection_error(self, q, y, theta):
+        """``ep = cz_hat y - P_hat Te^-1 [x_hat; 1]`` (scaled) of Eq. (41): ``(2 S,)``.
+
+        Zero at the true parameters (Eq. (42)).
+        """
+        image = self._image(y)
+        lifted, _ = lift_pose(self.arm, self._q(q))
+        homogeneous = self.theta_matrices(theta) @ lifted  # (S, 3)
+        return (image * homogeneous[:, 2:3] - homogeneous[:, :2]).ravel()

@@ -1,0 +1,424 @@
+"""Robot models: kinematics and rigid-body dynamics (Sec. III.A and Sec. V).
+
+The dynamics follow the convention of Modern Robotics and of most libraries,
+
+    H(q) qdd + C(q, qd) qd + G(q) = tau,                                   (36')
+
+with ``C`` built from the Christoffel symbols of ``H``, so that ``Hdot - 2 C`` is
+skew-symmetric. The paper writes the same equation as Eq. (36),
+``H qdd + (Hdot/2 + C_paper) qd + G = tau`` with a skew-symmetric ``C_paper``: the two
+are related by ``C_paper = C - Hdot/2``.
+
+`PaperArm` is the 3-DOF arm of the experiments (Sec. V). The paper gives link 1's
+inertia about the vertical axis (0.005 kg m^2), the masses (0.167, 0.1 kg) and lengths
+(0.145, 0.1285 m) of links 2 and 3. Our documented choices where it is silent:
+
+* standard DH, ``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, ``d = (0.10, 0, 0)`` m
+  (the shoulder height is ours), ``a = (0, 0.145, 0.1285)`` m, ``alpha = (pi/2, 0, 0)``;
+* the end-effector frame is DH frame 3, at the tip of link 3;
+* link 1 contributes only its 0.005 kg m^2 about the vertical axis (no mass);
+* links 2 and 3 are uniform slender rods: centre of mass at mid-length, ``m l^2/12``
+  about both transverse axes, zero about their own axis; ``g = 9.81`` m/s^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import ShapeError
+
+__all__ = [
+    "DHArm",
+    "PaperArm",
+    "skew",
+    "cross_rows",
+    "as_joint_vector",
+    "christoffel_coriolis",
+    "inverse_pose_derivatives",
+]
+
+
+#: ``sk(w).ravel() = w @ _SKEW_BASIS``: a skew matrix from one small matrix product.
+_SKEW_BASIS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+
+
+def skew(vector):
+    """Skew-symmetric matrix ``sk(x)`` with ``sk(x) y = x x y``.
+
+    Parameters
+    ----------
+    vector : array_like, shape (3,)
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+    """
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross_rows(first, second):
+    """Row-wise cross products of two ``(m, 3)`` arrays (cheaper than ``np.cross``)."""
+    out = np.empty(np.broadcast_shapes(first.shape, second.shape))
+    out[..., 0] = first[..., 1] * second[..., 2] - first[..., 2] * second[..., 1]
+    out[..., 1] = first[..., 2] * second[..., 0] - first[..., 0] * second[..., 2]
+    out[..., 2] = first[..., 0] * second[..., 1] - first[..., 1] * second[..., 0]
+    return out
+
+
+def as_joint_vector(value, n, name="q"):
+    """Return ``value`` as a finite float array of shape ``(n,)`` or raise `ShapeError`."""
+    array = np.asarray(value, dtype=float)
+    if array.shape != (n,):
+        raise ShapeError(f"{name}: expected shape ({n},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ShapeError(f"{name}: contains non-finite values {array}")
+    return array
+
+
+class DHArm:
+    """A serial arm of revolute joints in standard Denavit-Hartenberg form.
+
+    ``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` and ``Te = T_1 T_2 ... T_n``.
+
+    Parameters
+    ----------
+    d, a, alpha : array_like, shape (n,)
+        DH offsets (m), link lengths (m) and twists (rad).
+    name : str, optional
+    """
+
+    def __init__(self, d, a, alpha, name="arm"):
+        self.d = np.asarray(d, dtype=float)
+        self.a = np.asarray(a, dtype=float)
+        self.alpha = np.asarray(alpha, dtype=float)
+        if not (self.d.ndim == 1 and self.d.shape == self.a.shape == self.alpha.shape):
+            raise ShapeError("d, a and alpha must be 1-D arrays of one length")
+        self.n = self.d.size
+        self.name = name
+        self._cos_alpha = np.cos(self.alpha)
+        self._sin_alpha = np.sin(self.alpha)
+
+    def __repr__(self):
+        return f"{type(self).__name__}(n={self.n})"
+
+    def _check_q(self, q, name="q"):
+        return as_joint_vector(q, self.n, name)
+
+    def link_transform(self, i, qi):
+        """DH transform ``T_i`` of joint ``i`` (0-based) at angle ``qi``."""
+        c, s = math.cos(qi), math.sin(qi)
+        ca, sa = self._cos_alpha[i], self._sin_alpha[i]
+        return np.array(
+            [
+                [c, -s * ca, s * sa, self.a[i] * c],
+                [s, c * ca, -c * sa, self.a[i] * s],
+                [0.0, sa, ca, self.d[i]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+
+    def fkine_all(self, q):
+        """Poses of DH frames 0..n in the base frame, shape ``(n+1, 4, 4)``."""
+        q = self._check_q(q)
+        frames = np.empty((self.n + 1, 4, 4))
+        frames[0] = np.eye(4)
+        for i in range(self.n):
+            frames[i + 1] = frames[i] @ self.link_transform(i, q[i])
+        return frames
+
+    def fkine(self, q):
+        """End-effector pose ``Te(q)`` in the base frame, shape ``(4, 4)``."""
+        return self._kinematics(self._check_q(q))[0]
+
+    def _jacobian_from_frames(self, frames, point):
+        axes = frames[:-1, :3, 2]
+        origins = frames[:-1, :3, 3]
+        lever = point - origins
+        linear = cross_rows(axes, lever)
+        return np.vstack([linear.T, axes.T])
+
+    def jacobian(self, q):
+        """Geometric Jacobian at the end-effector origin, rows ``[v; omega]`` in the base frame.
+
+        Returns
+        -------
+        ndarray, shape (6, n)
+            ``[v; omega] = J(q) qd`` with ``v`` the velocity of the end-effector origin.
+        """
+        return self._kinematics(self._check_q(q))[1]
+
+    def _kinematics(self, q):
+        frames = self.fkine_all(q)
+        return frames[-1], self._jacobian_from_frames(frames, frames[-1, :3, 3])
+
+    def kinematics(self, q):
+        """``(Te, J)`` computed together (one forward pass)."""
+        return self._kinematics(self._check_q(q))
+
+
+class PaperArm(DHArm):
+    """The 3-DOF arm of the paper's experiments (Sec. V), with exact closed-form dynamics.
+
+    Joint 1 turns about the vertical axis; joints 2 and 3 turn about horizontal axes, so
+    the arm is a two-link planar arm in a vertical plane that turns about the vertical.
+    See the module docstring for the parameters and our documented choices.
+
+    Examples
+    --------
+    >>> arm = PaperArm()
+    >>> arm.n
+    3
+    >>> H = arm.inertia([0.0, 0.3, -0.4])
+    >>> bool(np.allclose(H, H.T))
+    True
+    """
+
+    #: Inertia of link 1 about the vertical axis (kg m^2), Sec. V.
+    I1 = 0.005
+    #: Masses of links 2 and 3 (kg), Sec. V.
+    masses = (0.167, 0.1)
+    #: Lengths of links 2 and 3 (m), Sec. V.
+    lengths = (0.145, 0.1285)
+    #: Shoulder height (m): our choice, the paper gives none.
+    shoulder_height = 0.10
+
+    def __init__(self, g=9.81):
+        l2, l3 = self.lengths
+        super().__init__(
+            d=(self.shoulder_height, 0.0, 0.0),
+            a=(0.0, l2, l3),
+            alpha=(math.pi / 2, 0.0, 0.0),
+            name="paper_arm",
+        )
+        self.g = float(g)
+        m2, m3 = self.masses
+        # Coefficients of the closed-form H (line integrals over the two rods).
+        self._h11_c2 = (m2 / 3.0 + m3) * l2**2
+        self._h11_c2c23 = m3 * l2 * l3
+        self._h11_c23 = m3 * l3**2 / 3.0
+        self._h22 = m2 * l2**2 / 3.0 + m3 * (l2**2 + l3**2 / 3.0)
+        self._h22_c3 = m3 * l2 * l3
+        self._h23 = m3 * l3**2 / 3.0
+        self._h33 = m3 * l3**2 / 3.0
+        self._g2 = self.g * (m2 * l2 / 2.0 + m3 * l2)
+        self._g23 = self.g * m3 * l3 / 2.0
+
+    # -- link data (one source of truth for the URDF and the tests) -----------------
+    def link_inertial_parameters(self):
+        """Mass, centre of mass and inertia of each link in its own DH frame.
+
+        Returns
+        -------
+        list of dict
+            One dict per link with ``mass`` (kg), ``com`` (3,) in DH frame ``i`` (m) and
+            ``inertia`` (3, 3) about the centre of mass in DH frame ``i`` (kg m^2).
+            Link ``i`` (1-based) spans from the origin of frame ``i-1`` to that of
+            frame ``i``; in frame ``i`` the rods lie along ``x`` from ``-a_i`` to 0.
+        """
+        links = [
+            {
+                "mass": 0.0,
+                "com": np.zeros(3),
+                # frame 1's y axis is the base z (vertical) axis since alpha_1 = pi/2
+                "inertia": np.diag([0.0, self.I1, 0.0]),
+            }
+        ]
+        for mass, length in zip(self.masses, self.lengths, strict=True):
+            transverse = mass * length**2 / 12.0
+            links.append(
+                {
+                    "mass": mass,
+                    "com": np.array([-length / 2.0, 0.0, 0.0]),
+                    "inertia": np.diag([0.0, transverse, transverse]),
+                }
+            )
+        return links
+
+    # -- kinematics in closed form (the generic DH code is the test's independent route) --
+    def _kinematics(self, q):
+        """``(Te, J)`` in closed form; equal to the generic `DHArm` result."""
+        c1, s1 = math.cos(q[0]), math.sin(q[0])
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        c23, s23 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2])
+        l2, l3 = self.lengths
+        reach = l2 * c2 + l3 * c23  # horizontal distance of the tip from the vertical axis
+        height = self.shoulder_height + l2 * s2 + l3 * s23
+        reach2 = l2 * c2  # horizontal distance of joint 3
+        height2 = self.shoulder_height + l2 * s2
+        te = np.array(
+            [
+                [c1 * c23, -c1 * s23, s1, c1 * reach],
+                [s1 * c23, -s1 * s23, -c1, s1 * reach],
+                [s23, c23, 0.0, height],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        # joint axes z0 = (0,0,1), z1 = z2 = (s1, -c1, 0); v_i = z_i x (pe - o_i)
+        dz = height - self.shoulder_height
+        dz3 = height - height2
+        dr3 = reach - reach2
+        jac = np.array(
+            [
+                [-s1 * reach, -c1 * dz, -c1 * dz3],
+                [c1 * reach, -s1 * dz, -s1 * dz3],
+                [0.0, reach, dr3],
+                [0.0, s1, s1],
+                [0.0, -c1, -c1],
+                [1.0, 0.0, 0.0],
+            ]
+        )
+        return te, jac
+
+    # -- dynamics --------------------------------------------------------------------
+    def _inertia_terms(self, q):
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        c3, s3 = math.cos(q[2]), math.sin(q[2])
+        c23, s23 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2])
+        h11 = (
+            self.I1
+            + self._h11_c2 * c2 * c2
+            + self._h11_c2c23 * c2 * c23
+            + self._h11_c23 * c23 * c23
+        )
+        h22 = self._h22 + self._h22_c3 * c3
+        h23 = self._h23 + 0.5 * self._h22_c3 * c3
+        dh11_dq2 = (
+            -2.0 * self._h11_c2 * c2 * s2
+            - self._h11_c2c23 * (s2 * c23 + c2 * s23)
+            - 2.0 * self._h11_c23 * c23 * s23
+        )
+        dh11_dq3 = -self._h11_c2c23 * c2 * s23 - 2.0 * self._h11_c23 * c23 * s23
+        dh22_dq3 = -self._h22_c3 * s3
+        return h11, h22, h23, dh11_dq2, dh11_dq3, dh22_dq3
+
+    def inertia(self, q):
+        """Joint-space inertia matrix ``H(q)``, shape ``(3, 3)``, Eq. (36).
+
+        ``H11 = I1 + (m2/3 + m3) l2^2 c2^2 + m3 l2 l3 c2 c23 + m3 l3^2 c23^2 / 3`` (both
+        rods' squared distances to the vertical axis); the planar block is the usual
+        two-rod one; ``H12 = H13 = 0`` because the rods' motion in their plane is
+        orthogonal to the motion the first joint gives them.
+        """
+        h11, h22, h23, *_ = self._inertia_terms(self._check_q(q))
+        return np.array([[h11, 0.0, 0.0], [0.0, h22, h23], [0.0, h23, self._h33]])
+
+    def inertia_derivatives(self, q):
+        """Partial derivatives ``dH/dq_k``, shape ``(3, 3, 3)`` indexed ``[k, i, j]``."""
+        *_, dh11_dq2, dh11_dq3, dh22_dq3 = self._inertia_terms(self._check_q(q))
+        dh = np.zeros((3, 3, 3))
+        dh[1, 0, 0] = dh11_dq2
+        dh[2, 0, 0] = dh11_dq3
+        dh[2, 1, 1] = dh22_dq3
+        dh[2, 1, 2] = dh[2, 2, 1] = 0.5 * dh22_dq3
+        return dh
+
+    def _coriolis(self, q, qd, terms=None):
+        *_, a2, a3, d3 = terms if terms is not None else self._inertia_terms(q)
+        w1, w2, w3 = qd
+        return 0.5 * np.array(
+            [
+                [a2 * w2 + a3 * w3, a2 * w1, a3 * w1],
+                [-a2 * w1, d3 * w3, d3 * (w2 + w3)],
+                [-a3 * w1, -d3 * w2, 0.0],
+            ]
+        )
+
+    def coriolis(self, q, qd):
+        """Coriolis and centrifugal matrix ``C(q, qd)`` from the Christoffel symbols.
+
+        ``C_kj = sum_i c_ijk qd_i`` with
+        ``c_ijk = (dH_kj/dq_i + dH_ki/dq_j - dH_ij/dq_k) / 2``; then ``Hdot - 2C`` is
+        skew-symmetric. The paper's skew-symmetric ``C`` of Eq. (36) is ``C - Hdot/2``.
+        Written out in closed form here; `christoffel_coriolis` is the generic route.
+        """
+        return self._coriolis(self._check_q(q), self._check_q(qd, "qd"))
+
+    def _gravity(self, q):
+        c2, c23 = math.cos(q[1]), math.cos(q[1] + q[2])
+        g3 = self._g23 * c23
+        return np.array([0.0, self._g2 * c2 + g3, g3])
+
+    def gravity(self, q):
+        """Gravity torque ``G(q) = dU/dq``, shape ``(3,)``."""
+        return self._gravity(self._check_q(q))
+
+    def potential_energy(self, q):
+        """Gravitational potential energy ``U(q)`` (J), zero at the base plane."""
+        q = self._check_q(q)
+        m2, m3 = self.masses
+        l2, l3 = self.lengths
+        s2, s23 = math.sin(q[1]), math.sin(q[1] + q[2])
+        height2 = self.shoulder_height + 0.5 * l2 * s2
+        height3 = self.shoulder_height + l2 * s2 + 0.5 * l3 * s23
+        return self.g * (m2 * height2 + m3 * height3)
+
+    def _dynamics(self, q, qd):
+        """``(H, C, G)`` at once, without input checks (the simulator's hot path)."""
+        terms = self._inertia_terms(q)
+        h11, h22, h23 = terms[:3]
+        inertia = np.array([[h11, 0.0, 0.0], [0.0, h22, h23], [0.0, h23, self._h33]])
+        return inertia, self._coriolis(q, qd, terms), self._gravity(q)
+
+    def _forward_dynamics(self, q, qd, tau):
+        inertia, coriolis, gravity = self._dynamics(q, qd)
+        r1, r2, r3 = tau - coriolis @ qd - gravity
+        # H is block diagonal: diag(h11, 2x2 planar block); solve it by hand (cheaper)
+        h11, h22, h23, h33 = inertia[0, 0], inertia[1, 1], inertia[1, 2], inertia[2, 2]
+        det = h22 * h33 - h23 * h23
+        return np.array([r1 / h11, (h33 * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det])
+
+    def forward_dynamics(self, q, qd, tau):
+        """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``."""
+        q = self._check_q(q)
+        qd = self._check_q(qd, "qd")
+        tau = self._check_q(tau, "tau")
+        return self._forward_dynamics(q, qd, tau)
+
+
+def inverse_pose_derivatives(arm, q):
+    """``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and its partial derivatives in ``q``.
+
+    With the geometric Jacobian columns ``(v_k, omega_k)`` (base frame, at the end-effector
+    origin ``pe``): ``dR/dq_k = -R sk(omega_k)`` and ``dxi/dq_k = R (omega_k x pe - v_k)``,
+    because ``R = Re^T`` and ``xi = -Re^T pe``.
+
+    Parameters
+    ----------
+    arm : DHArm
+    q : ndarray, shape (n,)
+        Joint angles (not checked: this is a hot path; callers check).
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+    xi : ndarray, shape (3,)
+    dR : ndarray, shape (n, 3, 3)
+        ``dR[k] = dR/dq_k``.
+    dxi : ndarray, shape (n, 3)
+        ``dxi[k] = dxi/dq_k``.
+    """
+    te, jac = arm._kinematics(q)
+    rotation = te[:3, :3].T
+    position = te[:3, 3]
+    xi = -rotation @ position
+    skews = (jac[3:].T @ _SKEW_BASIS).reshape(-1, 3, 3)  # sk(omega_k), (n, 3, 3)
+    d_rotation = -(rotation @ skews)
+    d_xi = (skews @ position - jac[:3].T) @ rotation.T
+    return rotation, xi, d_rotation, d_xi
+
+
+def christoffel_coriolis(dinertia, qd):
+    """``C_kj = sum_i (dH_kj/dq_i + dH_ki/dq_j - dH_ij/dq_k)/2 qd_i`` from ``dH[k, i, j]``."""
+    first = np.einsum("ikj,i->kj", dinertia, qd)
+    second = np.einsum("jki,i->kj", dinertia, qd)
+    third = np.einsum("kij,i->kj", dinertia, qd)
+    return 0.5 * (first + second - third)
