@@ -95,10 +95,12 @@ class PointFeature:
         The robot (kinematics only are used).
     n_points : int, optional
         Number of points ``S`` sharing the camera (Sec. III.E); default 1.
-    fixed_sign : {+1, -1}, optional
-        ``sign(pz)``, the fixed value of the normalized ``M34`` (Eq. (9)). Known once the
-        system is set up (Remark 1); ``+1`` when the end-effector origin lies in front of
-        the camera.
+    fixed_sign : {+1, -1, None}, optional
+        ``sign(pz)``, the fixed value of the normalized ``M34`` (Eq. (9)), known once the
+        system is set up (Remark 1): ``+1`` when the end-effector origin lies in front of
+        the camera. ``None`` (default) takes it from the first ``M`` given to
+        `true_parameters` or `initial_estimate` (``+1`` until then); once given or taken it
+        is fixed, and an ``M`` of the other sign is refused.
 
     Examples
     --------
@@ -107,11 +109,13 @@ class PointFeature:
     38
     """
 
-    def __init__(self, arm, n_points=1, fixed_sign=1.0):
+    def __init__(self, arm, n_points=1, fixed_sign=None):
         if int(n_points) != n_points or n_points < 1:
             raise ValueError(f"n_points must be a positive integer, got {n_points}")
-        if fixed_sign not in (1, -1, 1.0, -1.0):
-            raise SingularEstimateError(f"fixed_sign must be +1 or -1, got {fixed_sign}")
+        if fixed_sign not in (None, 1, -1, 1.0, -1.0):
+            raise SingularEstimateError(f"fixed_sign must be +1, -1 or None, got {fixed_sign}")
+        self._sign_fixed = fixed_sign is not None
+        fixed_sign = 1.0 if fixed_sign is None else fixed_sign
         self.arm = arm
         self.n = arm.n
         self.n_points = int(n_points)
@@ -175,10 +179,13 @@ class PointFeature:
                 f"M34 = pz = {pz}: the end-effector origin lies in the camera's focal plane, "
                 "so the normalization of Eq. (9) is undefined"
             )
-        if np.sign(pz) != self.fixed_sign:
+        if not self._sign_fixed:
+            self.fixed_sign = float(np.sign(pz))
+            self._sign_fixed = True
+        elif np.sign(pz) != self.fixed_sign:
             raise SingularEstimateError(
-                f"sign(M34) = {np.sign(pz):+.0f} but the feature was built with fixed_sign "
-                f"{self.fixed_sign:+.0f}"
+                f"sign(M34) = {np.sign(pz):+.0f} but this feature's fixed parameter is "
+                f"{self.fixed_sign:+.0f}: the estimate and the truth must agree on sign(pz)"
             )
         return phi[:-1] / abs(pz)
 
