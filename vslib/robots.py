@@ -19,6 +19,16 @@ inertia about the vertical axis (0.005 kg m^2), the masses (0.167, 0.1 kg) and l
 * link 1 contributes only its 0.005 kg m^2 about the vertical axis (no mass);
 * links 2 and 3 are uniform slender rods: centre of mass at mid-length, ``m l^2/12``
   about both transverse axes, zero about their own axis; ``g = 9.81`` m/s^2.
+
+The arm interface
+-----------------
+What the controllers and simulators use of an arm, so that other arms can be added:
+``n``; ``fkine(q)`` (4, 4); ``jacobian(q)`` (6, n) with rows ``[v; omega]`` in the base
+frame, ``v`` at the end-effector origin; ``kinematics(q)`` both at once; ``inertia(q)``,
+``inertia_derivatives(q)`` (n, n, n) indexed ``[k, i, j] = dH_ij/dq_k``,
+``coriolis(q, qd)``, ``gravity(q)``, ``forward_dynamics(q, qd, tau)``. The public methods
+check their inputs; the simulators call the unchecked ``_kinematics``, ``_dynamics``
+(``(H, C, G)``), ``_gravity`` and ``_forward_dynamics``.
 """
 
 from __future__ import annotations
