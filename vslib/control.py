@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ShapeError
+from .errors import GainError, ShapeError
 from .estimation import AdaptiveLaw, feature_gain
 from .gains import as_gain
 from .points import lift_pose
@@ -56,17 +56,32 @@ class PointController:
         self.feature = feature
         self.arm = feature.arm
         self.n = feature.n
-        self.yd = feature._image(yd, "yd")
+        self.yd = feature._measurement(yd, "yd")
         self.K1 = as_gain(K1, self.n, "K1")
         self.B = as_gain(B, 2, "B")
         self.K3 = feature_gain(K3, feature, "K3")
         self.law = AdaptiveLaw(Gamma, feature.n_params)
         self.gravity = gravity if gravity is not None else self.arm._gravity
 
+    def with_gains(self, scale):
+        """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        size = self.feature.error_size
+        return type(self)(
+            self.feature,
+            self.yd,
+            scale * self.K1,
+            scale * self.B,
+            scale * self.K3[:size, :size],
+            scale * self.law.Gamma,
+            gravity=self.gravity,
+        )
+
     def _check(self, q, qd, y, theta_hat):
         q = as_joint_vector(q, self.n, "q")
         qd = as_joint_vector(qd, self.n, "qd")
-        image = self.feature._image(y)
+        image = self.feature._measurement(y)
         theta_hat = np.asarray(theta_hat, dtype=float)
         if theta_hat.shape != (self.feature.n_params,):
             raise ShapeError(

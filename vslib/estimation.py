@@ -98,7 +98,7 @@ class FrameSet:
             raise RuntimeError(f"frame set is full ({self.capacity} frames)")
         q = np.array(q, dtype=float)
         y = np.array(y, dtype=float)
-        W, w_fixed = self.feature._estimation_terms(q, self.feature._image(y))
+        W, w_fixed = self.feature._estimation_terms(q, self.feature._measurement(y))
         self._records.append({"t": float(t), "q": q, "y": y, "W": W, "c": w_fixed * self._fixed})
         self.log.append([float(t), math.inf, q, y])
         self._rebuild()

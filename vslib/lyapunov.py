@@ -29,7 +29,7 @@ class FrameTerms:
         self.t_added = np.asarray(frame_t, dtype=float)
         self.t_removed = np.asarray(frame_t_removed, dtype=float)
         terms = [
-            feature._estimation_terms(np.asarray(q, float), feature._image(y))
+            feature._estimation_terms(np.asarray(q, float), feature._measurement(y))
             for q, y in zip(frame_q, frame_y, strict=True)
         ]
         m = feature.n_params
@@ -59,10 +59,10 @@ class FrameTerms:
 
 
 def lyapunov_function(system, q, qd, theta_hat):
-    """``V`` of Eq. (48) at one state, with the true parameters of ``system``."""
+    """``V`` of Eq. (48) (Eq. (68) for lines) at one state, with the true parameters."""
     feature, ctrl = system.feature, system.controller
-    image, _ = system.measure(q)
-    error = image - ctrl.yd
+    measured, _ = system.measure(q)
+    error = measured - ctrl.yd
     depth = np.atleast_1d(feature.depth(q, system.theta))
     delta = theta_hat - system.theta
     kinetic = qd @ system.arm.inertia(q) @ qd
@@ -77,6 +77,9 @@ def frame_error_energy(system, frame_terms, t, theta_hat):
 
 def lyapunov_along(system, result):
     """``V`` (48), ``Vdot`` (52) and ``Vdot`` predicted by (54) at every logged sample.
+
+    Works for any feature that provides ``closed_loop_terms`` (points: ``A``, ``cz``,
+    ``a``; lines: ``L``, ``|b|``, ``c``, Eqs. (68)-(73)) and ``control_regressor``.
 
     Returns
     -------
@@ -93,30 +96,27 @@ def lyapunov_along(system, result):
     B, K1, Gamma = ctrl.B, ctrl.K1, ctrl.law.Gamma
     for i in range(count):
         t, q, qd, theta_hat = result.t[i], result.q[i], result.qd[i], result.theta_hat[i]
-        image = result.y[i].reshape(-1, 2)
-        error = image - ctrl.yd
+        measured = result.y[i].reshape(-1, feature.error_size)
+        error = measured - ctrl.yd
         delta = theta_hat - system.theta
-        depth = result.depth[i]
+        interaction, depth, depth_rate = feature.closed_loop_terms(q, measured, system.theta)
         inertia = arm.inertia(q)
         V[i] = 0.5 * (
             qd @ inertia @ qd
             + np.sum(depth * np.einsum("si,ij,sj->s", error, B, error))
             + delta @ Gamma @ delta
         )
-        energy = terms.energy(t, theta_hat)
-        predicted[i] = -qd @ K1 @ qd - energy
+        predicted[i] = -qd @ K1 @ qd - terms.energy(t, theta_hat)
         # (52): each term from the model, with the plant's acceleration under tau
         qdd = arm.forward_dynamics(q, qd, result.tau[i])
         inertia_dot = np.einsum("kij,k->ij", arm.inertia_derivatives(q), qd)
-        interaction = feature.interaction_matrix(q, image, system.theta).reshape(-1, 2, arm.n)
-        image_rate = (interaction @ qd) / depth[:, None]
-        depth_rate = np.atleast_2d(feature.depth_rate(q, system.theta)) @ qd
-        regressor = feature.control_regressor(q, image, error, B)
+        feature_rate = (interaction @ qd) / depth[:, None]
+        regressor = feature.control_regressor(q, measured, error, B)
         theta_hat_dot = -ctrl.law.apply_inverse(regressor.T @ qd + terms.history_term(t, theta_hat))
         Vdot[i] = (
             qd @ (inertia @ qdd + 0.5 * inertia_dot @ qd)
             + delta @ Gamma @ theta_hat_dot
-            + np.sum(depth * np.einsum("si,ij,sj->s", error, B, image_rate))
-            + 0.5 * np.sum(depth_rate * np.einsum("si,ij,sj->s", error, B, error))
+            + np.sum(depth * np.einsum("si,ij,sj->s", error, B, feature_rate))
+            + 0.5 * np.sum((depth_rate @ qd) * np.einsum("si,ij,sj->s", error, B, error))
         )
     return V, Vdot, predicted

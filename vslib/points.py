@@ -234,6 +234,9 @@ class PointFeature:
             raise ShapeError(f"{name}: contains non-finite values {image.ravel()}")
         return image
 
+    #: The generic name used by the estimator and the simulator for a checked measurement.
+    _measurement = _image
+
     def _q(self, q):
         return as_joint_vector(q, self.n)
 
@@ -279,6 +282,17 @@ class PointFeature:
         theta_dq = self.theta_matrices(theta) @ d_lifted  # (S, 3, n)
         interaction = theta_dq[:, :2, :] - image[:, :, None] * theta_dq[:, 2:3, :]
         return interaction.reshape(2 * self.n_points, self.n)
+
+    def closed_loop_terms(self, q, y, theta):
+        """``(A, depth, a)`` stacked per point: ``(S, 2, n)``, ``(S,)``, ``(S, n)``.
+
+        What the Lyapunov rate (52) needs: ``ydot_s = A_s qd / depth_s`` and
+        ``d(depth_s)/dt = a_s . qd``. The line feature provides the same triple.
+        """
+        interaction = self.interaction_matrix(q, y, theta).reshape(self.n_points, 2, self.n)
+        depth = np.atleast_1d(self.depth(q, theta))
+        rate = np.reshape(self.depth_rate(q, theta), (self.n_points, self.n))
+        return interaction, depth, rate
 
     def point_jacobian(self, q, x):
         """``d(R x + xi)/dq`` (3, n) of each point, Prop. 1 / Eq. (13): ``(3, n)`` or ``(S, 3, n)``.

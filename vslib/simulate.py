@@ -64,6 +64,10 @@ class PointServoSystem:
         The true feature points in the base frame (unknown to the controller).
     controller : PointController
         Controller (38)/(61) with its gains, the desired image points and the adaptive law.
+        Any controller with ``_step``, ``torque``, ``with_gains``, ``yd``, ``B``, ``K1``,
+        ``K3`` and ``law`` works, with a feature that has ``depth``, ``n_errors``,
+        ``error_size``, ``closed_loop_terms``, ``control_regressor`` and
+        ``_estimation_terms`` (the line feature does).
     theta : ndarray
         The true scaled parameters (for the checks and V only).
     theta_hat0 : ndarray
@@ -132,19 +136,7 @@ class PointServoSystem:
         Multiplying every gain by ``s`` gives the closed loop of the literal gains on an
         arm whose inertia is divided by ``s`` (``V / s`` is its Lyapunov function).
         """
-        from .control import PointController
-
-        ctrl = self.controller
-        scaled = PointController(
-            ctrl.feature,
-            ctrl.yd,
-            scale * ctrl.K1,
-            scale * ctrl.B,
-            scale * ctrl.K3[:2, :2],
-            scale * ctrl.law.Gamma,
-            gravity=ctrl.gravity,
-        )
-        return _replace(self, controller=scaled)
+        return _replace(self, controller=self.controller.with_gains(scale))
 
     def with_policy(self, policy):
         """A copy with another frame-selection policy."""
@@ -248,12 +240,7 @@ def _check_start(system):
         raise FeatureBehindCameraError(f"initial depth {depth} m: a point is behind the camera")
     if system.image_clearance(image) < 0:
         raise FeatureOutOfViewError(f"initial image points {image.ravel()} leave the image")
-    feature = system.feature
-    lifted_depth = feature.theta_matrices(system.theta_hat0)[:, 2, :]
-    from .points import lift_pose
-
-    lifted, _ = lift_pose(system.arm, system.q0)
-    if np.any(lifted_depth @ lifted <= 0):
+    if np.any(np.atleast_1d(system.feature.depth(system.q0, system.theta_hat0)) <= 0):
         raise SingularEstimateError(
             "the initial estimate gives a non-positive depth: the controller cannot start"
         )
@@ -312,10 +299,7 @@ def _rhs_factory(system, frames):
         q, qd, theta_hat = _split(z, n)
         m = theta_hat.size
         image, _ = system.measure(q)
-        feature = ctrl.feature
-        _, d_lifted = _lift(arm, q)
-        weights = feature._weights(image, image - ctrl.yd, ctrl.B)
-        regressor = feature._scatter(-np.einsum("sr,cm->msrc", weights, d_lifted))[0]
+        regressor = ctrl.feature.control_regressor(q, image, image - ctrl.yd, ctrl.B)
         inertia, coriolis, _ = arm._dynamics(q, qd)
         inertia_inv = np.linalg.inv(inertia)
         out = np.zeros((2 * n + m, 2 * n + m))
@@ -335,12 +319,6 @@ def _rhs_factory(system, frames):
     return rhs, jac
 
 
-def _lift(arm, q):
-    from .points import lift_pose
-
-    return lift_pose(arm, q)
-
-
 def _events_factory(system, frames):
     n = system.arm.n
     feature = system.feature
@@ -352,8 +330,7 @@ def _events_factory(system, frames):
         return system.image_clearance(system.measure(z[:n])[0])
 
     def depth_hat(_t, z):
-        lifted, _ = _lift(system.arm, z[:n])
-        return float((feature.theta_matrices(z[2 * n :])[:, 2, :] @ lifted).min())
+        return float(np.min(feature.depth(z[:n], z[2 * n :])))
 
     events = {
         "behind_camera": behind_camera,
@@ -515,9 +492,8 @@ def _assemble(system, frames, t, states, status, message, mode, wall):
         measured, _ = system.measure(q[i])
         image[i] = measured.ravel()
         tau[i] = ctrl.torque(q[i], qd[i], measured, theta_hat[i])
-        lifted, _ = _lift(system.arm, q[i])
-        depth[i] = feature.theta_matrices(system.theta)[:, 2, :] @ lifted
-        depth_hat[i] = feature.theta_matrices(theta_hat[i])[:, 2, :] @ lifted
+        depth[i] = feature.depth(q[i], system.theta)
+        depth_hat[i] = feature.depth(q[i], theta_hat[i])
     result = SimulationResult(
         t=t,
         q=q,
