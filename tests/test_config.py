@@ -91,7 +91,7 @@ def test_one_point_loads_with_shapes():
 
     assert config["sampling_period"] == 0.015
     assert config["frames"]["k"] == 19
-    assert config["sampled"] == {"gain_scale": 5.0e-4, "substeps": 4}
+    assert config["sampled"] == {"gain_scale": 5.0e-4, "substeps": 4, "duration": 8.0}
 
 
 def test_paper_t_hat_defect_is_reported():
@@ -117,7 +117,7 @@ def test_defaults_are_filled(raw):
     raw["frames"] = {"k": 7, "policy": "motion"}
     config = validate_config(raw)
     assert config["description"] == ""
-    assert config["sampled"] == {"gain_scale": 1.0, "substeps": 4}
+    assert config["sampled"] == {"gain_scale": 1.0, "substeps": 4, "duration": config["duration"]}
     assert config["image_margin"] == 0.0
     np.testing.assert_array_equal(config["joints"]["initial_velocity"], np.zeros(3))
     assert config["camera"]["true"]["intrinsics"]["skew"] == 0.0
@@ -228,13 +228,14 @@ def test_unknown_key_in_file(tmp_path):
 
 
 def test_duplicate_key_in_file(tmp_path):
-    text = ONE_POINT.read_text(encoding="utf-8").replace(
-        "duration: 3.0", "duration: 3.0\nduration: 1.0"
-    )
+    lines = ONE_POINT.read_text(encoding="utf-8").splitlines()
+    index = next(i for i, line in enumerate(lines) if line.startswith("duration:"))
+    lines.insert(index + 1, "duration: 1.0")
     path = tmp_path / "twice.yaml"
-    path.write_text(text, encoding="utf-8")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     with pytest.raises(
-        ConfigError, match=r"(?s)twice\.yaml: not valid YAML: .*duplicate key 'duration'.*line 65"
+        ConfigError,
+        match=rf"(?s)twice\.yaml: not valid YAML: .*duplicate key 'duration'.*line {index + 2}",
     ):
         load_config(path)
 

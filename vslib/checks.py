@@ -157,6 +157,7 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         system.feature, result.frame_q[active], result.frame_y[active], rtol
     )
     rise, vdot_error = lyapunov_checks(result)
+    decrease = float(result.V[0] - result.V.min())
     if result.status == "completed":
         status = "converged" if np.all(final < tolerance_px) else "not_converged"
     else:
@@ -171,6 +172,9 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
         "V_max_rise_rel": rise,
+        # V(0) is mostly Gamma-weighted parameter error, so also relate the rise to the
+        # decrease of V, a much sharper test of monotonicity
+        "V_max_rise_rel_decrease": (rise * float(result.V[0]) / decrease) if decrease > 0 else None,
         "vdot_identity_max_rel_error": vdot_error,
         "min_rank_A": int(rank_a.min()),
         "min_rank_dXdq": int(rank_x.min()),

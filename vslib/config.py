@@ -290,7 +290,9 @@ def _validate(raw):
         "joints": _joints(top["joints"], "joints", robot, dof),
         "gains": gains,
         "gains_raw": gains_raw,
-        "sampled": _sampled(top.get("sampled", {}), "sampled"),
+        "sampled": _sampled(
+            top.get("sampled", {}), "sampled", _positive(top["duration"], "duration")
+        ),
         "sampling_period": _positive(top["sampling_period"], "sampling_period"),
         "duration": _positive(top["duration"], "duration"),
         "frames": _frames(top["frames"], "frames"),
@@ -418,11 +420,12 @@ def _gains(value, path, dof, n_parameters):
     return gains, gains_raw
 
 
-def _sampled(value, path):
-    section = _mapping(value, path, allowed=("gain_scale", "substeps"), required=())
+def _sampled(value, path, duration):
+    section = _mapping(value, path, allowed=("gain_scale", "substeps", "duration"), required=())
     return {
         "gain_scale": _positive(section.get("gain_scale", 1.0), _join(path, "gain_scale")),
         "substeps": _positive_int(section.get("substeps", 4), _join(path, "substeps")),
+        "duration": _positive(section.get("duration", duration), _join(path, "duration")),
     }
 
 

@@ -67,13 +67,12 @@ class PointController:
         """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
         if not scale > 0:
             raise GainError(f"gain scale must be positive, got {scale}")
-        size = self.feature.error_size
         return type(self)(
             self.feature,
             self.yd,
             scale * self.K1,
             scale * self.B,
-            scale * self.K3[:size, :size],
+            scale * self.K3,
             scale * self.law.Gamma,
             gravity=self.gravity,
         )

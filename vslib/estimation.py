@@ -116,26 +116,29 @@ class FrameSet:
         m = self.n_params
         self.S = np.zeros((m, m))
         self.s = np.zeros(m)
-        self.r = 0.0
         for record in self._records:
             weighted = record["W"].T @ self.K3
             self.S += weighted @ record["W"]
             self.s += weighted @ record["c"]
-            self.r += record["c"] @ self.K3 @ record["c"]
 
     def history_term(self, theta_hat):
         """``sum_j W_j^T K3 e_j(theta_hat)`` of Eq. (46), as ``S theta_hat + s``."""
         return self.S @ theta_hat + self.s
 
     def error_energy(self, theta_hat):
-        """``sum_j e_j^T K3 e_j`` (the second term of Eq. (54))."""
-        return float(theta_hat @ self.S @ theta_hat + 2.0 * self.s @ theta_hat + self.r)
+        """``sum_j e_j^T K3 e_j`` (the second term of Eq. (54)), frame by frame.
+
+        Not from the sums ``S, s, r``: near the truth their expansion cancels large terms
+        and can even come out negative.
+        """
+        errors = self.errors(theta_hat)
+        return float(np.einsum("ke,ef,kf->", errors, self.K3, errors))
 
     def errors(self, theta_hat):
         """Projection errors ``e_j(theta_hat)`` of the stored frames, shape ``(k, m)``."""
-        return np.array([r["W"] @ theta_hat + r["c"] for r in self._records]).reshape(
-            len(self._records), -1
-        )
+        if not self._records:
+            return np.zeros((0, self.feature.n_errors))
+        return np.array([r["W"] @ theta_hat + r["c"] for r in self._records])
 
     def stacked_regressor(self):
         """The stored ``W_j`` stacked, shape ``(k m, n_params)`` (Prop. 3)."""
@@ -252,7 +255,7 @@ class AdaptiveLaw:
     def __init__(self, Gamma, n_params):
         self.Gamma = as_gain(Gamma, n_params, "Gamma")
         diagonal = np.diag(self.Gamma)
-        if np.allclose(self.Gamma, np.diag(diagonal)):
+        if np.count_nonzero(self.Gamma - np.diag(diagonal)) == 0:
             self._gamma_inv_diag = 1.0 / diagonal
             self.Gamma_inv = np.diag(self._gamma_inv_diag)
         else:

@@ -59,6 +59,7 @@ gains:                           # paper Sec. V.A (unitless there); scalars mean
 sampled:                         # our choice, for the sampled (zero-order-hold) mode only
   gain_scale: 5.0e-4             # all four gains multiplied by this in sampled mode
   substeps: 4                    # integration substeps per sampling period
+  duration: 8.0                  # the rescaled loop is slower and rings: under 1 px from about 5.1 s
 
 sampling_period: 0.015           # paper Sec. V.A: 15 ms, seconds
 duration: 5.0                    # our choice, seconds (the image error is under 1 px by about 3.3 s)
