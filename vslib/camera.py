@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import FeatureBehindCameraError, FeatureOutOfViewError, ShapeError
+from .errors import DegenerateLineError, FeatureBehindCameraError, FeatureOutOfViewError, ShapeError
 
 __all__ = ["Camera", "intrinsic_matrix", "invert_transform", "projection_matrix"]
 
@@ -145,3 +145,58 @@ class Camera:
                 f"{self.width} x {self.height} image (margin {margin} px)"
             )
         return y, float(depth)
+
+    def project_line(self, Te, xP, u):
+        """Unit normal ``n`` of the image of the line ``(xP, u)`` seen from ``Te``, Eqs. (16)-(20).
+
+        ``n = b / |b|`` with ``b = (M Te^-1 [xP; 1]) x (M Te^-1 [u; 0])`` (Eq. (20)): the
+        normalized homogeneous image line in pixel coordinates, ``n . [y; 1] = 0`` for every
+        pixel ``y`` on the image line. The sign follows the orientation of ``u`` (``-u``
+        gives ``-n``), which is the sign the theory needs (``n = b / |b|``); a measured
+        image line is oriented by `vslib.lines.orient_normal`.
+
+        Parameters
+        ----------
+        Te : array_like, shape (4, 4)
+            End-effector pose in the base frame.
+        xP : array_like, shape (3,)
+            A point of the line, base frame (m).
+        u : array_like, shape (3,)
+            Its direction, base frame (any non-zero length).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+
+        Raises
+        ------
+        ShapeError
+            On wrong shapes.
+        DegenerateLineError
+            If ``u = 0`` or the line passes through the camera centre (``b = 0``).
+        """
+        Te = np.asarray(Te, dtype=float)
+        xP = np.asarray(xP, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if Te.shape != (4, 4):
+            raise ShapeError(f"Te: expected shape (4, 4), got {Te.shape}")
+        for name, value in (("xP", xP), ("u", u)):
+            if value.shape != (3,):
+                raise ShapeError(f"{name}: expected shape (3,), got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise ShapeError(f"{name}: contains non-finite values {value}")
+        scale = float(np.linalg.norm(u))
+        if scale == 0.0:
+            raise DegenerateLineError("u = 0: a line needs a non-zero direction")
+        inverse = invert_transform(Te)
+        point = inverse @ np.append(xP, 1.0)
+        through = self.M @ point
+        along = self.M @ (inverse @ np.append(u / scale, 0.0))
+        b = np.cross(through, along)
+        size = float(np.linalg.norm(b))
+        if size <= 1e-12 * float(np.linalg.norm(self.M) ** 2 * np.linalg.norm(point)):
+            raise DegenerateLineError(
+                f"the line through {xP} along {u} passes through the camera centre: b = 0, "
+                "its image is a point"
+            )
+        return b / size

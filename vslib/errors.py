@@ -12,6 +12,7 @@ __all__ = [
     "FeatureBehindCameraError",
     "FeatureOutOfViewError",
     "SingularEstimateError",
+    "DegenerateLineError",
 ]
 
 
@@ -41,3 +42,9 @@ class FeatureOutOfViewError(VslibError, ValueError):
 
 class SingularEstimateError(VslibError, ValueError):
     """An estimate is degenerate: zero fixed parameter, non-positive estimated depth."""
+
+
+class DegenerateLineError(VslibError, ValueError):
+    """A line feature is degenerate: a zero direction, a line through the camera centre
+    (``b = 0``: its image is a point), an image normal that is not a unit vector, or a
+    sign of the image normal that cannot be decided (Sec. II.D)."""

@@ -1,0 +1,840 @@
+"""Line features: linear parameterization of ``b``, the depth-independent interaction
+matrix ``L``, the regressors, the adaptive line controller and its servo system
+(Sec. II.D, Sec. IV; Eqs. (16)-(35), (62)-(78)).
+
+The structure that makes everything linear
+------------------------------------------
+A 3-D line has a point ``xP`` and a direction ``u`` (base frame). With
+``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and ``M = (Omega, chi)``, Eq. (20) reads
+``b = (Omega (R xP + xi) + chi) x (Omega R u)``. The product identity
+``(Omega a) x (Omega c) = cof(Omega) (a x c)``, ``cof(Omega) = det(Omega) Omega^-T``, gives
+
+    b = N R m + N sk(xi) R u + P R u,    N = cof(Omega),  P = sk(chi) Omega,  m = xP x u,
+
+(``m``, the line's moment, does not depend on the point chosen on the line). So
+
+    b = Theta h(q),   h = [vec(R) (9, row-major); vec(sk(xi) R) (9)],
+
+where ``Theta`` is 3 x 18 with ``Theta[i, 3j+k] = N_ij m_k + P_ij u_k`` (the coefficient of
+``R_jk``) and ``Theta[i, 9+3j+k] = N_ij u_k`` (the coefficient of ``(sk(xi) R)_jk``). Only
+these 54 combinations can ever be identified: ``N_ij m_k`` and ``P_ij u_k`` multiply the
+same function ``R_jk`` of ``q`` and enter only through their sum. Every quantity of the
+controller is a small product with ``Theta``: ``db/dq = Theta dh/dq``,
+``L = (I - n n^T) Theta dh/dq`` (34), ``c = n^T Theta dh/dq`` (33),
+``el = (I - n n^T) Theta h`` (65).
+
+Two parameterizations, one interface (``phi`` -> ``Theta`` is a fixed linear map ``E``)
+------------------------------------------------------------------------------------
+``"paper"`` (108 products, Eqs. (22)-(25)): term (23) ``Omega R xP x Omega R u`` as the 54
+products ``N_il x_a u_b`` (``a != b``, the paper's Appendix), term (24) as the 27
+``N_ij u_k``, term (25) as the 27 ``P_ij u_k``. Its columns are far from independent:
+``x_a u_b`` and ``x_b u_a`` enter only through ``m``, and the term-(23) product
+``N_ij x_a u_b`` has the same regressor column as the term-(25) product ``P_ij u_k``
+(``{a, b, k} = {1, 2, 3}``), up to sign.
+
+``"minimal"`` (54): the entries of ``Theta`` themselves, ``N_ij m_k + P_ij u_k`` and
+``N_ij u_k``.
+
+The fixed parameter (Prop. 2, Remark 2)
+----------------------------------------
+Fixing a parameter removes the scale only if its regressor column is not in the span of
+the others; otherwise ``b_hat = 0`` (zero error on every frame, Eq. (65)) remains
+reachable with the fixed parameter at ``+-1``: the trivial solution. Every term-(23)
+product fails (its partner ``N_il x_b u_a`` cancels it), and so does every term-(25)
+product (a term-(23) product cancels it). The paper's ``p_l`` of Eq. (28),
+``xP_x f(M) u_x``, is worse: ``x_1 u_1`` does not enter ``b`` at all. The term-(24)
+products ``N_ij u_k`` alone have their own column ``(sk(xi) R)_jk``; we fix one of them
+(default ``N31*u2``, large for a camera looking along the end-effector x axis and a line
+with a y component; see ``data/experiments/line.yaml``), in both parameterizations, so
+the two share the normalization and give the same scaled ``b``:
+``theta = phi[free] / |p_l|`` and the fixed estimate is ``sign(p_l) = +-1``.
+
+The sign of ``n`` (Sec. II.D; the paper is silent)
+--------------------------------------------------
+The theory needs ``n = b / |b|`` for the true scaled ``b``; a measurement (a Hough
+transform's ``(rho, angle)``) gives ``n`` only up to sign. Our rule:
+
+1. at the start, pick the sign that agrees with the model: ``n . b_hat(q0, theta_hat0) > 0``;
+2. after that, keep it continuous in time: ``n(t_k) . n(t_{k-1}) > 0``;
+3. ``nd`` carries the convention of ``n`` at the goal (in simulation: computed from the
+   true line, oriented as in 1, at the desired joints).
+
+`orient_normal` and `orient_sequence` implement it. The true line's orientation that
+matches the rule defines the truth: if its fixed parameter has the sign opposite to the
+estimate's, no ``theta_hat`` with the fixed value can reach it (Eq. (65) is not
+``Wl (theta_hat - theta)`` any more) and `LineFeature.true_parameters` refuses it. A
+measurement of the opposite sign (``n -> -n``, ``nd -> -nd``) reverses the whole visual
+torque of (62) (it is odd in ``(n, nd)``): the loop drives the line away from its goal.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .errors import DegenerateLineError, GainError, ShapeError, SingularEstimateError
+from .estimation import AdaptiveLaw, feature_gain
+from .gains import as_gain
+from .robots import as_joint_vector, inverse_pose_derivatives
+
+__all__ = [
+    "LineFeature",
+    "LineController",
+    "LineServoSystem",
+    "PARAMETERIZATIONS",
+    "n_line_parameters",
+    "cofactor",
+    "lift_line_pose",
+    "orient_normal",
+    "orient_sequence",
+    "normal_from_hough",
+    "image_line_segment",
+    "chord_length",
+    "line_angle_offset",
+    "line_errors",
+]
+
+#: Length of the lifted pose vector ``h(q) = [vec(R); vec(sk(xi) R)]``.
+N_LIFT = 18
+#: The two parameterizations and their number of products ``phi`` (one is fixed).
+PARAMETERIZATIONS = {"paper": 108, "minimal": 54}
+#: Default fixed parameter (a term-(24) product ``N_ij u_k``, 1-based names).
+DEFAULT_FIXED = "N31*u2"
+#: ``|n| - 1`` tolerated in a measured normal.
+UNIT_TOL = 1e-6
+
+#: Ordered pairs ``(a, b)``, ``a != b``, of the paper's term (23) products ``x_a u_b``.
+_PAIRS = [(a, b) for a in range(3) for b in range(3) if a != b]
+#: ``sk(w).ravel() = w @ _SKEW``.
+_SKEW = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+
+
+def n_line_parameters(parameterization="paper"):
+    """Number of estimated parameters of one line: 107 (``"paper"``) or 53 (``"minimal"``)."""
+    try:
+        return PARAMETERIZATIONS[parameterization] - 1
+    except KeyError:
+        raise ValueError(
+            f"unknown parameterization {parameterization!r} (allowed: 'paper', 'minimal')"
+        ) from None
+
+
+def cofactor(matrix):
+    """``cof(A)`` with ``(A a) x (A c) = cof(A) (a x c)``: columns ``a2 x a3, a3 x a1, a1 x a2``.
+
+    Equal to ``det(A) A^-T`` when ``A`` is invertible, defined for every 3 x 3 ``A``.
+    """
+    a = np.asarray(matrix, dtype=float)
+    if a.shape != (3, 3):
+        raise ShapeError(f"expected a 3 x 3 matrix, got shape {a.shape}")
+    c1, c2, c3 = a[:, 0], a[:, 1], a[:, 2]
+    return np.column_stack([np.cross(c2, c3), np.cross(c3, c1), np.cross(c1, c2)])
+
+
+def _sk(vector):
+    return (vector @ _SKEW).reshape(3, 3)
+
+
+def lift_line_pose(arm, q):
+    """``h(q) = [vec(R); vec(sk(xi) R)]`` (18,) and ``dh/dq`` (18, n), Eqs. (2), (20).
+
+    ``b = Theta h(q)`` for every line; see the module docstring.
+    """
+    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives(arm, q)
+    skew_xi = _sk(xi)
+    lifted = np.empty(N_LIFT)
+    lifted[:9] = rotation.ravel()
+    lifted[9:] = (skew_xi @ rotation).ravel()
+    d_skew = (d_xi @ _SKEW).reshape(-1, 3, 3)  # sk(dxi/dq_m), (n, 3, 3)
+    d_lifted = np.empty((N_LIFT, arm.n))
+    d_lifted[:9] = d_rotation.reshape(arm.n, 9).T
+    d_lifted[9:] = (d_skew @ rotation + skew_xi @ d_rotation).reshape(arm.n, 9).T
+    return lifted, d_lifted
+
+
+def _product_names(parameterization):
+    names = []
+    if parameterization == "paper":
+        for i in range(3):
+            for l_ in range(3):
+                for a, b in _PAIRS:
+                    names.append(f"N{i + 1}{l_ + 1}*x{a + 1}u{b + 1}")
+        names += [f"N{i + 1}{j + 1}*u{k + 1}" for i in range(3) for j in range(3) for k in range(3)]
+        names += [f"P{i + 1}{j + 1}*u{k + 1}" for i in range(3) for j in range(3) for k in range(3)]
+    else:
+        names += [
+            f"N{i + 1}{j + 1}*m{k + 1}+P{i + 1}{j + 1}*u{k + 1}"
+            for i in range(3)
+            for j in range(3)
+            for k in range(3)
+        ]
+        names += [f"N{i + 1}{j + 1}*u{k + 1}" for i in range(3) for j in range(3) for k in range(3)]
+    return names
+
+
+def _theta_map(parameterization):
+    """``E`` (54, n_phi) with ``vec(Theta) = E phi`` (``Theta`` row-major, 3 x 18)."""
+    n_phi = PARAMETERIZATIONS[parameterization]
+    E = np.zeros((3 * N_LIFT, n_phi))
+
+    def theta_index(i, col):
+        return N_LIFT * i + col
+
+    if parameterization == "minimal":
+        # the layout is [C (27, i-major), D (27, i-major)]
+        for i in range(3):
+            for jk in range(9):
+                E[theta_index(i, jk), 9 * i + jk] = 1.0
+                E[theta_index(i, 9 + jk), 27 + 9 * i + jk] = 1.0
+        return E
+    # paper: [term (23): N_il x_a u_b (54) | term (24): N_ij u_k (27) | term (25): P_ij u_k]
+    for i in range(3):
+        for l_ in range(3):
+            for p, (a, b) in enumerate(_PAIRS):
+                k = 3 - a - b  # m_k = x_a u_b - x_b u_a when (k, a, b) is cyclic
+                sign = 1.0 if (a - k) % 3 == 1 else -1.0
+                E[theta_index(i, 3 * l_ + k), 18 * i + 6 * l_ + p] = sign
+        for jk in range(9):
+            E[theta_index(i, 9 + jk), 54 + 9 * i + jk] = 1.0
+            E[theta_index(i, jk), 81 + 9 * i + jk] = 1.0
+    return E
+
+
+class LineFeature:
+    """Model of one fixed 3-D line seen by the eye-in-hand camera of ``arm`` (Sec. II.D, IV).
+
+    All quantities are the paper's, scaled by ``|p_l|`` (Remark 2): with the parameters of
+    `true_parameters`, ``b(q, theta)`` is ``b / |p_l|``, ``ndot = L qd / |b|`` and
+    ``d|b|/dt = c . qd``. Image normals ``n`` are ``(3,)`` (or ``(1, 3)``) unit vectors.
+
+    Parameters
+    ----------
+    arm : DHArm
+        The robot (kinematics only).
+    parameterization : {"paper", "minimal"}
+        The paper's 108 products or the 54 independent combinations (module docstring).
+    fixed : str, optional
+        Name of the fixed parameter ``p_l``, a term-(24) product ``"N{i}{j}*u{k}"``
+        (1-based). Default ``"N31*u2"``.
+    fixed_sign : {+1, -1, None}, optional
+        ``sign(p_l)``, the fixed estimate. ``None`` takes it from the first products given
+        to `true_parameters` or `initial_estimate`; an ``M`` and line of the other sign are
+        refused afterwards.
+    check_fixed : bool, optional
+        Check (over 40 random configurations of the arm) that the fixed parameter's
+        regressor column is not in the span of the others, i.e. that fixing it removes the
+        scale and leaves no trivial solution ``b_hat = 0``. Default True.
+
+    Examples
+    --------
+    >>> from vslib.robots import PaperArm
+    >>> LineFeature(PaperArm()).n_params, LineFeature(PaperArm(), "minimal").n_params
+    (107, 53)
+    """
+
+    def __init__(
+        self, arm, parameterization="paper", fixed=DEFAULT_FIXED, fixed_sign=None, check_fixed=True
+    ):
+        if parameterization not in PARAMETERIZATIONS:
+            raise ValueError(
+                f"unknown parameterization {parameterization!r} (allowed: 'paper', 'minimal')"
+            )
+        if fixed_sign not in (None, 1, -1, 1.0, -1.0):
+            raise SingularEstimateError(f"fixed_sign must be +1, -1 or None, got {fixed_sign}")
+        self.arm = arm
+        self.n = arm.n
+        self.parameterization = parameterization
+        self._names = _product_names(parameterization)
+        if fixed not in self._names or not re.fullmatch(r"N[1-3][1-3]\*u[1-3]", fixed):
+            raise SingularEstimateError(
+                f"fixed parameter {fixed!r}: must be a term-(24) product 'N{{i}}{{j}}*u{{k}}' "
+                "(the only products whose regressor column is their own; others leave the "
+                "trivial solution b_hat = 0)"
+            )
+        self.fixed = fixed
+        self._fixed_index = self._names.index(fixed)
+        self._n_phi = len(self._names)
+        self._free = np.array([i for i in range(self._n_phi) if i != self._fixed_index])
+        self.n_params = self._n_phi - 1
+        self._sign_fixed = fixed_sign is not None
+        self.fixed_sign = 1.0 if fixed_sign is None else float(fixed_sign)
+        #: One line (the simulator sizes its depth arrays with ``n_points``).
+        self.n_lines = 1
+        self.n_points = 1
+        self.error_size = 3
+        self.n_errors = 3
+        self.E = _theta_map(parameterization)
+        self._E_free = np.ascontiguousarray(self.E[:, self._free])
+        self._e_fixed = self.E[:, self._fixed_index].copy()
+        if check_fixed:
+            self._check_fixed()
+
+    def __repr__(self):
+        return (
+            f"LineFeature(n={self.n}, parameterization={self.parameterization!r}, "
+            f"n_params={self.n_params}, fixed={self.fixed!r})"
+        )
+
+    # -- parameters -----------------------------------------------------------------
+    def product_names(self):
+        """Names of all products ``phi`` (1-based indices), the fixed one included."""
+        return list(self._names)
+
+    def parameter_names(self):
+        """Names of the ``n_params`` estimated parameters, in the order of ``theta``."""
+        return [self._names[i] for i in self._free]
+
+    def parameter_rows(self):
+        """Row ``i`` (0-based) of ``b`` (and of ``Theta``) that each estimated parameter
+        enters: every product ``N_i. ..., P_i. ...`` feeds ``b_i`` only. Shape (n_params,)."""
+        rows = np.array([int(name[1]) - 1 for name in self._names])
+        return rows[self._free]
+
+    def products(self, M, xP, u):
+        """Unscaled products ``phi`` of Eqs. (22)-(25) for ``M`` and the line ``(xP, u)``."""
+        M = np.asarray(M, dtype=float)
+        if M.shape != (3, 4):
+            raise ShapeError(f"M: expected shape (3, 4), got {M.shape}")
+        xP, u = _line(xP, u)
+        omega, chi = M[:, :3], M[:, 3]
+        N = cofactor(omega)
+        P = _sk(chi) @ omega
+        if self.parameterization == "paper":
+            pairs = np.array([xP[a] * u[b] for a, b in _PAIRS])
+            return np.concatenate(
+                [
+                    np.einsum("il,p->ilp", N, pairs).ravel(),
+                    np.einsum("ij,k->ijk", N, u).ravel(),
+                    np.einsum("ij,k->ijk", P, u).ravel(),
+                ]
+            )
+        m = np.cross(xP, u)
+        return np.concatenate(
+            [
+                (np.einsum("ij,k->ijk", N, m) + np.einsum("ij,k->ijk", P, u)).ravel(),
+                np.einsum("ij,k->ijk", N, u).ravel(),
+            ]
+        )
+
+    def true_parameters(self, M, xP, u):
+        """``theta = phi[free] / |p_l|`` for ``M`` and the line ``(xP, u)`` (Remark 2).
+
+        Raises
+        ------
+        SingularEstimateError
+            If ``p_l = 0`` (choose another fixed parameter or line) or its sign differs
+            from ``fixed_sign`` (the estimate and the truth disagree on the sign: see
+            the module docstring).
+        """
+        phi = self.products(M, xP, u)
+        p_l = phi[self._fixed_index]
+        scale = float(np.max(np.abs(phi)))
+        if not np.isfinite(p_l) or abs(p_l) <= 1e-12 * scale:
+            raise SingularEstimateError(
+                f"the fixed parameter {self.fixed} = {p_l:.3g} is zero for this camera and "
+                "line: the normalization of Remark 2 is undefined; fix another N_ij u_k"
+            )
+        sign = float(np.sign(p_l))
+        if not self._sign_fixed:
+            self.fixed_sign = sign
+            self._sign_fixed = True
+        elif sign != self.fixed_sign:
+            raise SingularEstimateError(
+                f"sign({self.fixed}) = {sign:+.0f} but the fixed estimate is "
+                f"{self.fixed_sign:+.0f}: the estimate and the truth disagree on the sign, "
+                "so no estimate with the fixed value can reach the truth (orient u, or the "
+                "measured n, consistently: see the sign rule of vslib.lines)"
+            )
+        return phi[self._free] / abs(p_l)
+
+    def initial_estimate(self, K_hat, T_ce_hat, xP_hat, u_hat):
+        """``theta_hat(0)`` from estimates of ``K``, ``T_ec^-1`` and the line, over ``|p_l|``."""
+        M_hat = np.asarray(K_hat, dtype=float) @ np.asarray(T_ce_hat, dtype=float)[:3, :]
+        return self.true_parameters(M_hat, xP_hat, u_hat)
+
+    def theta_matrix(self, theta):
+        """``Theta`` (3, 18) with ``b = Theta h(q)``, from ``theta`` and the fixed parameter."""
+        return (self._E_free @ self._theta(theta) + self.fixed_sign * self._e_fixed).reshape(
+            3, N_LIFT
+        )
+
+    def _theta(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.n_params,):
+            raise ShapeError(f"theta: expected shape ({self.n_params},), got {theta.shape}")
+        return theta
+
+    def _check_fixed(self, n_configurations=40):
+        """Refuse a fixed parameter whose regressor column lies in the span of the others."""
+        rng = np.random.default_rng(0)
+        stacked = np.vstack(
+            [
+                self.product_regressor(rng.uniform(-np.pi, np.pi, self.n))
+                for _ in range(n_configurations)
+            ]
+        )
+        from .checks import numerical_rank
+
+        others = np.delete(stacked, self._fixed_index, axis=1)
+        if numerical_rank(stacked) == numerical_rank(others):
+            raise SingularEstimateError(
+                f"fixed parameter {self.fixed}: its regressor column is in the span of the "
+                f"others for this arm ({type(self.arm).__name__}), so b_hat = 0 stays "
+                "reachable (trivial solution); fix another N_ij u_k"
+            )
+
+    # -- checks ---------------------------------------------------------------------
+    def _measurement(self, n, name="n"):
+        normal = np.asarray(n, dtype=float)
+        if normal.shape not in ((3,), (1, 3)):
+            raise ShapeError(f"{name}: expected shape (3,) or (1, 3), got {normal.shape}")
+        normal = normal.reshape(1, 3)
+        if not np.all(np.isfinite(normal)):
+            raise ShapeError(f"{name}: contains non-finite values {normal.ravel()}")
+        if abs(float(np.linalg.norm(normal)) - 1.0) > UNIT_TOL:
+            raise DegenerateLineError(
+                f"{name}: an image-line normal must be a unit vector, |{name}| = "
+                f"{np.linalg.norm(normal):.6g}"
+            )
+        return normal
+
+    def _error(self, dn, name="dn"):
+        error = np.asarray(dn, dtype=float)
+        if error.shape not in ((3,), (1, 3)):
+            raise ShapeError(f"{name}: expected shape (3,) or (1, 3), got {error.shape}")
+        if not np.all(np.isfinite(error)):
+            raise ShapeError(f"{name}: contains non-finite values {error.ravel()}")
+        return error.reshape(1, 3)
+
+    def _q(self, q):
+        return as_joint_vector(q, self.n)
+
+    def _gain(self, B):
+        B = np.asarray(B, dtype=float)
+        if B.ndim == 0:
+            B = B * np.eye(3)
+        if B.shape != (3, 3):
+            raise ShapeError(f"B: expected a scalar or shape (3, 3), got {B.shape}")
+        return B
+
+    # -- kinematic quantities (Eqs. (20), (27), (29)-(34)) --------------------------
+    def b(self, q, theta):
+        """Scaled ``b = Theta h(q)`` of Eq. (27), shape (3,)."""
+        lifted, _ = lift_line_pose(self.arm, self._q(q))
+        return self.theta_matrix(theta) @ lifted
+
+    def normal(self, q, theta):
+        """``b / |b|`` predicted by ``theta`` at ``q`` (Eq. (31)); raises if ``b = 0``."""
+        b = self.b(q, theta)
+        size = float(np.linalg.norm(b))
+        if size == 0.0:
+            raise DegenerateLineError("b = 0: the line passes through the camera centre")
+        return b / size
+
+    def depth(self, q, theta):
+        """``|b|`` (scaled), the line's depth-like quantity of Eq. (34)."""
+        return float(np.linalg.norm(self.b(q, theta)))
+
+    def b_jacobian(self, q, theta):
+        """``db/dq = Theta dh/dq`` (3, n), equal to ``F diag(R, R) J`` of Eq. (29)."""
+        _, d_lifted = lift_line_pose(self.arm, self._q(q))
+        return self.theta_matrix(theta) @ d_lifted
+
+    def depth_rate(self, q, n, theta):
+        """``c = n^T db/dq`` (n,), ``d|b|/dt = c . qd`` for ``n = b/|b|``, Eq. (33)."""
+        normal = self._measurement(n)[0]
+        return normal @ self.b_jacobian(q, theta)
+
+    def interaction_matrix(self, q, n, theta):
+        """Depth-independent ``L = (I - n n^T) db/dq`` (3, n), ``ndot = L qd / |b|``, Eq. (34)."""
+        normal = self._measurement(n)[0]
+        jac = self.b_jacobian(q, theta)
+        return jac - np.outer(normal, normal @ jac)
+
+    def closed_loop_terms(self, q, n, theta):
+        """``(L, |b|, c)`` stacked per line: ``(1, 3, n)``, ``(1,)``, ``(1, n)`` (Eqs. (33)-(34)).
+
+        What the Lyapunov rate (72) needs: ``ndot = L qd / |b|``, ``d|b|/dt = c . qd``.
+        """
+        q = self._q(q)
+        normal = self._measurement(n)[0]
+        lifted, d_lifted = lift_line_pose(self.arm, q)
+        theta_matrix = self.theta_matrix(theta)
+        jac = theta_matrix @ d_lifted
+        rate = normal @ jac
+        interaction = jac - np.outer(normal, rate)
+        depth = np.linalg.norm(theta_matrix @ lifted)
+        return interaction[None], np.array([depth]), rate[None]
+
+    def invariant_set_matrix(self, q, n, nd, theta):
+        """The matrix of Eq. (77): ``J^T diag(R^T, R^T) F^T (I - (n/2 + nd/2) n^T)^T`` (n, 3).
+
+        Equal to ``L^T + c^T dn^T / 2`` with ``dn = n - nd``. At the invariant set (76) it
+        multiplies ``B dn``; ``det(I - (n/2 + nd/2) n^T) = (1 - n^T nd)/2`` (78).
+        """
+        normal = self._measurement(n)[0]
+        goal = self._measurement(nd, "nd")[0]
+        jac = self.b_jacobian(q, theta)
+        return jac.T @ (np.eye(3) - np.outer(0.5 * (normal + goal), normal)).T
+
+    # -- regressors (Eqs. (64), (65)) -----------------------------------------------
+    def product_regressor(self, q):
+        """``Phi_l(q)`` (3, n_phi) with ``b = Phi_l(q) phi`` (unscaled), Eq. (21)."""
+        lifted, _ = lift_line_pose(self.arm, self._q(q))
+        # d b_i / d Theta[r, c] = delta_ir h_c, then through E
+        per_theta = np.einsum("ir,c->irc", np.eye(3), lifted).reshape(3, -1)
+        return per_theta @ self.E
+
+    def _scatter(self, per_theta):
+        """``(..., 3, 18)`` Theta-layout gradients into ``(free, fixed)`` parameter space."""
+        flat = per_theta.reshape(per_theta.shape[:-2] + (3 * N_LIFT,))
+        return flat @ self._E_free, flat @ self._e_fixed
+
+    @staticmethod
+    def _weights(normals, dn, B):
+        """``w = (I - n n^T) B dn + n (dn^T B dn) / 2`` (3 per line): the visual torque of
+        Eq. (62) is ``-dh/dq^T Theta_hat^T w``."""
+        b_dn = dn @ B.T  # (S, 3)
+        along = np.einsum("si,si->s", normals, b_dn)
+        quadratic = np.einsum("si,si->s", dn, b_dn)
+        return b_dn - normals * (along - 0.5 * quadratic)[:, None]
+
+    def control_regressor(self, q, n, dn, B):
+        """``Yl`` (n, n_params) of Eq. (64) for the image error ``dn = n - nd``.
+
+        For every ``theta_hat``,
+        ``Yl (theta_hat - theta) = (L^T + c^T dn^T/2) B dn - (L_hat^T + c_hat^T dn^T/2) B dn``.
+        """
+        normal = self._measurement(n)
+        error = self._error(dn)
+        _, d_lifted = lift_line_pose(self.arm, self._q(q))
+        weights = self._weights(normal, error, self._gain(B))[0]
+        per_theta = -np.einsum("r,cm->mrc", weights, d_lifted)
+        return self._scatter(per_theta)[0]
+
+    def estimation_regressor(self, q, n):
+        """``Wl`` (3, n_params) of Eq. (65): ``el(theta_hat) = Wl (theta_hat - theta)``."""
+        return self._estimation_terms(self._q(q), self._measurement(n))[0]
+
+    def _estimation_terms(self, q, normals):
+        """``(Wl, w_fixed)`` with ``el(theta_hat) = Wl theta_hat + w_fixed * fixed_sign``."""
+        lifted, _ = lift_line_pose(self.arm, q)
+        normal = normals[0]
+        projector = np.eye(3) - np.outer(normal, normal)
+        per_theta = np.einsum("er,c->erc", projector, lifted)
+        return self._scatter(per_theta)
+
+    def projection_error(self, q, n, theta):
+        """``el = b_hat - (b_hat^T n) n`` (3,) of Eq. (65); zero at the true parameters."""
+        normal = self._measurement(n)[0]
+        b = self.b(q, theta)
+        return b - (b @ normal) * normal
+
+
+def _line(xP, u):
+    xP = np.asarray(xP, dtype=float)
+    u = np.asarray(u, dtype=float)
+    for name, value in (("xP", xP), ("u", u)):
+        if value.shape != (3,):
+            raise ShapeError(f"{name}: expected shape (3,), got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ShapeError(f"{name}: contains non-finite values {value}")
+    if not np.any(u):
+        raise DegenerateLineError("u = 0: a line needs a non-zero direction")
+    return xP, u
+
+
+# -- the sign rule and image-line geometry ---------------------------------------------
+def orient_normal(n, reference, tol=1e-3):
+    """``+n`` or ``-n``, whichever has a positive dot product with ``reference``.
+
+    Rule 1 with ``reference = b_hat(q0, theta_hat0)`` and rule 2 with ``reference`` the
+    previous normal (module docstring). Raises `DegenerateLineError` when
+    ``|n . reference| <= tol |reference|``: the sign cannot be decided.
+    """
+    n = np.asarray(n, dtype=float).reshape(3)
+    reference = np.asarray(reference, dtype=float).reshape(3)
+    dot = float(n @ reference)
+    if not abs(dot) > tol * float(np.linalg.norm(reference)) * float(np.linalg.norm(n)):
+        raise DegenerateLineError(
+            f"cannot decide the sign of n: n . reference = {dot:.3g} is too close to 0"
+        )
+    return n if dot > 0 else -n
+
+
+def orient_sequence(normals, b_hat0):
+    """Orient a sequence of normals known up to sign (e.g. from a Hough transform).
+
+    The first agrees with the model, ``n_0 . b_hat0 > 0``; each next one with its
+    predecessor, ``n_k . n_{k-1} > 0``. Returns an array of the shape of ``normals``.
+    """
+    normals = np.asarray(normals, dtype=float).reshape(-1, 3)
+    out = np.empty_like(normals)
+    reference = b_hat0
+    for k, normal in enumerate(normals):
+        out[k] = orient_normal(normal, reference)
+        reference = out[k]
+    return out
+
+
+def normal_from_hough(rho, angle):
+    """Unit normal of the image line ``u cos(angle) + v sin(angle) = rho`` (px, rad), up to sign."""
+    n = np.array([math.cos(angle), math.sin(angle), -float(rho)])
+    return n / np.linalg.norm(n)
+
+
+def image_line_segment(n, width, height, margin=0.0):
+    """End points ``(2, 2)`` (px) of the image line ``n`` inside the image, or None.
+
+    The rectangle is ``[margin, width - margin] x [margin, height - margin]``.
+    """
+    n1, n2, n3 = np.asarray(n, dtype=float).reshape(3)
+    size = math.hypot(n1, n2)
+    if size == 0.0:
+        return None
+    start = -n3 * np.array([n1, n2]) / size**2  # the point of the line closest to (0, 0)
+    direction = np.array([-n2, n1]) / size
+    low, high = -math.inf, math.inf
+    bounds = ((margin, width - margin), (margin, height - margin))
+    for axis in range(2):
+        lo, hi = bounds[axis]
+        if abs(direction[axis]) < 1e-15:
+            if not lo <= start[axis] <= hi:
+                return None
+            continue
+        t1 = (lo - start[axis]) / direction[axis]
+        t2 = (hi - start[axis]) / direction[axis]
+        low, high = max(low, min(t1, t2)), min(high, max(t1, t2))
+    if high <= low:
+        return None
+    return np.array([start + low * direction, start + high * direction])
+
+
+def chord_length(n, width, height, margin=0.0):
+    """Length (px) of the image line ``n`` inside the image (0 if it misses it)."""
+    segment = image_line_segment(n, width, height, margin)
+    return 0.0 if segment is None else float(np.linalg.norm(segment[1] - segment[0]))
+
+
+def line_angle_offset(n, centre):
+    """Angle (deg) of the oriented normal ``(n1, n2)`` and signed distance (px) of the line
+    from ``centre``: ``n1 u + n2 v + n3 = 0`` is ``(u, v) . (cos a, sin a) = offset + ...``."""
+    normals = np.asarray(n, dtype=float).reshape(-1, 3)
+    size = np.hypot(normals[:, 0], normals[:, 1])
+    angle = np.degrees(np.arctan2(normals[:, 1], normals[:, 0]))
+    offset = (normals[:, 0] * centre[0] + normals[:, 1] * centre[1] + normals[:, 2]) / size
+    return angle, offset
+
+
+def line_errors(n, nd, width, height):
+    """Errors of image lines ``n`` (T, 3) against ``nd``: ``|dn|``, angle (deg), offset (px)
+    at the image centre and the largest distance (px) of the desired chord's end points
+    from the current line (the line's error in pixels over the image).
+
+    Returns a dict of arrays of shape (T,).
+    """
+    normals = np.asarray(n, dtype=float).reshape(-1, 3)
+    goal = np.asarray(nd, dtype=float).reshape(3)
+    centre = (0.5 * width, 0.5 * height)
+    angle, offset = line_angle_offset(normals, centre)
+    angle_d, offset_d = line_angle_offset(goal, centre)
+    segment = image_line_segment(goal, width, height)
+    if segment is None:
+        raise DegenerateLineError("the desired image line misses the image")
+    ends = np.column_stack([segment, np.ones(2)])  # (2, 3) homogeneous
+    distance = np.abs(normals @ ends.T) / np.hypot(normals[:, 0], normals[:, 1])[:, None]
+    return {
+        "normal": np.linalg.norm(normals - goal, axis=1),
+        "angle_deg": (angle - angle_d + 180.0) % 360.0 - 180.0,
+        "offset_px": offset - offset_d,
+        "max_px": distance.max(axis=1),
+    }
+
+
+# -- the controller (Sec. IV.A-B) -----------------------------------------------------
+class LineController:
+    """Adaptive controller (62) and adaptive law (66) for one image line.
+
+    ``tau = G(q) - K1 qd - (L_hat^T + c_hat^T dn^T / 2) B dn``, ``dn = n - nd``. With
+    ``w = (I - n n^T) B dn + n dn^T B dn / 2`` the visual torque is
+    ``-dh/dq^T Theta_hat^T w`` and ``Yl^T qd`` has the entries ``-w[r] (dh/dq qd)[c]`` in the
+    ``Theta`` layout, so neither ``L_hat`` nor ``Yl`` is formed in the control step.
+
+    Parameters
+    ----------
+    feature : LineFeature
+    nd : array_like, shape (3,)
+        Desired image-line normal (unit, with the convention of the measured ``n``).
+    K1 : float or array_like
+        Joint damping, ``n x n``.
+    B : float or array_like
+        Image-error gain, ``3 x 3``.
+    K3 : float or array_like
+        Weight of the stored frames' errors, ``3 x 3``.
+    Gamma : float or array_like
+        Estimator gain, ``n_params x n_params``.
+    gravity : callable, optional
+        ``G(q)``; default the arm's own model.
+    """
+
+    def __init__(self, feature, nd, K1, B, K3, Gamma, gravity=None):
+        self.feature = feature
+        self.arm = feature.arm
+        self.n = feature.n
+        self.yd = feature._measurement(nd, "nd")
+        self.K1 = as_gain(K1, self.n, "K1")
+        self.B = as_gain(B, 3, "B")
+        self.K3 = feature_gain(K3, feature, "K3")
+        self.law = AdaptiveLaw(Gamma, feature.n_params)
+        self.gravity = gravity if gravity is not None else self.arm._gravity
+
+    @property
+    def nd(self):
+        """Desired normal, shape (3,)."""
+        return self.yd[0]
+
+    def with_gains(self, scale):
+        """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        return type(self)(
+            self.feature,
+            self.yd,
+            scale * self.K1,
+            scale * self.B,
+            scale * self.K3,
+            scale * self.law.Gamma,
+            gravity=self.gravity,
+        )
+
+    def _check(self, q, qd, n, theta_hat):
+        q = as_joint_vector(q, self.n, "q")
+        qd = as_joint_vector(qd, self.n, "qd")
+        normal = self.feature._measurement(n)
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if theta_hat.shape != (self.feature.n_params,):
+            raise ShapeError(
+                f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
+            )
+        if not np.all(np.isfinite(theta_hat)):
+            raise ShapeError("theta_hat: contains non-finite values")
+        return q, qd, normal, theta_hat
+
+    def _terms(self, q, normal, theta_hat):
+        feature = self.feature
+        lifted, d_lifted = lift_line_pose(self.arm, q)
+        theta_matrix = (
+            feature._E_free @ theta_hat + feature.fixed_sign * feature._e_fixed
+        ).reshape(3, N_LIFT)
+        weights = feature._weights(normal, normal - self.yd, self.B)[0]
+        return lifted, d_lifted, theta_matrix, weights
+
+    def _step(self, q, qd, normal, theta_hat, frames):
+        lifted, d_lifted, theta_matrix, weights = self._terms(q, normal, theta_hat)
+        visual = -(weights @ theta_matrix) @ d_lifted
+        tau = self.gravity(q) - self.K1 @ qd + visual
+        regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ self.feature._E_free
+        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        depth_hat = np.array([math.sqrt(float(np.sum((theta_matrix @ lifted) ** 2)))])
+        return tau, theta_hat_dot, depth_hat
+
+    def torque(self, q, qd, n, theta_hat):
+        """Joint torque of Eq. (62), shape ``(n,)``."""
+        q, qd, normal, theta_hat = self._check(q, qd, n, theta_hat)
+        _, d_lifted, theta_matrix, weights = self._terms(q, normal, theta_hat)
+        return self.gravity(q) - self.K1 @ qd - (weights @ theta_matrix) @ d_lifted
+
+    def step(self, q, qd, n, theta_hat, frames):
+        """One control step: ``(tau, dtheta_hat/dt, |b_hat|)``, Eqs. (62) and (66)."""
+        q, qd, normal, theta_hat = self._check(q, qd, n, theta_hat)
+        return self._step(q, qd, normal, theta_hat, frames)
+
+
+# -- the servo system (what `vslib.simulate.simulate` runs) -------------------------
+@dataclass
+class LineServoSystem:
+    """Everything that defines one closed-loop line-servo run (the line twin of
+    `vslib.simulate.PointServoSystem`).
+
+    Attributes
+    ----------
+    arm, camera : the plant and the true camera.
+    line_point, line_direction : ndarray, shape (3,)
+        The true line (base frame), ``line_direction`` oriented by the sign rule, so that
+        the measurement ``n = b / |b|`` agrees with the model at the start.
+    controller : LineController
+    theta, theta_hat0 : ndarray
+        True scaled parameters (checks only) and the initial estimate.
+    q0, qd0, policy, sampling_period, image_margin, name, substeps :
+        As for points.
+    min_chord_px : float
+        The image line counts as visible while its chord inside the image (shrunk by
+        ``image_margin``) is at least this long (px).
+    """
+
+    arm: object
+    camera: object
+    line_point: np.ndarray
+    line_direction: np.ndarray
+    controller: object
+    theta: np.ndarray
+    theta_hat0: np.ndarray
+    q0: np.ndarray
+    qd0: np.ndarray
+    policy: object
+    sampling_period: float
+    image_margin: float = 0.0
+    name: str = "line_servo"
+    substeps: int = 4
+    min_chord_px: float = 50.0
+
+    @property
+    def feature(self):
+        """The controller's feature model."""
+        return self.controller.feature
+
+    @property
+    def yd(self):
+        """Desired normal, shape ``(1, 3)``."""
+        return self.controller.yd
+
+    def measure(self, q):
+        """True image-line normal ``(1, 3)`` and depth ``cz`` of ``line_point`` (m, ``(1,)``).
+
+        ``n = b / |b|`` (Eq. (20), (31)) with the oriented ``line_direction``: continuous
+        in ``q`` as long as the line does not pass through the camera centre, which is
+        rule 2 of the sign rule. The depth-like value is the camera-frame depth of the
+        line's reference point: the simulator stops when it is not positive.
+        """
+        te, _ = self.arm._kinematics(q)
+        rotation = te[:3, :3].T
+        omega, chi = self.camera.M[:, :3], self.camera.M[:, 3]
+        through = omega @ (rotation @ (self.line_point - te[:3, 3])) + chi
+        along = omega @ (rotation @ self.line_direction)
+        b = np.cross(through, along)
+        return (b / np.linalg.norm(b))[None, :], np.array([through[2]])
+
+    def image_clearance(self, normals):
+        """Chord (px) of the image line inside the image (less ``image_margin`` at the
+        border) minus ``min_chord_px``: ``>= 0`` while the line is visible."""
+        chord = chord_length(
+            normals[0], self.camera.width, self.camera.height, margin=self.image_margin
+        )
+        return chord - self.min_chord_px
+
+    def with_gains(self, scale):
+        """A copy whose gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``."""
+        return replace(self, controller=self.controller.with_gains(scale))
+
+    def with_policy(self, policy):
+        """A copy with another frame-selection policy."""
+        return replace(self, policy=policy)
