@@ -25,6 +25,12 @@ entry is ``chi_3 = M34 = pz``, the parameter fixed by Eq. (9). The paper's (9) i
 fixed estimate is ``sign(pz) = +-1``, so the scaled depth ``cz / |pz|`` stays positive.
 One point has ``n_params = 38``; ``S`` points have ``27 S + 11``.
 
+For comparison, ``shared=False`` gives every point its own copy of ``Omega`` and ``chi``
+(independent per-point vectors, ``38 S`` parameters): point ``s`` owns the 38 entries
+``38 s + [Omega (x) x_s (27), vec(Omega) (9), chi_1, chi_2]``, and all points share the
+one fixed ``chi_3 = sign(pz)``, the last entry of ``phi`` (same camera, same
+normalization). The math is the same: only the index map ``_layout`` differs.
+
 What the paper overcounts
 -------------------------
 Only the parameters whose regressor columns are not identically zero can ever be
@@ -48,9 +54,12 @@ __all__ = ["PointFeature", "n_point_parameters", "lift_pose"]
 N_LIFT = 13
 
 
-def n_point_parameters(n_points):
-    """Number of estimated parameters for ``n_points`` points: ``27 S + 12 - 1``."""
-    return 27 * int(n_points) + 11
+def n_point_parameters(n_points, shared=True):
+    """Number of estimated parameters for ``n_points`` points: ``27 S + 12 - 1``.
+
+    ``38 S`` with ``shared=False`` (independent per-point vectors).
+    """
+    return 27 * int(n_points) + 11 if shared else 38 * int(n_points)
 
 
 def lift_pose(arm, q):
@@ -69,15 +78,20 @@ def lift_pose(arm, q):
     return lifted, d_lifted
 
 
-def _layout(n_points):
-    """Index of each ``Theta_s[r, c]`` entry in ``phi``, shape ``(S, 3, 13)``."""
+def _layout(n_points, shared=True):
+    """Index of each ``Theta_s[r, c]`` entry in ``phi``, shape ``(S, 3, 13)``.
+
+    The fixed ``chi_3`` is always the last entry of ``phi`` (``n_params``).
+    """
     index = np.empty((n_points, 3, N_LIFT), dtype=np.intp)
-    offset_omega = 27 * n_points
+    fixed = n_point_parameters(n_points, shared)
     for s in range(n_points):
+        start = 27 * s if shared else 38 * s
+        offset_omega = 27 * n_points if shared else 38 * s + 27
         for r in range(3):
-            index[s, r, :9] = 27 * s + 9 * r + np.arange(9)
+            index[s, r, :9] = start + 9 * r + np.arange(9)
             index[s, r, 9:12] = offset_omega + 3 * r + np.arange(3)
-            index[s, r, 12] = offset_omega + 9 + r
+            index[s, r, 12] = offset_omega + 9 + r if r < 2 else fixed
     return index
 
 
@@ -101,6 +115,10 @@ class PointFeature:
         the camera. ``None`` (default) takes it from the first ``M`` given to
         `true_parameters` or `initial_estimate` (``+1`` until then); once given or taken it
         is fixed, and an ``M`` of the other sign is refused.
+    shared : bool, optional
+        True (default): one ``Omega``, ``chi`` for all points, ``27 S + 11`` parameters.
+        False: independent per-point copies, ``38 S`` parameters (see the module
+        docstring); the same as True for ``S = 1``.
 
     Examples
     --------
@@ -109,7 +127,7 @@ class PointFeature:
     38
     """
 
-    def __init__(self, arm, n_points=1, fixed_sign=None):
+    def __init__(self, arm, n_points=1, fixed_sign=None, shared=True):
         if int(n_points) != n_points or n_points < 1:
             raise ValueError(f"n_points must be a positive integer, got {n_points}")
         if fixed_sign not in (None, 1, -1, 1.0, -1.0):
@@ -119,22 +137,37 @@ class PointFeature:
         self.arm = arm
         self.n = arm.n
         self.n_points = int(n_points)
-        self.n_params = n_point_parameters(self.n_points)
+        self.shared = bool(shared) or self.n_points == 1
+        self.n_params = n_point_parameters(self.n_points, self.shared)
         self.fixed_sign = float(fixed_sign)
         #: Size of one feature's image error and the number of stacked error components.
         self.error_size = 2
         self.n_errors = 2 * self.n_points
-        self._index = _layout(self.n_points)
+        self._index = _layout(self.n_points, self.shared)
         self._index_flat = self._index.reshape(-1)
         self._n_phi = self.n_params + 1
 
     def __repr__(self):
-        return f"PointFeature(n={self.n}, n_points={self.n_points}, n_params={self.n_params})"
+        shared = "" if self.shared else ", shared=False"
+        return (
+            f"PointFeature(n={self.n}, n_points={self.n_points}, n_params={self.n_params}{shared})"
+        )
 
     # -- parameters -----------------------------------------------------------------
     def parameter_names(self):
         """Human-readable names of the ``n_params`` estimated parameters (1-based indices)."""
         names = [""] * self._n_phi
+        if not self.shared:
+            for s in range(self.n_points):
+                for r, c in np.ndindex(3, N_LIFT):
+                    if c < 9:
+                        label = f"Omega{r + 1}{c // 3 + 1}*x{s + 1}_{c % 3 + 1}"
+                    elif c < 12:
+                        label = f"Omega{r + 1}{c - 8}[{s + 1}]"
+                    else:
+                        label = f"chi{r + 1}[{s + 1}]"
+                    names[self._index[s, r, c]] = label
+            return names[:-1]
         for s in range(self.n_points):
             for i in range(3):
                 for j in range(3):
@@ -156,6 +189,11 @@ class PointFeature:
         points = self._points(x)
         omega, chi = M[:, :3], M[:, 3]
         phi = np.empty(self._n_phi)
+        if not self.shared:
+            for s, point in enumerate(points):
+                theta_s = np.column_stack([np.einsum("ij,k->ijk", omega, point).reshape(3, 9), M])
+                phi[self._index[s]] = theta_s
+            return phi
         for s, point in enumerate(points):
             phi[27 * s : 27 * (s + 1)] = np.einsum("ij,k->ijk", omega, point).ravel()
         offset = 27 * self.n_points
@@ -198,7 +236,12 @@ class PointFeature:
         return self.true_parameters(M_hat, x_hat)
 
     def projection_matrix(self, theta):
-        """``M`` recovered from ``theta`` (up to the scale ``|pz|``), shape (3, 4)."""
+        """``M`` recovered from ``theta`` (up to the scale ``|pz|``), shape (3, 4).
+
+        With ``shared=False`` each point has its own copy: shape ``(S, 3, 4)``.
+        """
+        if not self.shared:
+            return self.theta_matrices(theta)[:, :, 9:]
         phi = self._phi(theta)
         offset = 27 * self.n_points
         return np.column_stack([phi[offset : offset + 9].reshape(3, 3), phi[offset + 9 :]])

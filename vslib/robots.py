@@ -42,6 +42,8 @@ from .errors import ShapeError
 __all__ = [
     "DHArm",
     "PaperArm",
+    "PybulletArm",
+    "Puma560",
     "skew",
     "cross_rows",
     "as_joint_vector",
@@ -432,3 +434,292 @@ def christoffel_coriolis(dinertia, qd):
     second = np.einsum("jki,i->kj", dinertia, qd)
     third = np.einsum("kij,i->kj", dinertia, qd)
     return 0.5 * (first + second - third)
+
+
+# -- arms whose dynamics come from pybullet ------------------------------------------------
+class PybulletArm(DHArm):
+    """A standard-DH arm whose rigid-body dynamics are computed by pybullet.
+
+    Kinematics (``fkine``, ``jacobian``) are the numpy DH model of `DHArm`. ``H``, ``G``
+    and ``C qd`` come from pybullet's Featherstone algorithms (``calculateMassMatrix``,
+    ``calculateInverseDynamics``) on the URDF that `vslib.urdf.dh_to_urdf` writes from the
+    same DH parameters and link data, loaded with a fixed base and the inertias of the file
+    in a DIRECT (headless) client owned by this object (`close` releases it).
+
+    Why pybullet: it is already a project dependency (the camera plant), it ships binary
+    wheels, and its Featherstone implementation (Bullet's ``btMultiBody``) is long used and
+    maintained; these calls run in double precision, so ``H`` and ``G`` agree with an
+    independent numpy route to about 1e-15. pinocchio would do as well but adds a heavy
+    dependency for nothing more here.
+
+    Exactness of the data. pybullet refuses inertia tensors that violate the triangle
+    inequality (it zeroes them at load). Published data sometimes do (the PUMA 560's links
+    1 and 3); the URDF carries the nearest valid tensor (`vslib.urdf.physical_inertia`)
+    and, after loading, the published principal moments are restored with
+    ``changeDynamics(localInertiaDiagonal=...)``, which does not check. So pybullet
+    computes with the data exactly as given (inertias must be diagonal in the DH frame).
+
+    ``C`` as a matrix (for the interface, the implicit solver's Jacobian and the Lyapunov
+    checks) uses the Christoffel symbols of ``dH/dq``, taken by central differences of
+    ``calculateMassMatrix`` with step `FD_STEP` (1e-5 rad): truncation (``h^2 / 6`` times
+    the third derivative of ``H``) and round-off (``1e-16 |H| / h``) are both near 1e-11
+    relative, so ``Hdot - 2 C`` is skew-symmetric and ``C qd`` equals pybullet's own
+    ``calculateInverseDynamics(q, qd, 0) - G`` to about 1e-10 relative (the tests check
+    1e-7). ``forward_dynamics`` does not use the differences: it solves
+    ``H qdd = tau - (C qd + G)`` with both terms from pybullet.
+
+    Parameters
+    ----------
+    d, a, alpha : array_like, shape (n,)
+        Standard DH parameters.
+    links : list of dict
+        ``{"mass", "com", "inertia"}`` per link in DH frame ``i`` (see
+        `PaperArm.link_inertial_parameters`).
+    g : float, optional
+        Gravity (m/s^2) along ``-z`` of the base frame.
+    name : str, optional
+    """
+
+    #: Step (rad) of the central differences of ``H`` behind ``inertia_derivatives``.
+    FD_STEP = 1e-5
+
+    def __init__(self, d, a, alpha, links, g=9.81, name="pybullet_arm"):
+        import pybullet
+
+        from .urdf import dh_to_urdf
+
+        super().__init__(d, a, alpha, name=name)
+        self.g = float(g)
+        self._links = [
+            {
+                "mass": float(link["mass"]),
+                "com": np.array(link["com"], dtype=float),
+                "inertia": np.array(link["inertia"], dtype=float),
+            }
+            for link in links
+        ]
+        if len(self._links) != self.n:
+            raise ShapeError(f"expected {self.n} links, got {len(self._links)}")
+        self._pb = pybullet
+        self._client = None
+        self.urdf = dh_to_urdf(name, self.d, self.a, self.alpha, self._links)
+        self._connect()
+
+    def _connect(self):
+        import tempfile
+        from pathlib import Path
+
+        pb = self._pb
+        self._client = pb.connect(pb.DIRECT)
+        client = self._client
+        pb.setGravity(0.0, 0.0, -self.g, physicsClientId=client)
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / f"{self.name}.urdf"
+            path.write_text(self.urdf)
+            self.body = pb.loadURDF(
+                str(path),
+                useFixedBase=True,
+                flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=client,
+            )
+        for i, link in enumerate(self._links):
+            inertia = link["inertia"]
+            if not np.allclose(inertia, np.diag(np.diag(inertia)), rtol=0.0, atol=1e-15):
+                raise ValueError(f"link {i + 1}: only inertias diagonal in the DH frame")
+            pb.changeDynamics(
+                self.body,
+                i,
+                localInertiaDiagonal=list(np.diag(inertia)),
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=0.0,
+                physicsClientId=client,
+            )
+        # pybullet's default velocity motors would resist motion in stepSimulation
+        pb.setJointMotorControlArray(
+            self.body,
+            list(range(self.n)),
+            pb.VELOCITY_CONTROL,
+            forces=[0.0] * self.n,
+            physicsClientId=client,
+        )
+        self._zeros = [0.0] * self.n
+
+    def close(self):
+        """Disconnect the pybullet client (the arm cannot compute dynamics afterwards)."""
+        client, self._client = getattr(self, "_client", None), None
+        if client is not None:
+            try:
+                self._pb.disconnect(physicsClientId=client)
+            except Exception:  # noqa: BLE001 - the server may already be gone at exit
+                pass
+
+    def __del__(self):
+        self.close()
+
+    def __deepcopy__(self, memo):
+        # one arm is one pybullet client: copies of a system share it
+        return self
+
+    @property
+    def client(self):
+        """The pybullet physics client id (DIRECT)."""
+        return self._client
+
+    def link_inertial_parameters(self):
+        """Mass, centre of mass and inertia of each link in its DH frame (copies)."""
+        return [
+            {"mass": link["mass"], "com": link["com"].copy(), "inertia": link["inertia"].copy()}
+            for link in self._links
+        ]
+
+    # -- pybullet calls ---------------------------------------------------------------
+    def _inertia(self, q):
+        return np.array(
+            self._pb.calculateMassMatrix(self.body, q.tolist(), physicsClientId=self._client)
+        )
+
+    def _inverse_dynamics(self, q, qd, qdd):
+        return np.array(
+            self._pb.calculateInverseDynamics(
+                self.body, q.tolist(), qd.tolist(), qdd, physicsClientId=self._client
+            )
+        )
+
+    def _gravity(self, q):
+        return self._inverse_dynamics(q, np.zeros(self.n), self._zeros)
+
+    def _bias(self, q, qd):
+        """``C(q, qd) qd + G(q)`` from pybullet's inverse dynamics at ``qdd = 0``."""
+        return self._inverse_dynamics(q, qd, self._zeros)
+
+    def _inertia_derivatives(self, q):
+        step = self.FD_STEP
+        out = np.empty((self.n, self.n, self.n))
+        for k in range(self.n):
+            plus, minus = q.copy(), q.copy()
+            plus[k] += step
+            minus[k] -= step
+            out[k] = (self._inertia(plus) - self._inertia(minus)) / (2.0 * step)
+        return 0.5 * (out + out.transpose(0, 2, 1))
+
+    # -- the arm interface ------------------------------------------------------------
+    def inertia(self, q):
+        """Joint-space inertia matrix ``H(q)`` (pybullet ``calculateMassMatrix``)."""
+        return self._inertia(self._check_q(q))
+
+    def inertia_derivatives(self, q):
+        """``dH/dq_k`` indexed ``[k, i, j]``, by central differences (step `FD_STEP`)."""
+        return self._inertia_derivatives(self._check_q(q))
+
+    def coriolis(self, q, qd):
+        """``C(q, qd)`` from the Christoffel symbols of the differenced ``dH/dq``."""
+        q = self._check_q(q)
+        return christoffel_coriolis(self._inertia_derivatives(q), self._check_q(qd, "qd"))
+
+    def gravity(self, q):
+        """Gravity torque ``G(q)`` (pybullet ``calculateInverseDynamics(q, 0, 0)``)."""
+        return self._gravity(self._check_q(q))
+
+    def potential_energy(self, q):
+        """Gravitational potential energy ``U(q) = g sum_i m_i z_i`` (J), from the DH frames."""
+        frames = self.fkine_all(q)
+        return self.g * sum(
+            link["mass"] * (frames[i + 1, 2, :3] @ link["com"] + frames[i + 1, 2, 3])
+            for i, link in enumerate(self._links)
+        )
+
+    def _dynamics(self, q, qd):
+        """``(H, C, G)`` without input checks; ``C`` from the differenced ``dH/dq``."""
+        return (
+            self._inertia(q),
+            christoffel_coriolis(self._inertia_derivatives(q), qd),
+            self._gravity(q),
+        )
+
+    def _forward_dynamics(self, q, qd, tau):
+        return np.linalg.solve(self._inertia(q), tau - self._bias(q, qd))
+
+    def forward_dynamics(self, q, qd, tau):
+        """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``, all terms from pybullet."""
+        q = self._check_q(q)
+        qd = self._check_q(qd, "qd")
+        tau = self._check_q(tau, "tau")
+        return self._forward_dynamics(q, qd, tau)
+
+
+class Puma560(PybulletArm):
+    """The Unimation PUMA 560, standard DH, with the dynamics of Armstrong et al.
+
+    Numbers (SI units) from ``Puma560`` of Peter Corke's Robotics Toolbox for Python
+    (``roboticstoolbox/models/DH/Puma560.py``; ``mdl_puma560`` in the MATLAB toolbox),
+    which cites B. Armstrong, O. Khatib, J. Burdick, "The explicit dynamic model and
+    inertial parameters of the PUMA 560 arm", ICRA 1986, and P. Corke,
+    B. Armstrong-Helouvry, "A search for consensus among model parameters reported for the
+    PUMA 560 robot", ICRA 1994:
+
+    ====  =======  ======  =====  =====  ========================  ====================
+    link  d (m)    a (m)   alpha  m kg   COM r in frame i (m)      I diag (kg m^2)
+    ====  =======  ======  =====  =====  ========================  ====================
+    1     0.672    0       pi/2   0      (0, 0, 0)                 (0, 0.35, 0)
+    2     0        0.4318  0      17.4   (-0.3638, 0.006, 0.2275)  (0.13, 0.524, 0.539)
+    3     0.15005  0.0203  -pi/2  4.8    (-0.0203, -0.0141, 0.07)  (0.066, 0.086, 0.0125)
+    4     0.4318   0       pi/2   0.82   (0, 0.019, 0)             (1.8, 1.3, 1.8) e-3
+    5     0        0       -pi/2  0.34   (0, 0, 0)                 (0.3, 0.4, 0.3) e-3
+    6     0        0       0      0.09   (0, 0, 0.032)             (0.15, 0.15, 0.04) e-3
+    ====  =======  ======  =====  =====  ========================  ====================
+
+    ``d1 = 0.672`` m is the toolbox's mounting-surface-to-shoulder height. Inertias are
+    about the centre of mass, in the DH frame of the link. Left out: the motor armature
+    inertias ``Jm G^2`` (0.78 kg m^2 on joint 1, for instance), viscous and Coulomb
+    friction, and the joint limits; the end-effector frame is DH frame 6 (the flange, no
+    tool). Links 1 and 3 violate the triangle inequality of rigid-body inertia; see
+    `PybulletArm` for how pybullet is made to use them as given.
+
+    Configurations of the toolbox: ``qz`` (zeros), ``qr`` (ready, arm up), ``qs``
+    (stretched), ``qn`` (nominal, table-top picking).
+    """
+
+    d_dh = (0.672, 0.0, 0.15005, 0.4318, 0.0, 0.0)
+    a_dh = (0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0)
+    alpha_dh = (math.pi / 2, 0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, 0.0)
+    masses = (0.0, 17.4, 4.8, 0.82, 0.34, 0.09)
+    coms = (
+        (0.0, 0.0, 0.0),
+        (-0.3638, 0.006, 0.2275),
+        (-0.0203, -0.0141, 0.070),
+        (0.0, 0.019, 0.0),
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.032),
+    )
+    inertia_diagonals = (
+        (0.0, 0.35, 0.0),
+        (0.13, 0.524, 0.539),
+        (0.066, 0.086, 0.0125),
+        (1.8e-3, 1.3e-3, 1.8e-3),
+        (0.3e-3, 0.4e-3, 0.3e-3),
+        (0.15e-3, 0.15e-3, 0.04e-3),
+    )
+    #: Motor armature inertias ``Jm`` (kg m^2, at the motor) and gear ratios ``G`` of the
+    #: toolbox: documented, *not* part of ``H`` (see `armature_inertia`).
+    motor_inertias = (200e-6, 200e-6, 200e-6, 33e-6, 33e-6, 33e-6)
+    gear_ratios = (-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686)
+    qz = np.zeros(6)
+    qr = np.array([0.0, math.pi / 2, -math.pi / 2, 0.0, 0.0, 0.0])
+    qs = np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0])
+    qn = np.array([0.0, math.pi / 4, math.pi, 0.0, math.pi / 4, 0.0])
+
+    def __init__(self, g=9.81):
+        links = [
+            {"mass": m, "com": np.array(r), "inertia": np.diag(diagonal)}
+            for m, r, diagonal in zip(self.masses, self.coms, self.inertia_diagonals, strict=True)
+        ]
+        super().__init__(self.d_dh, self.a_dh, self.alpha_dh, links, g=g, name="puma560")
+
+    def armature_inertia(self):
+        """``Jm G^2`` per joint (kg m^2): what the motors would add to the diagonal of ``H``.
+
+        Left out of the model (``H`` is the links' only); used to discuss how heavy the
+        real arm's joints are, e.g. for the sampled-gain analysis.
+        """
+        return np.array(self.motor_inertias) * np.array(self.gear_ratios) ** 2
