@@ -1,0 +1,344 @@
+"""Tests of vslib.plant_pybullet: the projection convention of the rendered camera, the
+dynamics against PaperArm, the pybullet plant against the exact ODE plant, rendered
+centroid and Hough accuracy, sensing options, lost features and the sensing config."""
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from vslib.camera import Camera  # noqa: E402
+from vslib.config import load_config, validate_config  # noqa: E402
+from vslib.errors import ConfigError  # noqa: E402
+from vslib.experiments import build_point_system  # noqa: E402
+from vslib.plant_pybullet import (  # noqa: E402
+    PYBULLET_STOP_STATUSES,
+    PybulletResult,
+    Scene,
+    SensingOptions,
+    _Sensors,
+    encoder_resolution,
+    opengl_projection,
+    simulate_pybullet,
+    torque_limits_from_power,
+)
+from vslib.simulate import simulate  # noqa: E402
+from vslib.vision import blob_centroid, detect_line  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parents[1] / "data" / "experiments" / "one_point.yaml"
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def system(cfg):
+    return build_point_system(cfg)
+
+
+@pytest.fixture(scope="module")
+def sampled_system(cfg, system):
+    return system.with_gains(cfg["sampled"]["gain_scale"])
+
+
+@pytest.fixture(scope="module")
+def scene(system):
+    with Scene.for_system(system) as world:
+        yield world
+
+
+def _camera_grid(camera, depth, margin=25, nu=6, nv=5):
+    """Pixel targets over the whole image and their points in the camera frame."""
+    targets = np.array(
+        [
+            (u, v)
+            for u in np.linspace(margin, camera.width - margin, nu)
+            for v in np.linspace(margin, camera.height - margin, nv)
+        ]
+    )
+    x = (targets[:, 0] - camera.u0) / camera.au * depth
+    y = (targets[:, 1] - camera.v0) / camera.av * depth
+    return targets, np.c_[x, y, np.full(len(x), depth)]
+
+
+def _render_errors(world, camera_pose, points_camera):
+    """Detected centroid minus the pinhole projection, (m, 2), sphere at each point."""
+    errors = []
+    for x_c in points_camera:
+        x_w = camera_pose[:3, :3] @ x_c + camera_pose[:3, 3]
+        world.set_marker_position(0, x_w)
+        found, _ = blob_centroid(world.render(camera_pose), "r")
+        errors.append(found - (camera_pose[:3, :3].T @ (x_w - camera_pose[:3, 3]))[:2])
+    return np.array(errors)
+
+
+# --- the projection convention ------------------------------------------------------
+
+
+def test_projection_convention_over_the_whole_image(system):
+    """A sphere's centroid lies within 0.3 px of the pinhole projection everywhere,
+    and the row offset of NOTES.md is real: without it every centroid is one row off."""
+    camera = system.camera
+    targets, points = _camera_grid(camera, depth=0.4)
+    pose = system.arm.fkine(system.q0) @ camera.T_ec
+    with Scene(system.arm, camera, points=[[0.0, 0.0, -1.0]]) as world:
+        found = []
+        for x_c in points:
+            world.set_marker_position(0, pose[:3, :3] @ x_c + pose[:3, 3])
+            found.append(blob_centroid(world.render(pose), "r")[0])
+    error = np.array(found) - targets
+    assert np.abs(error).max() < 0.3, np.abs(error).max()
+    assert np.abs(error.mean(axis=0)).max() < 0.1
+    with Scene(system.arm, camera, points=[[0.0, 0.0, -1.0]], row_offset=0.0) as world:
+        world.set_marker_position(0, pose[:3, :3] @ points[7] + pose[:3, 3])
+        shifted = blob_centroid(world.render(pose), "r")[0] - targets[7]
+    assert shifted[1] == pytest.approx(-1.0, abs=0.3)
+    assert abs(shifted[0]) < 0.3
+
+
+def test_projection_honours_an_off_centre_principal_point(system):
+    camera = Camera(1500.0, 1600.0, 250.0, 300.0, system.camera.T_ec, width=640, height=480)
+    targets, points = _camera_grid(camera, depth=0.3, nu=3, nv=3)
+    pose = system.arm.fkine(system.q0) @ camera.T_ec
+    with Scene(system.arm, camera, points=[[0.0, 0.0, -1.0]]) as world:
+        found = []
+        for x_c in points:
+            world.set_marker_position(0, pose[:3, :3] @ x_c + pose[:3, 3])
+            found.append(blob_centroid(world.render(pose), "r")[0])
+    assert np.abs(np.array(found) - targets).max() < 0.3
+
+
+def test_opengl_projection_maps_the_principal_point(system):
+    camera = system.camera
+    matrix = opengl_projection(camera, 0.01, 5.0, row_offset=0.0, col_offset=0.0)
+    clip = matrix @ np.array([0.0, 0.0, -1.0, 1.0])  # on the optical axis (GL looks along -z)
+    ndc = clip[:2] / clip[3]
+    np.testing.assert_allclose(
+        ndc, [2 * camera.u0 / camera.width - 1, 1 - 2 * camera.v0 / camera.height]
+    )
+
+
+# --- dynamics and kinematics ------------------------------------------------------
+
+
+def test_mass_matrix_and_inverse_dynamics_match_paper_arm(system, scene, rng):
+    arm = system.arm
+    for _ in range(10):
+        q, qd, qdd = (rng.uniform(-2.0, 2.0, 3) for _ in range(3))
+        np.testing.assert_allclose(scene.mass_matrix(q), arm.inertia(q), rtol=1e-9, atol=1e-12)
+        expected = arm.inertia(q) @ qdd + arm.coriolis(q, qd) @ qd + arm.gravity(q)
+        np.testing.assert_allclose(
+            scene.inverse_dynamics(q, qd, qdd), expected, rtol=1e-9, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            scene.inverse_dynamics(q, np.zeros(3), np.zeros(3)), arm.gravity(q), atol=1e-12
+        )
+
+
+def test_end_effector_pose_matches_fkine(system, scene, rng):
+    for _ in range(5):
+        q = rng.uniform(-2.0, 2.0, 3)
+        scene.reset(q)
+        np.testing.assert_allclose(scene.ee_pose(), system.arm.fkine(q), atol=1e-6)
+
+
+def test_no_motors_no_damping(system, scene):
+    """Holding G(q) keeps the arm at rest; a torque step gives the model's acceleration."""
+    arm = system.arm
+    q0 = np.array([0.2, 0.4, -0.3])
+    scene.reset(q0)
+    scene.step(arm.gravity(q0), steps=200)
+    q, qd = scene.joint_state()
+    assert np.abs(q - q0).max() < 1e-6 and np.abs(qd).max() < 1e-5
+    scene.reset(q0, np.array([0.5, -0.3, 0.2]))
+    tau = arm.gravity(q0) + np.array([0.002, -0.01, 0.004])
+    qd_before = scene.joint_state()[1]
+    scene.step(tau, steps=1)
+    qdd = (scene.joint_state()[1] - qd_before) / scene.physics_dt
+    expected = arm.forward_dynamics(q0, qd_before, tau)
+    np.testing.assert_allclose(qdd, expected, rtol=2e-2, atol=0.05)
+
+
+# --- the pybullet plant against the exact ODE plant ---------------------------------
+
+
+def test_pybullet_plant_matches_the_exact_plant_with_ideal_sensing(sampled_system):
+    """Same controller, same rescaled gains, sensing from the model: over 1.5 s the joint
+    trajectories agree within 1e-4 rad (measured: about 3e-5; pybullet integrates by
+    semi-implicit Euler at 1 kHz, the ODE plant by RK4 at 3.75 ms) and the image within
+    0.25 px (measured about 0.1)."""
+    exact = simulate(sampled_system, mode="sampled", duration=1.5)
+    plant = simulate_pybullet(sampled_system, duration=1.5, sensing=SensingOptions.ideal())
+    assert exact.status == plant.status == "completed"
+    assert plant.mode == "pybullet"
+    np.testing.assert_allclose(plant.t, exact.t)
+    assert np.abs(plant.q - exact.q).max() < 1e-4
+    assert np.abs(plant.qd - exact.qd).max() < 5e-4
+    assert np.abs(plant.y - exact.y).max() < 0.25
+    scale = np.abs(exact.theta_hat - exact.theta_hat[0]).max()
+    assert np.abs(plant.theta_hat - exact.theta_hat).max() < 0.05 * scale
+    assert plant.image_error[-1, 0] < 0.5 * plant.image_error[0, 0]
+
+
+def test_rendered_closed_loop_measures_the_point_within_a_third_of_a_pixel(sampled_system):
+    exact = simulate(sampled_system, mode="sampled", duration=0.6)
+    plant = simulate_pybullet(sampled_system, duration=0.6)
+    assert plant.status == "completed", plant.message
+    assert plant.centroid_error.shape == (plant.t.size, 1)
+    assert plant.centroid_error.max() < 0.3
+    assert np.abs(plant.y - exact.y).max() < 0.5
+    assert plant.render_ms.size == plant.t.size and np.all(plant.render_ms > 0)
+    assert plant.realtime_factor > 0
+
+
+def test_result_round_trip(sampled_system, tmp_path):
+    plant = simulate_pybullet(sampled_system, duration=0.09, sensing=SensingOptions.ideal())
+    plant.save(tmp_path)
+    loaded = PybulletResult.load(tmp_path)
+    for name in PybulletResult.ARRAYS:
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(plant, name))
+    assert loaded.info["plant"] == "pybullet"
+
+
+# --- lost features ---------------------------------------------------------------------
+
+
+def test_a_lost_feature_stops_the_run_with_a_status(sampled_system):
+    with Scene.for_system(sampled_system) as world:
+        world.set_marker_position(0, [-1.0, 0.0, 0.1])  # behind the arm, out of view
+        result = simulate_pybullet(sampled_system, duration=0.3, scene=world)
+    assert result.status == "feature_lost" and result.status in PYBULLET_STOP_STATUSES
+    assert "no blob" in result.message
+    assert result.t.size == 1
+    assert np.all(np.isfinite(result.y))
+
+
+def test_a_feature_leaving_the_image_is_lost_not_guessed(system):
+    # the literal gains under the hold throw the point out of the image within a few frames
+    result = simulate_pybullet(system, duration=0.3)
+    assert result.status == "feature_lost", result.message
+    assert "border" in result.message or "no blob" in result.message
+    assert result.t[-1] < 0.3
+    assert np.all(np.isfinite(result.q)) and np.all(np.isfinite(result.y_measured))
+
+
+# --- sensing ---------------------------------------------------------------------------
+
+
+def test_encoder_resolution_and_torque_limits_from_the_paper():
+    ratios = [480 / 49, 12.0, 384 / 49]
+    np.testing.assert_allclose(
+        encoder_resolution(2000, ratios), [3.2070e-4, 2.6180e-4, 4.0088e-4], rtol=1e-4
+    )
+    np.testing.assert_allclose(
+        torque_limits_from_power([20.0, 10.0, 10.0], ratios, 8000.0),
+        [0.9354, 0.5730, 0.3742],
+        rtol=1e-3,
+    )
+
+
+def test_sensors_quantize_difference_filter_and_delay():
+    resolution = np.array([0.01, 0.02, 0.05])
+    options = SensingOptions(
+        features="model",
+        encoder_resolution=resolution,
+        velocity="difference",
+        velocity_filter_time_constant=0.01,
+        camera_latency_frames=1,
+    )
+    sensors = _Sensors(options, 0.01, np.zeros(3), np.random.default_rng(0))
+    q_measured, qd_measured = sensors.joints(np.array([0.015, -0.015, 0.12]), np.ones(3))
+    np.testing.assert_allclose(q_measured, [0.01, -0.02, 0.1])
+    np.testing.assert_array_equal(qd_measured, np.zeros(3))  # no earlier reading
+    q2, qd2 = sensors.joints(np.array([0.025, -0.015, 0.12]), np.ones(3))
+    alpha = np.exp(-1.0)
+    np.testing.assert_allclose(qd2, (1 - alpha) * np.array([1.0, 0.0, 0.0]))
+    first, q_first = sensors.image(q_measured, np.array([[1.0, 2.0]]))
+    np.testing.assert_array_equal(first, [[1.0, 2.0]])
+    second, q_second = sensors.image(q2, np.array([[3.0, 4.0]]))
+    np.testing.assert_array_equal(second, [[1.0, 2.0]])  # one frame late
+    np.testing.assert_array_equal(q_second, q_measured)  # paired with its own joints
+
+
+def test_pixel_noise_has_the_configured_spread():
+    sensors = _Sensors(
+        SensingOptions(pixel_noise_std=0.5), 0.01, np.zeros(3), np.random.default_rng(1)
+    )
+    samples = np.array([sensors.image(None, np.zeros((1, 2)))[0].ravel() for _ in range(4000)])
+    assert samples.std() == pytest.approx(0.5, rel=0.05)
+
+
+def test_torque_limits_clip_the_applied_torque(sampled_system):
+    limits = np.array([1e-3, 0.25, 0.05])
+    result = simulate_pybullet(
+        sampled_system,
+        duration=0.15,
+        sensing=SensingOptions(features="model", torque_limits=limits),
+    )
+    assert np.all(np.abs(result.tau[:-1]) <= limits + 1e-15)
+    assert np.any(np.isclose(np.abs(result.tau[:-1, 1]), 0.25))
+
+
+def test_sensing_config_defaults_and_errors(cfg):
+    sensing = cfg["sensing"]
+    assert sensing["camera_latency_frames"] == 1
+    options = SensingOptions.from_config(sensing)
+    np.testing.assert_allclose(
+        options.encoder_resolution, encoder_resolution(2000, [480 / 49, 12.0, 384 / 49])
+    )
+    assert options.velocity == "difference" and options.features == "rendered"
+    raw = yaml_raw()
+    del raw["sensing"]
+    defaults = validate_config(raw)["sensing"]
+    assert defaults["encoder"] == sensing["encoder"]
+    np.testing.assert_array_equal(defaults["gear_ratios"], sensing["gear_ratios"])
+    raw = yaml_raw()
+    raw["sensing"] = {"velocity": {"method": "guess"}}
+    with pytest.raises(ConfigError, match=r"sensing\.velocity\.method"):
+        validate_config(raw)
+    raw["sensing"] = {"gear_ratios": [[1.0, 2.0]]}
+    with pytest.raises(ConfigError, match=r"sensing\.gear_ratios"):
+        validate_config(raw)
+    raw["sensing"] = {"camera_latency": 1}
+    with pytest.raises(ConfigError, match=r"unknown key 'camera_latency'"):
+        validate_config(raw)
+    ideal = SensingOptions.from_config(
+        copy.deepcopy(sensing), encoder_resolution=None, camera_latency_frames=0
+    )
+    assert ideal.encoder_resolution is None and ideal.camera_latency_frames == 0
+
+
+def yaml_raw():
+    import yaml
+
+    with open(CONFIG, encoding="utf-8") as stream:
+        return yaml.safe_load(stream)
+
+
+# --- Hough on a rendered bar ----------------------------------------------------------
+
+
+def test_hough_line_of_a_rendered_bar_matches_its_projection(system):
+    camera = system.camera
+    pose = system.arm.fkine(system.q0) @ camera.T_ec
+    # a bar through a point 0.4 m ahead of the camera, across the view
+    centre = pose[:3, :3] @ np.array([0.01, -0.005, 0.4]) + pose[:3, 3]
+    direction = pose[:3, :3] @ np.array([1.0, 0.35, 0.1])
+    with Scene(system.arm, camera, lines=[(centre, direction)]) as world:
+        line, used = detect_line(world.render(pose), "b")
+    assert used > 200
+    # the true image line through the projections of two points of the 3-D line
+    ends = [centre - 0.05 * direction, centre + 0.05 * direction]
+    pixels = [camera.K @ (pose[:3, :3].T @ (x - pose[:3, 3])) for x in ends]
+    truth = np.cross(pixels[0] / pixels[0][2], pixels[1] / pixels[1][2])
+    truth /= np.hypot(truth[0], truth[1])
+    truth *= np.sign(truth @ line)
+    np.testing.assert_allclose(line[:2], truth[:2], atol=2e-3)
+    for u in (50.0, 320.0, 590.0):  # distance (px) between the two lines along the image
+        v_true = -(truth[0] * u + truth[2]) / truth[1]
+        assert abs(line[0] * u + line[1] * v_true + line[2]) < 0.3
