@@ -3,7 +3,12 @@
 Prints the median cost (microseconds) of one control step of experiment A (controller
 (38) plus adaptive law (46) with k = 19 stored frames), with and without input checks,
 and the wall time of experiment A in each simulation mode against its simulated time.
-Run with ``make bench``. Numbers, not asserts: timing never gates a test.
+Then, with the pybullet extra, the cost of rendering the eye-in-hand camera at 640 x 480
+plus the blob detection (goal <= 15 ms a frame) and the realtime factor of the rendered
+closed loop at the paper's 15 ms sampling period (goal >= 1). Last, the line control step
+of experiment C (controller (62) + law (66), k = 54 frames, goal <= 100 us) and its wall
+time. Run with ``make bench``.
+Numbers, not asserts: timing never gates a test.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from vslib.experiments import build_point_system  # noqa: E402
 from vslib.simulate import simulate  # noqa: E402
 
 CONFIG = ROOT / "data" / "experiments" / "one_point.yaml"
+LINE_CONFIG = ROOT / "data" / "experiments" / "line.yaml"
 
 
 def per_call_us(function, repeat=7, number=2000):
@@ -74,5 +80,93 @@ def main():
         )
 
 
+def pybullet_section(config):
+    """Render + detection at 640 x 480, and the rendered closed loop's realtime factor."""
+    try:
+        from vslib.plant_pybullet import Scene, SensingOptions, simulate_pybullet
+        from vslib.vision import blob_centroid
+    except ImportError as error:  # the pybullet extra is not installed
+        print(f"pybullet plant: skipped ({error})")
+        return
+    system = build_point_system(config).with_gains(config["sampled"]["gain_scale"])
+    camera = system.camera
+    with Scene.for_system(system) as scene:
+        scene.reset(system.q0)
+        image = scene.render()
+        render = per_call_us(scene.render, repeat=5, number=20) / 1e3
+        detect = per_call_us(lambda: blob_centroid(image, "r"), repeat=5, number=200) / 1e3
+    print(f"pybullet plant, camera {camera.width} x {camera.height} (TinyRenderer, goal <= 15 ms):")
+    print(f"  render (getCameraImage):    {render:7.2f} ms")
+    print(f"  blob detection:             {detect:7.2f} ms")
+    print(f"  render + detection:         {render + detect:7.2f} ms per frame")
+    period = config["sampling_period"]
+    duration = 2.0
+    runs = {
+        "ideal sensing, rendered image": SensingOptions.ideal(features="rendered"),
+        "sensing of the config": SensingOptions.from_config(config["sensing"]),
+        "ideal sensing, model features": SensingOptions.ideal(features="model"),
+    }
+    print(f"closed loop at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
+    for label, sensing in runs.items():
+        result = simulate_pybullet(system, duration=duration, sensing=sensing)
+        print(
+            f"  {label:30s} wall {result.wall_time_s:6.3f} s  "
+            f"{result.realtime_factor:6.2f}x real time  status {result.status}"
+        )
+
+
+def _line_step_us(system, k):
+    """Median cost (us) of the line control step, unchecked and checked, with k frames."""
+    ctrl = system.controller
+    frames = FrameSet(system.feature, ctrl.K3, k)
+    rng = np.random.default_rng(0)
+    for j in range(k):
+        q = system.q0 + rng.uniform(-0.05, 0.05, size=system.arm.n)
+        frames.add(0.027 * j, q, system.measure(q)[0])
+    q, qd = system.q0, np.array([0.1, -0.2, 0.3])
+    normal, _ = system.measure(q)
+    theta_hat = system.theta_hat0
+    unchecked = per_call_us(lambda: ctrl._step(q, qd, normal, theta_hat, frames))
+    checked = per_call_us(lambda: ctrl.step(q, qd, normal, theta_hat, frames))
+    return unchecked, checked
+
+
+def line_section():
+    """One control step of experiment C: controller (62) + adaptive law (66), k = 54 frames
+    (goal <= 100 us), for both parameterizations, and the wall time of experiment C."""
+    from vslib.experiments import build_line_system
+
+    config = load_config(LINE_CONFIG)
+    k = config["frames"]["k"]
+    for parameterization in ("paper", "minimal"):
+        system = build_line_system(config, parameterization=parameterization)
+        unchecked, checked = _line_step_us(system, k)
+        print(
+            f"control step, one line, {parameterization} ({system.feature.n_params} parameters), "
+            f"k = {k} frames (controller (62) + law (66), goal <= 100 us):"
+        )
+        print(f"  unchecked (simulator path): {unchecked:7.1f} us")
+        print(f"  checked (public step):      {checked:7.1f} us")
+    system = build_line_system(config)
+    duration = config["duration"]
+    print(f"experiment C, {duration:g} s simulated:")
+    for label, sys_, mode in (
+        ("continuous (gains of line.yaml)", system, "continuous"),
+        (
+            f"sampled (gains x {config['sampled']['gain_scale']:g})",
+            system.with_gains(config["sampled"]["gain_scale"]),
+            "sampled",
+        ),
+    ):
+        result = simulate(sys_, mode=mode, duration=duration)
+        factor = result.t[-1] / result.wall_time_s
+        print(
+            f"  {label:32s} wall {result.wall_time_s:6.3f} s  "
+            f"{factor:6.1f}x real time  status {result.status}"
+        )
+
+
 if __name__ == "__main__":
     main()
+    line_section()
+    pybullet_section(load_config(CONFIG))

@@ -4,3 +4,27 @@
   # 0.6 s is too short for the 1 px tolerance (reached after about 3.3 s): the run
   # completes with the error still decreasing, so summarize reports "not_converged".
   expected_status: not_converged
+05_pybullet:
+  duration: 0.6
+  mode: "rendered"
+  # 0.6 s of the rescaled sampled loop leaves the error far above 1 px (under 1 px from
+  # about 5 s): summarize reports "not_converged".
+  expected_status: not_converged
+02_three_points:
+  duration: 1.0
+  mode: "continuous"
+  # 1 s leaves about 10 px per point (the full 5 s run stops near 1.1 px, see the notebook):
+  # the run completes above the 1 px tolerance, so summarize reports "not_converged".
+  expected_status: not_converged
+04_six_dof:
+  duration: 0.5
+  mode: "continuous"
+  # 0.5 s leaves about 20 px (the full 8 s run reaches about 2.5 px): "not_converged".
+  expected_status: not_converged
+03_line:
+  duration: 0.5
+  mode: "continuous"
+  # 0.5 s leaves the line ~65 px from its goal (within 1 px after about 3.7 s in the full
+  # 5 s run): the run completes above the 1 px tolerance, so summarize_line reports
+  # "not_converged".
+  expected_status: not_converged

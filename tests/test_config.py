@@ -355,8 +355,8 @@ def test_non_positive_sampling_period(raw, period):
 
 
 def test_unknown_robot(raw):
-    raw["robot"] = "puma560"
-    _expect_error(raw, r"robot: must be one of 'paper_arm', got 'puma560'")
+    raw["robot"] = "kuka_lwr"
+    _expect_error(raw, r"robot: must be one of 'paper_arm', 'puma560', got 'kuka_lwr'")
 
 
 def test_non_positive_intrinsics_and_sizes(raw):

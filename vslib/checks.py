@@ -25,6 +25,11 @@ __all__ = [
     "summarize",
     "damping_loop_poles",
     "max_stable_gain_scale",
+    "visual_stiffness",
+    "stacked_line_regressor",
+    "line_rank_audit",
+    "line_ranks_along",
+    "summarize_line",
 ]
 
 #: Relative tolerance of the numerical ranks (after column equilibration).
@@ -218,3 +223,171 @@ def max_stable_gain_scale(arm, q, K1, period):
     K1 = np.asarray(K1, dtype=float) * (np.eye(arm.n) if np.ndim(K1) == 0 else 1.0)
     lam = np.linalg.eigvals(np.linalg.solve(arm.inertia(q), K1)).real.max()
     return 2.0 / (period * lam) if lam > 0 else math.inf
+
+
+def visual_stiffness(system, q=None):
+    """Stiffness of the image term of (48) at ``q`` and the time constants it gives with ``K1``.
+
+    Near the goal the visual torque of (38)/(61) with the true parameters is ``-P dq``
+    with ``P = sum_s A_s^T B A_s / cz_s`` (the Gauss-Newton Hessian of
+    ``sum_s cz_s dy_s^T B dy_s / 2``), and the damping ``K1`` dominates the slow motion,
+    so each eigen-direction of ``P`` relaxes with the time constant ``K1 / lambda``
+    (scalar ``K1``; generalized eigenvalues of ``(P, K1)`` otherwise).
+
+    Returns
+    -------
+    eigenvalues : ndarray, shape (n,)
+        Of ``P`` relative to ``K1`` (ascending; N m/rad over the damping in N m s/rad).
+    time_constants : ndarray, shape (n,)
+        ``1 / eigenvalues`` (s); ``inf`` for a direction the image does not see.
+    directions : ndarray, shape (n, n)
+        Joint-space directions (columns).
+    """
+    import scipy.linalg
+
+    q = system.q0 if q is None else np.asarray(q, dtype=float)
+    feature = system.feature
+    image, _ = system.measure(q)
+    interaction, depth, _ = feature.closed_loop_terms(q, image, system.theta)
+    B = system.controller.B
+    stiffness = sum(a.T @ B @ a / z for a, z in zip(interaction, depth, strict=True))
+    values, vectors = scipy.linalg.eigh(stiffness, system.controller.K1)
+    with np.errstate(divide="ignore"):
+        constants = np.where(values > 0, 1.0 / np.maximum(values, 1e-300), np.inf)
+    return values, constants, vectors
+
+
+# -- line features (Sec. IV, V.C) -------------------------------------------------------
+def stacked_line_regressor(feature, theta, configurations):
+    """``Wl`` (Eq. (65)) stacked over ``configurations`` (k, n), with ``n = b / |b|`` of
+    ``theta`` at each; shape ``(3 k, n_params)``. Configurations where ``b = 0`` are skipped."""
+    blocks = []
+    for q in configurations:
+        b = feature.b(q, theta)
+        size = float(np.linalg.norm(b))
+        if size > 0:
+            blocks.append(feature.estimation_regressor(q, b / size))
+    return np.vstack(blocks) if blocks else np.zeros((0, feature.n_params))
+
+
+def line_rank_audit(arm, M, xP, u, n_configurations=200, rng=None, rtol=RANK_RTOL, fixed=None):
+    """Ranks of the line regressors over random configurations, both parameterizations.
+
+    Joint angles uniform in ``[-pi, pi]`` (the rank is a property of the arm's kinematics,
+    not of visibility). Returns a dict with, per parameterization ``p``: ``n_params_p``,
+    ``rank_p`` (stacked ``Wl``, the identifiable count), ``rank_products_p`` (stacked
+    ``Phi_l``, the independent products before the scale is removed) and the lifted rank
+    ``rank_lifted`` (independent functions in ``h(q)``, at most 18).
+    """
+    from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
+
+    rng = np.random.default_rng(0) if rng is None else rng
+    configurations = rng.uniform(-np.pi, np.pi, size=(n_configurations, arm.n))
+    out = {
+        "rank_lifted": numerical_rank(
+            np.array([lift_line_pose(arm, q)[0] for q in configurations]), rtol
+        )
+    }
+    for name in ("paper", "minimal"):
+        feature = LineFeature(arm, name, fixed=fixed or DEFAULT_FIXED, check_fixed=False)
+        theta = feature.true_parameters(M, xP, u)
+        products = np.vstack([feature.product_regressor(q) for q in configurations])
+        out[f"n_params_{name}"] = int(feature.n_params)
+        out[f"rank_{name}"] = numerical_rank(
+            stacked_line_regressor(feature, theta, configurations), rtol
+        )
+        out[f"rank_products_{name}"] = numerical_rank(products, rtol)
+    return out
+
+
+def line_ranks_along(system, result, rtol=1e-8):
+    """Along a line run: singular values of ``L`` (3 per sample, Eq. (34)) and the rank of
+    the invariant-set matrix of Eq. (77) with the true parameters.
+
+    Returns ``(sv_L (T, 3), rank_L (T,), rank_77 (T,))``; ``rank_77`` is computed with
+    ``rtol`` relative to the largest singular value (-1 where ``dn = 0`` exactly).
+    """
+    feature = system.feature
+    count = result.t.size
+    sv = np.empty((count, 3))
+    rank_l = np.empty(count, dtype=int)
+    rank_77 = np.empty(count, dtype=int)
+    nd = system.controller.nd
+    for i, q in enumerate(result.q):
+        normal = result.y[i]
+        interaction = feature.interaction_matrix(q, normal, system.theta)
+        sv[i] = np.linalg.svd(interaction, compute_uv=False)
+        rank_l[i] = int(np.sum(sv[i] > rtol * sv[i, 0]))
+        if np.allclose(normal, nd, rtol=0.0, atol=0.0):
+            rank_77[i] = -1
+            continue
+        values = np.linalg.svd(
+            feature.invariant_set_matrix(q, normal, nd, system.theta), compute_uv=False
+        )
+        rank_77[i] = int(np.sum(values > rtol * values[0]))
+    return sv, rank_l, rank_77
+
+
+def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None):
+    """The ``summary.json`` record of a line run (keys of experiment A where they apply).
+
+    ``final_error_px`` is the largest distance (px) of the desired image line's chord end
+    points from the final image line; ``status`` is ``"converged"`` when the run
+    completed with it below ``tolerance_px``. ``audit`` (from `line_rank_audit`) adds
+    ``n_params_paper, rank_paper, n_params_minimal, rank_minimal``.
+    """
+    from .lines import line_errors
+
+    camera = system.camera
+    errors = line_errors(result.y, result.yd, camera.width, camera.height)
+    _, rank_l, rank_77 = line_ranks_along(system, result)
+    active = FrameTerms(
+        system.feature,
+        system.controller.K3,
+        result.frame_t,
+        result.frame_t_removed,
+        result.frame_q,
+        result.frame_y,
+    ).active(result.t[-1])
+    rank, _ = identifiability_rank(
+        system.feature, result.frame_q[active], result.frame_y[active], rtol
+    )
+    rise, vdot_error = lyapunov_checks(result)
+    final = float(errors["max_px"][-1])
+    if result.status == "completed":
+        status = "converged" if final < tolerance_px else "not_converged"
+    else:
+        status = result.status
+    record = {
+        "experiment": system.name,
+        "mode": result.mode,
+        "duration_s": float(result.t[-1]),
+        "final_error_px": final,
+        "time_to_1px_s": time_below(result.t, errors["max_px"], tolerance_px),
+        "final_normal_error": float(errors["normal"][-1]),
+        "final_offset_error_px": float(abs(errors["offset_px"][-1])),
+        "final_angle_error_deg": float(abs(errors["angle_deg"][-1])),
+        "initial_normal_error": float(errors["normal"][0]),
+        "initial_offset_error_px": float(abs(errors["offset_px"][0])),
+        "initial_angle_error_deg": float(abs(errors["angle_deg"][0])),
+        "V_initial": float(result.V[0]),
+        "V_final": float(result.V[-1]),
+        "V_max_rise_rel": rise,
+        "vdot_identity_max_rel_error": vdot_error,
+        "min_rank_L": int(rank_l.min()),
+        "min_rank_invariant_matrix": int(rank_77[rank_77 >= 0].min())
+        if np.any(rank_77 >= 0)
+        else None,
+        "identifiability_rank": int(rank),
+        "n_params": int(system.feature.n_params),
+        "parameterization": system.feature.parameterization,
+        "n_frames": int(np.sum(active)),
+        "wall_time_s": float(result.wall_time_s),
+        "status": status,
+        "simulator_status": result.status,
+        "message": result.message,
+    }
+    if audit is not None:
+        for key in ("n_params_paper", "rank_paper", "n_params_minimal", "rank_minimal"):
+            record[key] = int(audit[key])
+    return record

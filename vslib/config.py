@@ -9,7 +9,13 @@ checks it against a fixed schema and returns a plain nested ``dict``:
 * every array is a float ``ndarray`` of its exact shape;
 * the gains ``K1`` (n, n), ``B`` (2, 2), ``K3`` (2, 2) and ``Gamma`` (m, m) are
   matrices (`gain_matrix`), the values as written are kept under ``gains_raw``;
-* optional keys get their defaults;
+* ``features`` holds either ``points`` or ``lines`` (Sec. V.C: one line, ``true`` and
+  ``initial_estimate`` as ``point``/``direction``, plus ``parameterization``,
+  ``fixed_parameter`` and ``min_chord_px``); for a line ``B`` and ``K3`` are 3 x 3 and
+  ``Gamma`` is 107 x 107 (``"paper"``) or 53 x 53 (``"minimal"``);
+* optional keys get their defaults; the whole ``sensing`` section (the pybullet
+  plant's encoders, velocity estimate, pixel noise, camera latency and torque limits)
+  is optional, with the defaults `SENSING_DEFAULTS`;
 * ``camera.initial_estimate.rotation_defect`` records how far the 3x3 block of the
   initial ``T_ce`` is from a rotation: the paper's estimate has rows
   ``(-0.3, 0, 0.95)``, ``0.3**2 + 0.95**2 = 0.9925``, a defect of 0.0075.
@@ -28,6 +34,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import re
 from collections.abc import Mapping
 from typing import Any, NoReturn
 
@@ -45,17 +52,20 @@ __all__ = [
     "FRAME_POLICIES",
     "WHEN_FULL_POLICIES",
     "IMAGE_DIM",
+    "LINE_DIM",
+    "LINE_PARAMETERS",
     "load_config",
     "validate_config",
     "gain_matrix",
     "check_rotation",
     "n_point_parameters",
+    "SENSING_DEFAULTS",
 ]
 
 #: Robot models a configuration may name (extend together with `ROBOT_DOF`).
-ROBOTS = {"paper_arm"}
+ROBOTS = {"paper_arm", "puma560"}
 #: Degrees of freedom of each robot in `ROBOTS`: the length of every joint vector.
-ROBOT_DOF = {"paper_arm": 3}
+ROBOT_DOF = {"paper_arm": 3, "puma560": 6}
 
 #: Tolerance on ``max|R^T R - I|`` for true (model) rotations.
 ROTATION_TOL = 1e-6
@@ -69,6 +79,10 @@ WHEN_FULL_POLICIES = ("keep", "replace_oldest")
 
 #: Dimension of one point's image error (u, v): the size of the gains B and K3.
 IMAGE_DIM = 2
+#: Dimension of one line's image error (the normal n): the size of B and K3 for lines.
+LINE_DIM = 3
+#: Estimated parameters of one line per parameterization (`vslib.lines`): 108 - 1, 54 - 1.
+LINE_PARAMETERS = {"paper": 107, "minimal": 53}
 
 # Relative tolerance on |G - G^T| / max|G| for a gain given as a full matrix.
 
@@ -260,6 +274,7 @@ def _validate(raw):
             "duration",
             "frames",
             "image_margin",
+            "sensing",
         ),
         required=(
             "experiment",
@@ -279,8 +294,18 @@ def _validate(raw):
         _fail("robot", f"no number of joints for {robot!r} in ROBOT_DOF")
     dof = ROBOT_DOF[robot]
     features = _features(top["features"], "features")
-    n_points = features["points"]["true"].shape[0]
-    gains, gains_raw = _gains(top["gains"], "gains", dof, n_point_parameters(n_points))
+    if "lines" in features:
+        lines = features["lines"]
+        gains, gains_raw = _gains(
+            top["gains"],
+            "gains",
+            dof,
+            LINE_PARAMETERS[lines["parameterization"]],
+            error_dim=LINE_DIM,
+        )
+    else:
+        n_points = features["points"]["true"].shape[0]
+        gains, gains_raw = _gains(top["gains"], "gains", dof, n_point_parameters(n_points))
     return {
         "experiment": _string(top["experiment"], "experiment"),
         "description": _string(top.get("description", ""), "description"),
@@ -297,6 +322,7 @@ def _validate(raw):
         "duration": _positive(top["duration"], "duration"),
         "frames": _frames(top["frames"], "frames"),
         "image_margin": _nonnegative(top.get("image_margin", 0.0), "image_margin"),
+        "sensing": _sensing(top.get("sensing", {}), "sensing", robot, dof),
     }
 
 
@@ -374,12 +400,58 @@ def _points(value, path):
     return {"true": true_points, "initial_estimate": estimate}
 
 
-_FEATURE_KINDS = {"points": _points}
-_REQUIRED_FEATURES = ("points",)
+def _lines(value, path):
+    """One 3-D line (Sec. V.C): ``true`` and ``initial_estimate`` as ``point``/``direction``."""
+    section = _mapping(
+        value,
+        path,
+        allowed=(
+            "true",
+            "initial_estimate",
+            "parameterization",
+            "fixed_parameter",
+            "min_chord_px",
+        ),
+        required=("true", "initial_estimate"),
+    )
+    out = {}
+    for key in ("true", "initial_estimate"):
+        key_path = _join(path, key)
+        line = _mapping(section[key], key_path, allowed=("point", "direction"))
+        point = _float_array(line["point"], _join(key_path, "point"), (3,))
+        direction = _float_array(line["direction"], _join(key_path, "direction"), (3,))
+        if not np.any(direction):
+            _fail(_join(key_path, "direction"), "must be non-zero (a line needs a direction)")
+        out[key] = {"point": point, "direction": direction}
+    out["parameterization"] = _choice(
+        section.get("parameterization", "paper"),
+        _join(path, "parameterization"),
+        tuple(LINE_PARAMETERS),
+    )
+    fixed_path = _join(path, "fixed_parameter")
+    fixed = _string(section.get("fixed_parameter", "N31*u2"), fixed_path)
+    if not re.fullmatch(r"N[1-3][1-3]\*u[1-3]", fixed):
+        _fail(
+            fixed_path,
+            f"must name a term-(24) product N{{i}}{{j}}*u{{k}} (1-based), got {fixed!r}: only "
+            "those have their own regressor column (see vslib.lines)",
+        )
+    out["fixed_parameter"] = fixed
+    out["min_chord_px"] = _nonnegative(
+        section.get("min_chord_px", 50.0), _join(path, "min_chord_px")
+    )
+    return out
+
+
+_FEATURE_KINDS = {"points": _points, "lines": _lines}
 
 
 def _features(value, path):
-    section = _mapping(value, path, allowed=tuple(_FEATURE_KINDS), required=_REQUIRED_FEATURES)
+    section = _mapping(value, path, allowed=tuple(_FEATURE_KINDS), required=())
+    if not section:
+        _fail(_join(path, "points"), "missing required key (or give features.lines)")
+    if len(section) > 1:
+        _fail(path, f"one feature kind per experiment, got {', '.join(sorted(section))}")
     return {
         kind: validator(section[kind], _join(path, kind))
         for kind, validator in _FEATURE_KINDS.items()
@@ -407,8 +479,8 @@ def _joints(value, path, robot, dof):
     return joints
 
 
-def _gains(value, path, dof, n_parameters):
-    sizes = {"K1": dof, "B": IMAGE_DIM, "K3": IMAGE_DIM, "Gamma": n_parameters}
+def _gains(value, path, dof, n_parameters, error_dim=IMAGE_DIM):
+    sizes = {"K1": dof, "B": error_dim, "K3": error_dim, "Gamma": n_parameters}
     section = _mapping(value, path, allowed=tuple(sizes))
     gains = {}
     gains_raw = {}
@@ -426,6 +498,150 @@ def _sampled(value, path, duration):
         "gain_scale": _positive(section.get("gain_scale", 1.0), _join(path, "gain_scale")),
         "substeps": _positive_int(section.get("substeps", 4), _join(path, "substeps")),
         "duration": _positive(section.get("duration", duration), _join(path, "duration")),
+    }
+
+
+#: Defaults of the optional ``sensing`` section (the pybullet plant, `vslib.plant_pybullet`).
+#: The paper's values (Sec. V) where it gives them: encoders of 2000 pulses per motor
+#: turn behind gear ratios 480:49, 12:1, 384:49 (joint resolutions 3.21e-4, 2.62e-4 and
+#: 4.01e-4 rad), joint velocities by differencing the angles, motors of 20, 10, 10 W.
+#: Our choices: no velocity filter, no added pixel noise (the rendered image has its own
+#: quantization), one frame of camera latency, torque limits at the motors' stall torque
+#: for an assumed no-load speed of 8000 rpm (see `torque_limits_from_power`), and
+#: features measured from the rendered image.
+SENSING_DEFAULTS = {
+    "features": "rendered",
+    "gear_ratios": [[480.0, 49.0], [12.0, 1.0], [384.0, 49.0]],
+    "encoder": {"enabled": True, "pulses_per_turn": 2000},
+    "velocity": {"method": "difference", "filter_time_constant": 0.0},
+    "pixel_noise_std": 0.0,
+    "camera_latency_frames": 1,
+    "torque_limits": {
+        "enabled": True,
+        "motor_power_W": [20.0, 10.0, 10.0],
+        "no_load_speed_rpm": 8000.0,
+    },
+}
+#: How the pybullet plant measures the image features.
+SENSING_FEATURES = ("rendered", "model")
+#: How the pybullet plant measures the joint velocities.
+VELOCITY_METHODS = ("difference", "true")
+
+
+def _boolean(value, path):
+    if not isinstance(value, (bool, np.bool_)):
+        _fail(path, f"must be true or false, got {_type_name(value)} {value!r}")
+    return bool(value)
+
+
+def _nonnegative_int(value, path):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        _fail(path, f"must be an integer, got {_type_name(value)} {value!r}")
+    if value < 0:
+        _fail(path, f"must be >= 0, got {_show(value)}")
+    return int(value)
+
+
+def _per_joint(value, path, dof, shape):
+    array = _float_array(value, path, shape)
+    if array.shape[0] != dof:
+        _fail(path, f"wrong shape (got {array.shape}, expected {dof} rows: one per joint)")
+    if np.any(array <= 0):
+        _fail(path, f"must be positive, got {_show(array)}")
+    return array
+
+
+def _sensing(value, path, robot, dof):
+    """The optional ``sensing`` section: every key optional, defaults `SENSING_DEFAULTS`.
+
+    The defaults of ``gear_ratios`` and ``torque_limits.motor_power_W`` are the paper's
+    arm's; for another robot they are None, and the encoders and torque limits, which
+    need them, default to disabled (enabling them without the values is an error).
+    """
+    defaults = SENSING_DEFAULTS
+    paper = robot == "paper_arm"
+    section = _mapping(value, path, allowed=tuple(defaults), required=())
+    encoder_path, velocity_path = _join(path, "encoder"), _join(path, "velocity")
+    limits_path = _join(path, "torque_limits")
+    encoder = _mapping(
+        section.get("encoder", {}), encoder_path, allowed=tuple(defaults["encoder"]), required=()
+    )
+    velocity = _mapping(
+        section.get("velocity", {}),
+        velocity_path,
+        allowed=tuple(defaults["velocity"]),
+        required=(),
+    )
+    limits = _mapping(
+        section.get("torque_limits", {}),
+        limits_path,
+        allowed=tuple(defaults["torque_limits"]),
+        required=(),
+    )
+
+    def pick(sub, key, default_section):
+        return sub.get(key, defaults[default_section][key])
+
+    ratios_path = _join(path, "gear_ratios")
+    ratios = section.get("gear_ratios", defaults["gear_ratios"] if paper else None)
+    ratios = None if ratios is None else _per_joint(ratios, ratios_path, dof, ("n", 2))
+    power_path = _join(limits_path, "motor_power_W")
+    power = limits.get(
+        "motor_power_W", defaults["torque_limits"]["motor_power_W"] if paper else None
+    )
+    power = None if power is None else _per_joint(power, power_path, dof, ("n",))
+    encoder_on = _boolean(
+        encoder.get("enabled", paper and defaults["encoder"]["enabled"]),
+        _join(encoder_path, "enabled"),
+    )
+    limits_on = _boolean(
+        limits.get("enabled", paper and defaults["torque_limits"]["enabled"]),
+        _join(limits_path, "enabled"),
+    )
+    if (encoder_on or limits_on) and ratios is None:
+        _fail(ratios_path, "missing required key (required when encoders or limits are enabled)")
+    if limits_on and power is None:
+        _fail(power_path, "missing required key (required when torque limits are enabled)")
+    return {
+        "features": _choice(
+            section.get("features", defaults["features"]),
+            _join(path, "features"),
+            SENSING_FEATURES,
+        ),
+        "gear_ratios": ratios,
+        "encoder": {
+            "enabled": encoder_on,
+            "pulses_per_turn": _positive_int(
+                pick(encoder, "pulses_per_turn", "encoder"), _join(encoder_path, "pulses_per_turn")
+            ),
+        },
+        "velocity": {
+            "method": _choice(
+                pick(velocity, "method", "velocity"),
+                _join(velocity_path, "method"),
+                VELOCITY_METHODS,
+            ),
+            "filter_time_constant": _nonnegative(
+                pick(velocity, "filter_time_constant", "velocity"),
+                _join(velocity_path, "filter_time_constant"),
+            ),
+        },
+        "pixel_noise_std": _nonnegative(
+            section.get("pixel_noise_std", defaults["pixel_noise_std"]),
+            _join(path, "pixel_noise_std"),
+        ),
+        "camera_latency_frames": _nonnegative_int(
+            section.get("camera_latency_frames", defaults["camera_latency_frames"]),
+            _join(path, "camera_latency_frames"),
+        ),
+        "torque_limits": {
+            "enabled": limits_on,
+            "motor_power_W": power,
+            "no_load_speed_rpm": _positive(
+                pick(limits, "no_load_speed_rpm", "torque_limits"),
+                _join(limits_path, "no_load_speed_rpm"),
+            ),
+        },
     }
 
 

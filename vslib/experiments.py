@@ -13,14 +13,22 @@ from .camera import Camera, intrinsic_matrix
 from .config import load_config
 from .control import PointController
 from .estimation import make_policy
+from .gains import as_gain
+from .lines import LineController, LineFeature, LineServoSystem
 from .points import PointFeature
-from .robots import PaperArm
+from .robots import PaperArm, Puma560
 from .simulate import PointServoSystem
 
-__all__ = ["ROBOT_MODELS", "make_robot", "make_camera", "build_point_system"]
+__all__ = [
+    "ROBOT_MODELS",
+    "make_robot",
+    "make_camera",
+    "build_point_system",
+    "build_line_system",
+]
 
 #: Robot constructors by the names used in the configuration files.
-ROBOT_MODELS = {"paper_arm": PaperArm}
+ROBOT_MODELS = {"paper_arm": PaperArm, "puma560": Puma560}
 
 
 def make_robot(name):
@@ -109,5 +117,99 @@ def build_point_system(config, policy=None, gain_scale=1.0):
         image_margin=config["image_margin"],
         name=config["experiment"],
         substeps=config["sampled"]["substeps"],
+    )
+    return system.with_gains(gain_scale) if gain_scale != 1.0 else system
+
+
+# -- line features (Sec. V.C) ---------------------------------------------------------
+def build_line_system(
+    config, policy=None, gain_scale=1.0, parameterization=None, flip_measurement_sign=False
+):
+    """A `vslib.lines.LineServoSystem` from a configuration with ``features.lines``.
+
+    The sign rule of `vslib.lines`: the true line's direction is oriented so that the
+    measured ``n(q0) = b / |b|`` agrees with the model, ``n(q0) . b_hat(q0, theta_hat0) > 0``;
+    ``nd`` is the true line's normal at the desired joints with the same orientation.
+
+    Parameters
+    ----------
+    config : str, Path or dict
+    policy : str, optional
+        Override the frame-selection policy.
+    gain_scale : float, optional
+        Multiply all four gains by this.
+    parameterization : {"paper", "minimal"}, optional
+        Override the configuration's parameterization (``Gamma`` must then be a scalar or
+        a vector written for the new size).
+    flip_measurement_sign : bool, optional
+        Measure ``-n`` (and ``-nd``) instead: the sign rule violated on purpose, to show
+        what happens. ``theta`` stays the truth of the rule's convention, so ``V`` and the
+        (73) check do not describe that run.
+
+    Raises
+    ------
+    SingularEstimateError
+        If the truth oriented by the rule has a fixed parameter of the sign opposite to
+        the estimate's (no estimate with the fixed value can reach it).
+    """
+    if not isinstance(config, dict):
+        config = load_config(config)
+    lines = config["features"]["lines"]
+    parameterization = parameterization or lines["parameterization"]
+    arm = make_robot(config["robot"])
+    camera = make_camera(config["camera"]["true"])
+    feature = LineFeature(arm, parameterization, fixed=lines["fixed_parameter"])
+    estimate = config["camera"]["initial_estimate"]
+    intrinsics = estimate["intrinsics"]
+    K_hat = intrinsic_matrix(
+        intrinsics["au"],
+        intrinsics["av"],
+        intrinsics["u0"],
+        intrinsics["v0"],
+        intrinsics.get("skew", 0.0),
+    )
+    line_hat = lines["initial_estimate"]
+    theta_hat0 = feature.initial_estimate(
+        K_hat, estimate["T_ce"], line_hat["point"], line_hat["direction"]
+    )
+    joints = config["joints"]
+    point = lines["true"]["point"].copy()
+    direction = lines["true"]["direction"] / np.linalg.norm(lines["true"]["direction"])
+    b_hat0 = feature.b(joints["initial"], theta_hat0)
+    if camera.project_line(arm.fkine(joints["initial"]), point, direction) @ b_hat0 < 0:
+        direction = -direction  # rule 1: the measurement agrees with the model at the start
+    theta = feature.true_parameters(camera.M, point, direction)
+    nd = camera.project_line(arm.fkine(joints["desired"]), point, direction)
+    if flip_measurement_sign:
+        direction, nd = -direction, -nd
+    gains = config["gains"]
+    Gamma = gains["Gamma"]
+    if Gamma.shape[0] != feature.n_params:
+        raw = np.asarray(config["gains_raw"]["Gamma"], dtype=float)
+        Gamma = as_gain(raw, feature.n_params, "Gamma")
+    controller = LineController(feature, nd, gains["K1"], gains["B"], gains["K3"], Gamma)
+    frames = config["frames"]
+    system = LineServoSystem(
+        arm=arm,
+        camera=camera,
+        line_point=point,
+        line_direction=direction,
+        controller=controller,
+        theta=theta,
+        theta_hat0=theta_hat0,
+        q0=joints["initial"].copy(),
+        qd0=joints["initial_velocity"].copy(),
+        policy=make_policy(
+            policy or frames["policy"],
+            frames["k"],
+            spacing=frames["spacing"],
+            threshold=frames["threshold"],
+            when_full=frames["when_full"],
+        ),
+        sampling_period=config["sampling_period"],
+        image_margin=config["image_margin"],
+        name=config["experiment"],
+        substeps=config["sampled"]["substeps"],
+        min_chord_px=lines["min_chord_px"],
     )
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system

@@ -37,6 +37,9 @@ __all__ = [
     "plot_lyapunov",
     "plot_mode_comparison",
     "plot_singular_values",
+    "plot_line_initial_desired",
+    "plot_normal_error",
+    "plot_line_trajectory",
 ]
 
 #: Colours of successive image points (matplotlib's default cycle).
@@ -402,4 +405,121 @@ def plot_singular_values(values, rtol=None):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title("Identifiability: singular values of the stacked Wp")
+    return fig
+
+
+# -- line features (Sec. V.C, Figs. 11-13): owned by the line-feature work -------------
+def _draw_image_line(ax, normal, width, height, **style):
+    """Draw the chord of the image line ``normal`` inside the image; return the line."""
+    from .lines import image_line_segment
+
+    segment = image_line_segment(normal, width, height)
+    if segment is None:
+        return None
+    return ax.plot(segment[:, 0], segment[:, 1], **style)[0]
+
+
+def plot_line_initial_desired(n0, nd, width, height, n_estimated=None):
+    """Fig. 11: the initial image line (solid) and the desired one (dashed, black).
+
+    Parameters
+    ----------
+    n0, nd : array_like, shape (3,)
+        Initial and desired image-line normals (``n . [u, v, 1] = 0``).
+    width, height : float
+        Image size (px).
+    n_estimated : array_like, shape (3,), optional
+        The line predicted by the initial estimate (dotted), when it crosses the image.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    _image_axes(ax, width, height)
+    _draw_image_line(ax, np.ravel(n0), width, height, color="C0", lw=2.0, label="initial")
+    _draw_image_line(
+        ax, np.ravel(nd), width, height, color="black", ls="--", lw=1.8, label="desired"
+    )
+    if n_estimated is not None:
+        _draw_image_line(
+            ax,
+            np.ravel(n_estimated),
+            width,
+            height,
+            color="C3",
+            ls=":",
+            lw=1.5,
+            label="initial estimate's prediction",
+        )
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("Initial and desired image lines", pad=28)
+    return fig
+
+
+def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None):
+    """Fig. 12: the errors of the normal vector ``dn = n - nd`` (three components), and,
+    when given, the line's angle (deg) and offset (px) errors on a second axes.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    t = np.asarray(t, dtype=float)
+    error = np.asarray(n, dtype=float).reshape(t.size, 3) - np.ravel(nd)[None, :]
+    extra = angle_deg is not None and offset_px is not None
+    fig, axes = plt.subplots(
+        2 if extra else 1, 1, figsize=(5.5, 5.6 if extra else 3.5), sharex=True, squeeze=False
+    )
+    ax = axes[0, 0]
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    for i in range(3):
+        ax.plot(t, error[:, i], color=_COLOURS[i], label=f"Δn{i + 1}")
+    ax.set_ylabel("normal error Δn")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Errors of the normal vector")
+    if extra:
+        bottom = axes[1, 0]
+        bottom.plot(t, offset_px, color="C0", label="offset at the image centre (px)")
+        bottom.set_ylabel("offset error (px)")
+        bottom.grid(alpha=0.3)
+        twin = bottom.twinx()
+        twin.plot(t, angle_deg, color="C3", ls="--", label="angle (deg)")
+        twin.set_ylabel("angle error (deg)", color="C3")
+        bottom.legend(loc="upper right", fontsize=8)
+        twin.legend(loc="lower right", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 0].set_xlim(t[0], t[-1])
+    fig.tight_layout()
+    return fig
+
+
+def plot_line_trajectory(n, nd, width, height, count=8):
+    """The image line along a run: ``count`` snapshots from start (light) to end (dark),
+    and the goal (dashed, black).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    normals = np.asarray(n, dtype=float).reshape(-1, 3)
+    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    _image_axes(ax, width, height)
+    cmap = plt.get_cmap("viridis")
+    picks = np.unique(np.linspace(0, len(normals) - 1, count).astype(int))
+    for rank, index in enumerate(picks):
+        _draw_image_line(
+            ax,
+            normals[index],
+            width,
+            height,
+            color=cmap(rank / max(len(picks) - 1, 1)),
+            lw=1.3,
+            label="start" if rank == 0 else ("end" if index == picks[-1] else None),
+        )
+    _draw_image_line(ax, np.ravel(nd), width, height, color="black", ls="--", lw=1.5, label="goal")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("Image line along the run", pad=28)
     return fig

@@ -72,3 +72,22 @@ frames:
   when_full: keep                # our choice: keep the first k frames
 
 image_margin: 0.0                # our choice: px kept clear of the image border
+
+sensing:                         # the pybullet plant only (vslib/plant_pybullet.py); optional
+  features: rendered             # our choice: measured from the rendered image ("model": ideal)
+  gear_ratios:                   # paper Sec. V: motor turns per joint turn, 480:49, 12:1, 384:49
+    - [480.0, 49.0]
+    - [12.0, 1.0]
+    - [384.0, 49.0]
+  encoder:
+    enabled: true
+    pulses_per_turn: 2000        # paper Sec. V: on the motors; 3.21e-4, 2.62e-4, 4.01e-4 rad at the joints
+  velocity:
+    method: difference           # paper Sec. V: joint velocities by differencing the angles
+    filter_time_constant: 0.0    # our choice: seconds, 0 = no low-pass filter
+  pixel_noise_std: 0.0           # our choice: px added to each coordinate (the image has its own)
+  camera_latency_frames: 1       # our choice: the controller uses the previous image
+  torque_limits:
+    enabled: true
+    motor_power_W: [20.0, 10.0, 10.0]   # paper Sec. V: Maxon DC motors
+    no_load_speed_rpm: 8000.0    # our choice (not given): stall torque 4 P N / w0 = 0.94, 0.57, 0.37 N m
