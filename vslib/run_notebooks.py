@@ -1,8 +1,9 @@
 """Execute the notebooks with papermill: ``python -m vslib.run_notebooks --all``.
 
 Each notebook runs with its full-size defaults (the values of its ``parameters`` cell),
-except ``output_dir``, which points at the repository's ``figures/`` folder. Executed
-copies go to ``build/notebooks/`` (ignored by git). ``make figures`` calls this.
+except ``output_dir``, which is ``figures/<notebook stem>/`` (its figures, PDF and PNG,
+its ``summary.json`` and its run's arrays). Executed copies go to ``build/notebooks/``
+(ignored by git). ``make figures`` calls this.
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help="notebook stems, e.g. 01_one_point")
     parser.add_argument("--all", action="store_true", help="run every notebook")
-    parser.add_argument("--output-dir", default=str(ROOT / "figures"))
+    parser.add_argument(
+        "--output-dir", default=str(ROOT / "figures"), help="each notebook writes to a subfolder"
+    )
     parser.add_argument("--build-dir", default=str(ROOT / "build" / "notebooks"))
     parser.add_argument(
         "--ci", action="store_true", help="use the small parameters of data/ci.yaml"
@@ -62,11 +65,15 @@ def main(argv=None):
     if not args.all and not args.names:
         parser.error("name notebooks or pass --all")
     ci = yaml.safe_load((ROOT / "data" / "ci.yaml").read_text()) if args.ci else {}
-    output_dir = Path(args.output_dir).resolve()
-    output_dir.mkdir(parents=True, exist_ok=True)
     for path in notebook_paths(None if args.all else args.names):
+        output_dir = Path(args.output_dir).resolve() / path.stem
+        output_dir.mkdir(parents=True, exist_ok=True)
         parameters = {k: v for k, v in (ci.get(path.stem) or {}).items() if k != "expected_status"}
         seconds = run(path, output_dir, Path(args.build_dir), parameters)
+        summary = output_dir / "summary.json"
+        if summary.exists():
+            (output_dir / "summaries").mkdir(exist_ok=True)
+            summary.replace(output_dir / "summaries" / f"{path.stem}.json")
         print(f"{path.name}: {seconds:.1f} s -> {output_dir}")
     return 0
 
