@@ -267,9 +267,9 @@ class LineFeature:
         self.n_params = self._n_phi - 1
         self._sign_fixed = fixed_sign is not None
         self.fixed_sign = 1.0 if fixed_sign is None else float(fixed_sign)
-        #: One line (the simulator sizes its depth arrays with ``n_points``).
+        #: One line: one feature with one depth ``|b|`` (what simulators size by).
         self.n_lines = 1
-        self.n_points = 1
+        self.n_features = 1
         self.error_size = 3
         self.n_errors = 3
         self.E = _theta_map(parameterization)

@@ -143,6 +143,8 @@ class PointFeature:
         #: Size of one feature's image error and the number of stacked error components.
         self.error_size = 2
         self.n_errors = 2 * self.n_points
+        #: Number of features (points here), each with one depth (what simulators size by).
+        self.n_features = self.n_points
         self._index = _layout(self.n_points, self.shared)
         self._index_flat = self._index.reshape(-1)
         self._n_phi = self.n_params + 1

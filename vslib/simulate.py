@@ -237,7 +237,7 @@ def _json_default(value):
 def _check_start(system):
     image, depth = system.measure(system.q0)
     if np.any(depth <= 0):
-        raise FeatureBehindCameraError(f"initial depth {depth} m: a point is behind the camera")
+        raise FeatureBehindCameraError(f"initial depth {depth} m: a feature is behind the camera")
     if system.image_clearance(image) < 0:
         raise FeatureOutOfViewError(f"initial image points {image.ravel()} leave the image")
     if np.any(np.atleast_1d(system.feature.depth(system.q0, system.theta_hat0)) <= 0):
@@ -450,12 +450,12 @@ def _run_sampled(system, frames, duration):
             break
         image, depth = system.measure(q)
         if np.any(depth <= 0):
-            status, message = "behind_camera", f"a point is behind the camera at t = {t:.4g} s"
+            status, message = "behind_camera", f"a feature is behind the camera at t = {t:.4g} s"
             times.append(t)
             states.append(state)
             break
         if system.image_clearance(image) < 0:
-            status, message = "left_image", f"a point left the image at t = {t:.4g} s"
+            status, message = "left_image", f"a feature left the image at t = {t:.4g} s"
             times.append(t)
             states.append(state)
             break
@@ -486,8 +486,8 @@ def _assemble(system, frames, t, states, status, message, mode, wall):
     count = t.size
     image = np.empty((count, feature.n_errors))
     tau = np.empty((count, n))
-    depth = np.empty((count, feature.n_points))
-    depth_hat = np.empty((count, feature.n_points))
+    depth = np.empty((count, feature.n_features))
+    depth_hat = np.empty((count, feature.n_features))
     for i in range(count):
         measured, _ = system.measure(q[i])
         image[i] = measured.ravel()
