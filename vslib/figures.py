@@ -108,7 +108,7 @@ def plot_initial_desired(y0, yd, width, height):
     _image_axes(ax, width, height)
     ax.plot(start[:, 0], start[:, 1], "o", mfc="none", mec="C0", ms=9, mew=1.8, label="initial")
     ax.plot(goal[:, 0], goal[:, 1], "s", color="black", ms=7, label="desired")
-    ax.legend(loc="lower right")
+    ax.legend(loc="best")  # the least crowded corner: never over a feature
     ax.set_title("Initial and desired image features", pad=28)
     return fig
 
@@ -187,7 +187,7 @@ def plot_image_trajectory(y, yd, width, height):
             label="start" if s == 0 else None,
         )
     ax.plot(goal[:, 0], goal[:, 1], "s", color="black", ms=7, label="goal")
-    ax.legend(loc="lower right")
+    ax.legend(loc="best")
     ax.set_title("Image-plane trajectory", pad=28)
     return fig
 
