@@ -350,6 +350,7 @@ class Scene:
         sphere_radius=0.0025,
         bar_radius=0.0015,
         bar_length=0.4,
+        bar_piece=0.02,
         near=0.01,
         far=5.0,
         row_offset=ROW_OFFSET,
@@ -365,7 +366,7 @@ class Scene:
         self.near, self.far = float(near), float(far)
         self.client = pybullet.connect(pybullet.DIRECT)
         try:
-            self._build(points, lines, backdrop, sphere_radius, bar_radius, bar_length)
+            self._build(points, lines, backdrop, sphere_radius, bar_radius, bar_length, bar_piece)
         except Exception:
             self.close()
             raise
@@ -373,7 +374,7 @@ class Scene:
         self._projection_list = self.projection.T.ravel().tolist()
 
     # -- construction ------------------------------------------------------------------
-    def _build(self, points, lines, backdrop, sphere_radius, bar_radius, bar_length):
+    def _build(self, points, lines, backdrop, sphere_radius, bar_radius, bar_length, bar_piece):
         p, cid = self._p, self.client
         p.setGravity(0.0, 0.0, -self.arm.g, physicsClientId=cid)
         p.setTimeStep(self.physics_dt, physicsClientId=cid)
@@ -435,7 +436,7 @@ class Scene:
         # TinyRenderer scans each triangle's screen bounding box: one long bar across the
         # view costs ~50 ms a frame, the same bar as short pieces a few ms (one body per
         # piece: createVisualShapeArray crashes pybullet 3.2.7 beyond about 16 shapes)
-        pieces = max(1, math.ceil(bar_length / 0.02))
+        pieces = max(1, math.ceil(bar_length / float(bar_piece)))
         piece = bar_length / pieces
         shape = p.createVisualShape(
             p.GEOM_CYLINDER,
