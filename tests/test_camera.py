@@ -110,3 +110,11 @@ def test_in_image_with_margin():
     assert camera.in_image([10.0, 10.0], margin=10.0)
     assert not camera.in_image([9.9, 10.0], margin=10.0)
     assert not camera.in_image([320.0, 475.0], margin=10.0)
+
+
+def test_line_parallel_to_the_image_plane_behind_the_camera_is_refused():
+    camera = Camera(800.0, 800.0, 320.0, 240.0, np.eye(4))
+    with pytest.raises(FeatureBehindCameraError, match="behind"):
+        camera.project_line(np.eye(4), [0.0, 0.1, -1.0], [1.0, 0.0, 0.0])
+    normal = camera.project_line(np.eye(4), [0.0, 0.1, 1.0], [1.0, 0.0, 0.0])
+    assert abs(normal @ [320.0, 240.0 + 80.0, 1.0]) < 1e-9

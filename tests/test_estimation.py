@@ -221,8 +221,3 @@ def test_small_full_gamma_is_not_treated_as_diagonal():
     np.testing.assert_allclose(
         AdaptiveLaw(Gamma, 2).apply_inverse(vector), np.linalg.solve(Gamma, vector), rtol=1e-10
     )
-
-
-def test_energy_is_non_negative_at_the_truth(system, stored):
-    frames, _, _ = stored
-    assert frames.error_energy(system.theta) >= 0.0

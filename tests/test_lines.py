@@ -10,7 +10,7 @@ import pytest
 from vslib.camera import Camera, intrinsic_matrix
 from vslib.checks import line_rank_audit, numerical_rank, stacked_line_regressor
 from vslib.config import load_config
-from vslib.errors import DegenerateLineError, ShapeError, SingularEstimateError
+from vslib.errors import DegenerateLineError, GainError, ShapeError, SingularEstimateError
 from vslib.estimation import FrameSet
 from vslib.experiments import build_line_system
 from vslib.lines import (
@@ -376,8 +376,10 @@ def test_bad_inputs(system, arm):
         feature.estimation_regressor(system.q0, 2.0 * n)
     with pytest.raises(ShapeError):
         feature.control_regressor(system.q0, n, np.zeros(2), 5.0)
-    with pytest.raises(ShapeError):
+    with pytest.raises(GainError, match="B: wrong shape"):
         feature.control_regressor(system.q0, n, np.zeros(3), np.eye(2))
+    with pytest.raises(GainError, match="B: must be positive"):
+        feature.control_regressor(system.q0, n, np.zeros(3), -5.0)
     with pytest.raises(ValueError, match="parameterization"):
         LineFeature(arm, "plucker")
     with pytest.raises(SingularEstimateError, match="term-\\(24\\)"):

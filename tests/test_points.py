@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from vslib.camera import Camera
 from vslib.checks import numerical_rank, random_frames
-from vslib.errors import ShapeError, SingularEstimateError
+from vslib.errors import GainError, ShapeError, SingularEstimateError
 from vslib.experiments import build_point_system
 from vslib.points import PointFeature
 from vslib.robots import PaperArm, skew
@@ -397,3 +397,14 @@ def test_three_points_image_velocity(geometry3, rng):
             np.testing.assert_allclose(
                 predicted[s], numeric[s], rtol=0, atol=1e-6 * np.linalg.norm(numeric[s])
             )
+
+
+def test_regressor_refuses_bad_gain_and_non_finite_theta(system):
+    feature, q = system.feature, system.q0
+    image, _ = system.measure(q)
+    with pytest.raises(GainError, match="B: must be positive"):
+        feature.control_regressor(q, image, np.ones(2), -1.0)
+    theta = system.theta.copy()
+    theta[3] = np.nan
+    with pytest.raises(ShapeError, match="non-finite"):
+        feature.interaction_matrix(q, image, theta)

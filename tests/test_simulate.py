@@ -188,3 +188,14 @@ def test_initial_estimate_with_nonpositive_depth_raises(system):
 def test_bad_arguments_raise(system, mode, duration):
     with pytest.raises(ValueError):
         simulate(system, mode=mode, duration=duration)
+
+
+def test_non_finite_initial_state_is_refused(system):
+    from dataclasses import replace
+
+    from vslib.errors import ShapeError
+
+    theta_hat0 = system.theta_hat0.copy()
+    theta_hat0[0] = np.nan
+    with pytest.raises(ShapeError, match="theta_hat0"):
+        simulate(replace(system, theta_hat0=theta_hat0), duration=0.1)

@@ -192,6 +192,11 @@ class Camera:
         point = inverse @ np.append(xP, 1.0)
         through = self.M @ point
         along = self.M @ (inverse @ np.append(u / scale, 0.0))
+        if abs(along[2]) <= 1e-12 * float(np.linalg.norm(along)) and through[2] <= 0:
+            raise FeatureBehindCameraError(
+                f"the line through {xP} along {u} is parallel to the image plane and behind "
+                "the camera: no point of it is in front"
+            )
         b = np.cross(through, along)
         size = float(np.linalg.norm(b))
         if size <= 1e-12 * float(np.linalg.norm(self.M) ** 2 * np.linalg.norm(point)):

@@ -22,6 +22,7 @@ __all__ = [
     "ranks_along",
     "lyapunov_checks",
     "time_below",
+    "rise_relative_to_decrease",
     "summarize",
     "damping_loop_poles",
     "max_stable_gain_scale",
@@ -130,6 +131,20 @@ def lyapunov_checks(result):
     return rise, (error / scale if scale > 0 else error)
 
 
+def rise_relative_to_decrease(V):
+    """Largest ``V(t_{k+1}) - V(t_k)`` over the total decrease ``V(0) - min V``.
+
+    A sharper monotonicity test than ``V_max_rise_rel``: ``V(0)`` is mostly the
+    Gamma-weighted parameter error, which hardly changes during a run. None when ``V``
+    never decreases.
+    """
+    V = np.asarray(V, dtype=float)
+    decrease = float(V[0] - V.min())
+    if V.size < 2 or decrease <= 0:
+        return None
+    return float(np.max(np.diff(V)) / decrease)
+
+
 def time_below(t, error, threshold=1.0):
     """First time after which ``error`` stays below ``threshold`` (None if it never does)."""
     above = np.flatnonzero(error >= threshold)
@@ -162,7 +177,6 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         system.feature, result.frame_q[active], result.frame_y[active], rtol
     )
     rise, vdot_error = lyapunov_checks(result)
-    decrease = float(result.V[0] - result.V.min())
     if result.status == "completed":
         status = "converged" if np.all(final < tolerance_px) else "not_converged"
     else:
@@ -177,9 +191,7 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
         "V_max_rise_rel": rise,
-        # V(0) is mostly Gamma-weighted parameter error, so also relate the rise to the
-        # decrease of V, a much sharper test of monotonicity
-        "V_max_rise_rel_decrease": (rise * float(result.V[0]) / decrease) if decrease > 0 else None,
+        "V_max_rise_rel_decrease": rise_relative_to_decrease(result.V),
         "vdot_identity_max_rel_error": vdot_error,
         "min_rank_A": int(rank_a.min()),
         "min_rank_dXdq": int(rank_x.min()),
@@ -373,6 +385,7 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
         "V_max_rise_rel": rise,
+        "V_max_rise_rel_decrease": rise_relative_to_decrease(result.V),
         "vdot_identity_max_rel_error": vdot_error,
         "min_rank_L": int(rank_l.min()),
         "min_rank_invariant_matrix": int(rank_77[rank_77 >= 0].min())

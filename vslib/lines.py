@@ -371,6 +371,8 @@ class LineFeature:
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
             raise ShapeError(f"theta: expected shape ({self.n_params},), got {theta.shape}")
+        if not np.all(np.isfinite(theta)):
+            raise ShapeError("theta: contains non-finite values")
         return theta
 
     def _check_fixed(self, n_configurations=40):
@@ -419,12 +421,7 @@ class LineFeature:
         return as_joint_vector(q, self.n)
 
     def _gain(self, B):
-        B = np.asarray(B, dtype=float)
-        if B.ndim == 0:
-            B = B * np.eye(3)
-        if B.shape != (3, 3):
-            raise ShapeError(f"B: expected a scalar or shape (3, 3), got {B.shape}")
-        return B
+        return as_gain(B, 3, "B")
 
     # -- kinematic quantities (Eqs. (20), (27), (29)-(34)) --------------------------
     def b(self, q, theta):

@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import FeatureBehindCameraError, ShapeError, SingularEstimateError
+from .gains import as_gain
 from .robots import as_joint_vector, inverse_pose_derivatives
 
 __all__ = ["PointFeature", "n_point_parameters", "lift_pose"]
@@ -257,6 +258,8 @@ class PointFeature:
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
             raise ShapeError(f"theta: expected shape ({self.n_params},), got {theta.shape}")
+        if not np.all(np.isfinite(theta)):
+            raise ShapeError("theta: contains non-finite values")
         return np.append(theta, self.fixed_sign)
 
     def _points(self, x):
@@ -374,12 +377,7 @@ class PointFeature:
         return weights
 
     def _gain(self, B):
-        B = np.asarray(B, dtype=float)
-        if B.ndim == 0:
-            B = B * np.eye(2)
-        if B.shape != (2, 2):
-            raise ShapeError(f"B: expected a scalar or shape (2, 2), got {B.shape}")
-        return B
+        return as_gain(B, 2, "B")
 
     def control_regressor(self, q, y, dy, B):
         """``Yp`` (n, n_params) of Eq. (40) for the image error ``dy = y - yd``.

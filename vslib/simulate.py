@@ -35,7 +35,12 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .errors import FeatureBehindCameraError, FeatureOutOfViewError, SingularEstimateError
+from .errors import (
+    FeatureBehindCameraError,
+    FeatureOutOfViewError,
+    ShapeError,
+    SingularEstimateError,
+)
 from .estimation import FrameSet
 
 __all__ = ["PointServoSystem", "SimulationResult", "simulate", "STOP_STATUSES"]
@@ -235,6 +240,10 @@ def _json_default(value):
 
 
 def _check_start(system):
+    for name in ("q0", "qd0", "theta_hat0"):
+        value = np.asarray(getattr(system, name), dtype=float)
+        if not np.all(np.isfinite(value)):
+            raise ShapeError(f"{name}: the initial state must be finite, got {value}")
     image, depth = system.measure(system.q0)
     if np.any(depth <= 0):
         raise FeatureBehindCameraError(f"initial depth {depth} m: a feature is behind the camera")
