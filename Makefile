@@ -8,6 +8,8 @@ PYTEST_ARGS ?=
 
 # No display on CI; also inherited by the papermill kernels.
 export MPLBACKEND := Agg
+# The venv has the pybullet extra: its tests must run, not skip (tests/conftest.py).
+export VSLIB_REQUIRE_EXTRAS := 1
 
 .PHONY: venv test test-fast figures lab bench lint clean
 

@@ -12,6 +12,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
+# `make test` installs the pybullet extra and sets this: then a missing extra fails the
+# run instead of silently skipping the pybullet and vision tests (their importorskip).
+if os.environ.get("VSLIB_REQUIRE_EXTRAS") == "1":
+    import pybullet  # noqa: F401
+    import skimage  # noqa: F401
+
 
 @pytest.fixture(scope="session")
 def repo_root() -> Path:

@@ -78,6 +78,36 @@ def test_ci_entries_name_existing_notebooks() -> None:
     assert not stale, f"data/ci.yaml has entries for missing notebooks: {stale}"
 
 
+#: summary.json keys that the issues name: a contract with checks outside the project.
+POINT_KEYS = (
+    "experiment mode duration_s final_error_px time_to_1px_s V_initial V_final "
+    "V_max_rise_rel vdot_identity_max_rel_error min_rank_A min_rank_dXdq "
+    "identifiability_rank n_params n_frames wall_time_s status"
+).split()
+REQUIRED_KEYS = {
+    "01_one_point": POINT_KEYS,
+    "02_three_points": [*POINT_KEYS, "max_final_error_px", "final_joint_error"],
+    "03_line": [
+        *(k for k in POINT_KEYS if k not in ("min_rank_A", "min_rank_dXdq")),
+        "final_normal_error",
+        "final_offset_error_px",
+        "final_angle_error_deg",
+        "n_params_paper",
+        "rank_paper",
+        "n_params_minimal",
+        "rank_minimal",
+    ],
+    "04_six_dof": POINT_KEYS,
+    "05_pybullet": [
+        *POINT_KEYS,
+        "render_ms_median",
+        "realtime_factor",
+        "centroid_error_px",
+        "line_normal_error",
+    ],
+}
+
+
 @pytest.mark.notebook
 @by_notebook
 def test_notebook_runs(notebook_path: Path, tmp_path: Path, python3_kernel: str) -> None:
@@ -105,3 +135,5 @@ def test_notebook_runs(notebook_path: Path, tmp_path: Path, python3_kernel: str)
     assert summary.get("status") in allowed, (
         f"status {summary.get('status')!r} not in {sorted(allowed)}"
     )
+    missing = [key for key in REQUIRED_KEYS.get(notebook_path.stem, ()) if key not in summary]
+    assert not missing, f"summary.json lacks the keys {missing}"
