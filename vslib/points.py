@@ -207,6 +207,18 @@ class PointFeature:
     def true_parameters(self, M, x):
         """``theta = phi[:-1] / |pz|`` for the projection matrix ``M`` and points ``x``, Eq. (9).
 
+        Parameters
+        ----------
+        M : array_like, shape (3, 4)
+            Perspective projection matrix ``K [I | 0] T_ec^-1`` (Eq. (3)).
+        x : array_like, shape (3,) or (S, 3)
+            The points in the base frame (m).
+
+        Returns
+        -------
+        ndarray, shape (n_params,)
+            The scaled products; the fixed one, ``sign(pz)``, is not part of it.
+
         Raises
         ------
         SingularEstimateError
@@ -309,12 +321,32 @@ class PointFeature:
         return self._squeeze(homogeneous[:, :2] / depth[:, None])
 
     def depth(self, q, theta):
-        """Scaled depth ``cz / |pz|`` of each point, Eq. (6): a float, or ``(S,)``."""
+        """Scaled depth ``cz / |pz|`` of each point, Eq. (6).
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        theta : array_like, shape (n_params,)
+
+        Returns
+        -------
+        float, or ndarray of shape (S,) for several points
+        """
         depth = self.homogeneous(q, theta)[:, 2]
         return float(depth[0]) if self.n_points == 1 else depth
 
     def depth_rate(self, q, theta):
-        """``a`` with ``d(cz)/dt = a^T qd`` (scaled), Eq. (10): ``(n,)`` or ``(S, n)``."""
+        """``a`` with ``d(cz)/dt = a^T qd`` (scaled), Eq. (10).
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        theta : array_like, shape (n_params,)
+
+        Returns
+        -------
+        ndarray, shape (n,), or (S, n) for several points
+        """
         _, d_lifted = lift_pose(self.arm, self._q(q))
         rates = self.theta_matrices(theta)[:, 2, :] @ d_lifted
         return self._squeeze(rates)
@@ -324,6 +356,18 @@ class PointFeature:
 
         ``A = D(y) Theta dh/dq`` with ``D(y) = [[1, 0, -u], [0, 1, -v]]``; with the true
         parameters ``ydot = A qd / depth`` (Eq. (11)).
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        y : array_like, shape (2,) or (S, 2)
+            Image points (px).
+        theta : array_like, shape (n_params,)
+            The true parameters give ``A``; an estimate gives ``A_hat``.
+
+        Returns
+        -------
+        ndarray, shape (2 S, n)
         """
         image = self._image(y)
         _, d_lifted = lift_pose(self.arm, self._q(q))
@@ -385,7 +429,20 @@ class PointFeature:
         For every ``theta_hat``,
         ``Yp (theta_hat - theta) = -((A_hat - A)^T + (a_hat - a) dy^T / 2) B dy``.
         For ``S`` points the right side is summed over the points (Eq. (61)).
-        ``B`` is a scalar or a 2 x 2 matrix.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        y : array_like, shape (2,) or (S, 2)
+            Measured image points (px).
+        dy : array_like, shape (2,) or (S, 2)
+            Image errors ``y - yd`` (px).
+        B : float or array_like, shape (2, 2)
+            Positive-definite image-error gain (the same for every point).
+
+        Returns
+        -------
+        ndarray, shape (n, n_params)
         """
         image = self._image(y)
         error = self._image(dy, "dy")
@@ -396,7 +453,20 @@ class PointFeature:
         return self._scatter(per_point)[0]
 
     def estimation_regressor(self, q, y):
-        """``Wp`` (2 S, n_params) of Eq. (43): ``ep(theta_hat) = Wp (theta_hat - theta)``."""
+        """``Wp`` of Eq. (43): ``ep(theta_hat) = Wp (theta_hat - theta)``.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+            Joint angles of the stored frame.
+        y : array_like, shape (2,) or (S, 2)
+            Image points of the stored frame (px).
+
+        Returns
+        -------
+        ndarray, shape (2 S, n_params)
+            Independent of the unknown parameters.
+        """
         return self._estimation_terms(self._q(q), self._image(y))[0]
 
     def _estimation_terms(self, q, image):
@@ -415,6 +485,18 @@ class PointFeature:
         """``ep = cz_hat y - P_hat Te^-1 [x_hat; 1]`` (scaled) of Eq. (41): ``(2 S,)``.
 
         Zero at the true parameters (Eq. (42)).
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        y : array_like, shape (2,) or (S, 2)
+            Image points of the frame (px).
+        theta : array_like, shape (n_params,)
+            The current estimate.
+
+        Returns
+        -------
+        ndarray, shape (2 S,)
         """
         image = self._image(y)
         lifted, _ = lift_pose(self.arm, self._q(q))
