@@ -21,10 +21,116 @@ from .gains import as_gain
 from .points import lift_pose
 from .robots import as_joint_vector
 
-__all__ = ["PointController"]
+__all__ = ["AdaptiveServoController", "PointController"]
 
 
-class PointController:
+class AdaptiveServoController:
+    """What the point (38) and line (62) controllers share: gains, input checks, the
+    adaptive law (46)/(66) and the step.
+
+    ``tau = G(q) - K1 qd + tau_visual``, ``dtheta_hat/dt = -Gamma^-1 (Y^T qd + sum_j W_j^T K3
+    e_j)``. Subclasses provide ``_visual(q, qd, measurement, theta_hat)`` returning
+    ``(tau_visual, Y^T qd, depth_hat)`` from one pass over the kinematics.
+
+    Parameters
+    ----------
+    feature : PointFeature or LineFeature
+    yd : array_like
+        Desired feature values (image points or the image-line normal).
+    K1 : float or array_like
+        Joint damping, positive definite ``n x n`` (scalar means ``K1 I``).
+    B : float or array_like
+        Image-error gain, positive definite, of the size of one feature's error.
+    K3 : float or array_like
+        Weight of the stored frames' errors (one feature's size, repeated, or full).
+    Gamma : float or array_like
+        Estimator gain, positive definite ``n_params x n_params``.
+    gravity : callable, optional
+        ``G(q)``; default the arm's own model (the paper assumes ``G`` is known).
+    """
+
+    #: Name of the goal in error messages.
+    _goal_name = "yd"
+
+    def __init__(self, feature, yd, K1, B, K3, Gamma, gravity=None):
+        self.feature = feature
+        self.arm = feature.arm
+        self.n = feature.n
+        self.yd = feature._measurement(yd, self._goal_name)
+        self.K1 = as_gain(K1, self.n, "K1")
+        self.B = as_gain(B, feature.error_size, "B")
+        self.K3 = feature_gain(K3, feature, "K3")
+        self.law = AdaptiveLaw(Gamma, feature.n_params)
+        self.gravity = gravity if gravity is not None else self.arm._gravity
+
+    def with_gains(self, scale):
+        """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        return type(self)(
+            self.feature,
+            self.yd,
+            scale * self.K1,
+            scale * self.B,
+            scale * self.K3,
+            scale * self.law.Gamma,
+            gravity=self.gravity,
+        )
+
+    def _check(self, q, qd, measurement, theta_hat):
+        q = as_joint_vector(q, self.n, "q")
+        qd = as_joint_vector(qd, self.n, "qd")
+        measurement = self.feature._measurement(measurement)
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if theta_hat.shape != (self.feature.n_params,):
+            raise ShapeError(
+                f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
+            )
+        if not np.all(np.isfinite(theta_hat)):
+            raise ShapeError("theta_hat: contains non-finite values")
+        return q, qd, measurement, theta_hat
+
+    def _visual(self, q, qd, measurement, theta_hat):
+        raise NotImplementedError
+
+    def _step(self, q, qd, measurement, theta_hat, frames):
+        visual, regressor_qd, depth_hat = self._visual(q, qd, measurement, theta_hat)
+        tau = self.gravity(q) - self.K1 @ qd + visual
+        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        return tau, theta_hat_dot, depth_hat
+
+    def torque(self, q, qd, y, theta_hat):
+        """Joint torque, shape ``(n,)``: Eq. (38)/(61) for points, Eq. (62) for a line."""
+        q, qd, measurement, theta_hat = self._check(q, qd, y, theta_hat)
+        return self.gravity(q) - self.K1 @ qd + self._visual(q, qd, measurement, theta_hat)[0]
+
+    def step(self, q, qd, y, theta_hat, frames):
+        """One control step: ``(tau, dtheta_hat/dt, depth_hat)``, Eqs. (38)/(62), (46)/(66).
+
+        Parameters
+        ----------
+        q, qd : array_like, shape (n,)
+            Measured joint angles and velocities.
+        y : array_like
+            Measured features: image points ``(2,)`` or ``(S, 2)``, or a normal ``(3,)``.
+        theta_hat : array_like, shape (n_params,)
+            Current estimate.
+        frames : FrameSet
+            The stored frames of the estimator.
+
+        Returns
+        -------
+        tau : ndarray, shape (n,)
+        theta_hat_dot : ndarray, shape (n_params,)
+        depth_hat : ndarray
+            The estimated scaled depths (``Theta_hat_3 h`` per point, ``|b_hat|`` for a
+            line); the simulator stops when one is not positive.
+        """
+        q, qd, measurement, theta_hat = self._check(q, qd, y, theta_hat)
+        return self._step(q, qd, measurement, theta_hat, frames)
+
+
+class PointController(AdaptiveServoController):
     """Adaptive controller (38)/(61) and adaptive law (46) for ``S`` image points.
 
     Parameters
@@ -52,92 +158,12 @@ class PointController:
     ((3, 3), (38, 38))
     """
 
-    def __init__(self, feature, yd, K1, B, K3, Gamma, gravity=None):
-        self.feature = feature
-        self.arm = feature.arm
-        self.n = feature.n
-        self.yd = feature._measurement(yd, "yd")
-        self.K1 = as_gain(K1, self.n, "K1")
-        self.B = as_gain(B, 2, "B")
-        self.K3 = feature_gain(K3, feature, "K3")
-        self.law = AdaptiveLaw(Gamma, feature.n_params)
-        self.gravity = gravity if gravity is not None else self.arm._gravity
-
-    def with_gains(self, scale):
-        """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
-        if not scale > 0:
-            raise GainError(f"gain scale must be positive, got {scale}")
-        return type(self)(
-            self.feature,
-            self.yd,
-            scale * self.K1,
-            scale * self.B,
-            scale * self.K3,
-            scale * self.law.Gamma,
-            gravity=self.gravity,
-        )
-
-    def _check(self, q, qd, y, theta_hat):
-        q = as_joint_vector(q, self.n, "q")
-        qd = as_joint_vector(qd, self.n, "qd")
-        image = self.feature._measurement(y)
-        theta_hat = np.asarray(theta_hat, dtype=float)
-        if theta_hat.shape != (self.feature.n_params,):
-            raise ShapeError(
-                f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
-            )
-        if not np.all(np.isfinite(theta_hat)):
-            raise ShapeError("theta_hat: contains non-finite values")
-        return q, qd, image, theta_hat
-
-    def _terms(self, q, image, theta_hat):
-        """Shared pass: ``(lifted, d_lifted, Theta_hat, w)``."""
+    def _visual(self, q, qd, image, theta_hat):
         feature = self.feature
         lifted, d_lifted = lift_pose(self.arm, q)
         theta_matrices = np.append(theta_hat, feature.fixed_sign)[feature._index]
         weights = feature._weights(image, image - self.yd, self.B)
-        return lifted, d_lifted, theta_matrices, weights
-
-    def _step(self, q, qd, image, theta_hat, frames):
-        lifted, d_lifted, theta_matrices, weights = self._terms(q, image, theta_hat)
         # Theta_hat_s dh/dq stacked: (S, 3, n); the visual torque is -sum_s (.)^T w_s
         visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
-        tau = self.gravity(q) - self.K1 @ qd + visual
-        regressor_qd = self.feature._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[
-            0
-        ]
-        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
-        depth_hat = theta_matrices[:, 2, :] @ lifted
-        return tau, theta_hat_dot, depth_hat
-
-    def torque(self, q, qd, y, theta_hat):
-        """Joint torque of Eq. (38) (Eq. (61) for several points), shape ``(n,)``."""
-        q, qd, image, theta_hat = self._check(q, qd, y, theta_hat)
-        _, d_lifted, theta_matrices, weights = self._terms(q, image, theta_hat)
-        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
-        return self.gravity(q) - self.K1 @ qd + visual
-
-    def step(self, q, qd, y, theta_hat, frames):
-        """One control step: ``(tau, dtheta_hat/dt, depth_hat)``, Eqs. (38) and (46).
-
-        Parameters
-        ----------
-        q, qd : array_like, shape (n,)
-            Measured joint angles and velocities.
-        y : array_like
-            Measured image points, ``(2,)`` or ``(S, 2)``.
-        theta_hat : array_like, shape (n_params,)
-            Current estimate.
-        frames : FrameSet
-            The stored frames of the estimator.
-
-        Returns
-        -------
-        tau : ndarray, shape (n,)
-        theta_hat_dot : ndarray, shape (n_params,)
-        depth_hat : ndarray, shape (S,)
-            The estimated scaled depths ``Theta_hat_3 h``; the simulator stops when one is
-            not positive.
-        """
-        q, qd, image, theta_hat = self._check(q, qd, y, theta_hat)
-        return self._step(q, qd, image, theta_hat, frames)
+        regressor_qd = feature._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[0]
+        return visual, regressor_qd, theta_matrices[:, 2, :] @ lifted

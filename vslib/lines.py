@@ -75,8 +75,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import DegenerateLineError, GainError, ShapeError, SingularEstimateError
-from .estimation import AdaptiveLaw, feature_gain
+from .control import AdaptiveServoController
+from .errors import DegenerateLineError, ShapeError, SingularEstimateError
 from .gains import as_gain
 from .robots import as_joint_vector, inverse_pose_derivatives
 
@@ -658,7 +658,7 @@ def line_errors(n, nd, width, height):
 
 
 # -- the controller (Sec. IV.A-B) -----------------------------------------------------
-class LineController:
+class LineController(AdaptiveServoController):
     """Adaptive controller (62) and adaptive law (66) for one image line.
 
     ``tau = G(q) - K1 qd - (L_hat^T + c_hat^T dn^T / 2) B dn``, ``dn = n - nd``. With
@@ -683,77 +683,27 @@ class LineController:
         ``G(q)``; default the arm's own model.
     """
 
+    _goal_name = "nd"
+
     def __init__(self, feature, nd, K1, B, K3, Gamma, gravity=None):
-        self.feature = feature
-        self.arm = feature.arm
-        self.n = feature.n
-        self.yd = feature._measurement(nd, "nd")
-        self.K1 = as_gain(K1, self.n, "K1")
-        self.B = as_gain(B, 3, "B")
-        self.K3 = feature_gain(K3, feature, "K3")
-        self.law = AdaptiveLaw(Gamma, feature.n_params)
-        self.gravity = gravity if gravity is not None else self.arm._gravity
+        super().__init__(feature, nd, K1, B, K3, Gamma, gravity=gravity)
 
     @property
     def nd(self):
         """Desired normal, shape (3,)."""
         return self.yd[0]
 
-    def with_gains(self, scale):
-        """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
-        if not scale > 0:
-            raise GainError(f"gain scale must be positive, got {scale}")
-        return type(self)(
-            self.feature,
-            self.yd,
-            scale * self.K1,
-            scale * self.B,
-            scale * self.K3,
-            scale * self.law.Gamma,
-            gravity=self.gravity,
-        )
-
-    def _check(self, q, qd, n, theta_hat):
-        q = as_joint_vector(q, self.n, "q")
-        qd = as_joint_vector(qd, self.n, "qd")
-        normal = self.feature._measurement(n)
-        theta_hat = np.asarray(theta_hat, dtype=float)
-        if theta_hat.shape != (self.feature.n_params,):
-            raise ShapeError(
-                f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
-            )
-        if not np.all(np.isfinite(theta_hat)):
-            raise ShapeError("theta_hat: contains non-finite values")
-        return q, qd, normal, theta_hat
-
-    def _terms(self, q, normal, theta_hat):
+    def _visual(self, q, qd, normal, theta_hat):
         feature = self.feature
         lifted, d_lifted = lift_line_pose(self.arm, q)
         theta_matrix = (
             feature._E_free @ theta_hat + feature.fixed_sign * feature._e_fixed
         ).reshape(3, N_LIFT)
         weights = feature._weights(normal, normal - self.yd, self.B)[0]
-        return lifted, d_lifted, theta_matrix, weights
-
-    def _step(self, q, qd, normal, theta_hat, frames):
-        lifted, d_lifted, theta_matrix, weights = self._terms(q, normal, theta_hat)
         visual = -(weights @ theta_matrix) @ d_lifted
-        tau = self.gravity(q) - self.K1 @ qd + visual
-        regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ self.feature._E_free
-        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ feature._E_free
         depth_hat = np.array([math.sqrt(float(np.sum((theta_matrix @ lifted) ** 2)))])
-        return tau, theta_hat_dot, depth_hat
-
-    def torque(self, q, qd, n, theta_hat):
-        """Joint torque of Eq. (62), shape ``(n,)``."""
-        q, qd, normal, theta_hat = self._check(q, qd, n, theta_hat)
-        _, d_lifted, theta_matrix, weights = self._terms(q, normal, theta_hat)
-        return self.gravity(q) - self.K1 @ qd - (weights @ theta_matrix) @ d_lifted
-
-    def step(self, q, qd, n, theta_hat, frames):
-        """One control step: ``(tau, dtheta_hat/dt, |b_hat|)``, Eqs. (62) and (66)."""
-        q, qd, normal, theta_hat = self._check(q, qd, n, theta_hat)
-        return self._step(q, qd, normal, theta_hat, frames)
+        return visual, regressor_qd, depth_hat
 
 
 # -- the servo system (what `vslib.simulate.simulate` runs) -------------------------
