@@ -57,6 +57,38 @@ def make_camera(camera_config):
     )
 
 
+def _estimated_intrinsics(estimate):
+    """``K_hat`` of a configuration's ``camera.initial_estimate`` section."""
+    intrinsics = estimate["intrinsics"]
+    return intrinsic_matrix(
+        intrinsics["au"],
+        intrinsics["av"],
+        intrinsics["u0"],
+        intrinsics["v0"],
+        intrinsics.get("skew", 0.0),
+    )
+
+
+def _run_settings(config, policy=None):
+    """Start state, frame policy and timing shared by every servo system."""
+    joints, frames = config["joints"], config["frames"]
+    return {
+        "q0": joints["initial"].copy(),
+        "qd0": joints["initial_velocity"].copy(),
+        "policy": make_policy(
+            policy or frames["policy"],
+            frames["k"],
+            spacing=frames["spacing"],
+            threshold=frames["threshold"],
+            when_full=frames["when_full"],
+        ),
+        "sampling_period": config["sampling_period"],
+        "image_margin": config["image_margin"],
+        "name": config["experiment"],
+        "substeps": config["sampled"]["substeps"],
+    }
+
+
 def build_point_system(config, policy=None, gain_scale=1.0):
     """A `PointServoSystem` from a configuration (a path or a validated dict).
 
@@ -81,14 +113,7 @@ def build_point_system(config, policy=None, gain_scale=1.0):
     feature = PointFeature(arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz))
     theta = feature.true_parameters(camera.M, points)
     estimate = config["camera"]["initial_estimate"]
-    intrinsics = estimate["intrinsics"]
-    K_hat = intrinsic_matrix(
-        intrinsics["au"],
-        intrinsics["av"],
-        intrinsics["u0"],
-        intrinsics["v0"],
-        intrinsics.get("skew", 0.0),
-    )
+    K_hat = _estimated_intrinsics(estimate)
     theta_hat0 = feature.initial_estimate(
         K_hat, estimate["T_ce"], config["features"]["points"]["initial_estimate"]
     )
@@ -96,7 +121,6 @@ def build_point_system(config, policy=None, gain_scale=1.0):
     yd = np.array([camera.project(arm.fkine(joints["desired"]), x)[0] for x in points])
     gains = config["gains"]
     controller = PointController(feature, yd, gains["K1"], gains["B"], gains["K3"], gains["Gamma"])
-    frames = config["frames"]
     system = PointServoSystem(
         arm=arm,
         camera=camera,
@@ -104,19 +128,7 @@ def build_point_system(config, policy=None, gain_scale=1.0):
         controller=controller,
         theta=theta,
         theta_hat0=theta_hat0,
-        q0=joints["initial"].copy(),
-        qd0=joints["initial_velocity"].copy(),
-        policy=make_policy(
-            policy or frames["policy"],
-            frames["k"],
-            spacing=frames["spacing"],
-            threshold=frames["threshold"],
-            when_full=frames["when_full"],
-        ),
-        sampling_period=config["sampling_period"],
-        image_margin=config["image_margin"],
-        name=config["experiment"],
-        substeps=config["sampled"]["substeps"],
+        **_run_settings(config, policy),
     )
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system
 
@@ -160,14 +172,7 @@ def build_line_system(
     camera = make_camera(config["camera"]["true"])
     feature = LineFeature(arm, parameterization, fixed=lines["fixed_parameter"])
     estimate = config["camera"]["initial_estimate"]
-    intrinsics = estimate["intrinsics"]
-    K_hat = intrinsic_matrix(
-        intrinsics["au"],
-        intrinsics["av"],
-        intrinsics["u0"],
-        intrinsics["v0"],
-        intrinsics.get("skew", 0.0),
-    )
+    K_hat = _estimated_intrinsics(estimate)
     line_hat = lines["initial_estimate"]
     theta_hat0 = feature.initial_estimate(
         K_hat, estimate["T_ce"], line_hat["point"], line_hat["direction"]
@@ -188,7 +193,6 @@ def build_line_system(
         raw = np.asarray(config["gains_raw"]["Gamma"], dtype=float)
         Gamma = as_gain(raw, feature.n_params, "Gamma")
     controller = LineController(feature, nd, gains["K1"], gains["B"], gains["K3"], Gamma)
-    frames = config["frames"]
     system = LineServoSystem(
         arm=arm,
         camera=camera,
@@ -197,19 +201,7 @@ def build_line_system(
         controller=controller,
         theta=theta,
         theta_hat0=theta_hat0,
-        q0=joints["initial"].copy(),
-        qd0=joints["initial_velocity"].copy(),
-        policy=make_policy(
-            policy or frames["policy"],
-            frames["k"],
-            spacing=frames["spacing"],
-            threshold=frames["threshold"],
-            when_full=frames["when_full"],
-        ),
-        sampling_period=config["sampling_period"],
-        image_margin=config["image_margin"],
-        name=config["experiment"],
-        substeps=config["sampled"]["substeps"],
+        **_run_settings(config, policy),
         min_chord_px=lines["min_chord_px"],
     )
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system
