@@ -155,16 +155,13 @@ def time_below(t, error, threshold=1.0):
     return float(t[above[-1] + 1])
 
 
-def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
-    """The ``summary.json`` record of a point-feature run (keys of issue #2).
+def _run_record(system, result, worst_error, tolerance_px, rtol):
+    """The keys every summary shares, from the worst feature error (px) at each sample.
 
-    ``status`` is ``"converged"`` when the run completed with every final image error
-    below ``tolerance_px``, ``"not_converged"`` when it completed above it, and the
-    simulator's stop status otherwise.
+    ``status`` is ``"converged"`` when the run completed with the final worst error below
+    ``tolerance_px``, ``"not_converged"`` when it completed above it, and the simulator's
+    stop status otherwise. ``identifiability_rank`` is that of the frames stored at the end.
     """
-    errors = result.image_error
-    final = errors[-1]
-    rank_a, rank_x = ranks_along(system, result)
     active = FrameTerms(
         system.feature,
         system.controller.K3,
@@ -177,24 +174,22 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         system.feature, result.frame_q[active], result.frame_y[active], rtol
     )
     rise, vdot_error = lyapunov_checks(result)
+    final = float(worst_error[-1])
     if result.status == "completed":
-        status = "converged" if np.all(final < tolerance_px) else "not_converged"
+        status = "converged" if final < tolerance_px else "not_converged"
     else:
         status = result.status
-    worst = errors.max(axis=1)
     return {
         "experiment": system.name,
         "mode": result.mode,
         "duration_s": float(result.t[-1]),
-        "final_error_px": float(final.max()),
-        "time_to_1px_s": time_below(result.t, worst, tolerance_px),
+        "final_error_px": final,
+        "time_to_1px_s": time_below(result.t, worst_error, tolerance_px),
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
         "V_max_rise_rel": rise,
         "V_max_rise_rel_decrease": rise_relative_to_decrease(result.V),
         "vdot_identity_max_rel_error": vdot_error,
-        "min_rank_A": int(rank_a.min()),
-        "min_rank_dXdq": int(rank_x.min()),
         "identifiability_rank": int(rank),
         "n_params": int(system.feature.n_params),
         "n_frames": int(np.sum(active)),
@@ -203,6 +198,20 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
         "simulator_status": result.status,
         "message": result.message,
     }
+
+
+def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
+    """The ``summary.json`` record of a point-feature run (keys of issue #2).
+
+    ``final_error_px`` is the largest final image error over the points; ``status`` is
+    ``"converged"`` when the run completed with it below ``tolerance_px`` (see
+    `_run_record`). Adds ``min_rank_A`` (Property 3) and ``min_rank_dXdq`` (Prop. 1).
+    """
+    rank_a, rank_x = ranks_along(system, result)
+    record = _run_record(system, result, result.image_error.max(axis=1), tolerance_px, rtol)
+    record["min_rank_A"] = int(rank_a.min())
+    record["min_rank_dXdq"] = int(rank_x.min())
+    return record
 
 
 def damping_loop_poles(arm, q, K1, period):
@@ -353,53 +362,22 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     camera = system.camera
     errors = line_errors(result.y, result.yd, camera.width, camera.height)
     _, rank_l, rank_77 = line_ranks_along(system, result)
-    active = FrameTerms(
-        system.feature,
-        system.controller.K3,
-        result.frame_t,
-        result.frame_t_removed,
-        result.frame_q,
-        result.frame_y,
-    ).active(result.t[-1])
-    rank, _ = identifiability_rank(
-        system.feature, result.frame_q[active], result.frame_y[active], rtol
+    record = _run_record(system, result, errors["max_px"], tolerance_px, rtol)
+    record.update(
+        {
+            "final_normal_error": float(errors["normal"][-1]),
+            "final_offset_error_px": float(abs(errors["offset_px"][-1])),
+            "final_angle_error_deg": float(abs(errors["angle_deg"][-1])),
+            "initial_normal_error": float(errors["normal"][0]),
+            "initial_offset_error_px": float(abs(errors["offset_px"][0])),
+            "initial_angle_error_deg": float(abs(errors["angle_deg"][0])),
+            "min_rank_L": int(rank_l.min()),
+            "min_rank_invariant_matrix": int(rank_77[rank_77 >= 0].min())
+            if np.any(rank_77 >= 0)
+            else None,
+            "parameterization": system.feature.parameterization,
+        }
     )
-    rise, vdot_error = lyapunov_checks(result)
-    final = float(errors["max_px"][-1])
-    if result.status == "completed":
-        status = "converged" if final < tolerance_px else "not_converged"
-    else:
-        status = result.status
-    record = {
-        "experiment": system.name,
-        "mode": result.mode,
-        "duration_s": float(result.t[-1]),
-        "final_error_px": final,
-        "time_to_1px_s": time_below(result.t, errors["max_px"], tolerance_px),
-        "final_normal_error": float(errors["normal"][-1]),
-        "final_offset_error_px": float(abs(errors["offset_px"][-1])),
-        "final_angle_error_deg": float(abs(errors["angle_deg"][-1])),
-        "initial_normal_error": float(errors["normal"][0]),
-        "initial_offset_error_px": float(abs(errors["offset_px"][0])),
-        "initial_angle_error_deg": float(abs(errors["angle_deg"][0])),
-        "V_initial": float(result.V[0]),
-        "V_final": float(result.V[-1]),
-        "V_max_rise_rel": rise,
-        "V_max_rise_rel_decrease": rise_relative_to_decrease(result.V),
-        "vdot_identity_max_rel_error": vdot_error,
-        "min_rank_L": int(rank_l.min()),
-        "min_rank_invariant_matrix": int(rank_77[rank_77 >= 0].min())
-        if np.any(rank_77 >= 0)
-        else None,
-        "identifiability_rank": int(rank),
-        "n_params": int(system.feature.n_params),
-        "parameterization": system.feature.parameterization,
-        "n_frames": int(np.sum(active)),
-        "wall_time_s": float(result.wall_time_s),
-        "status": status,
-        "simulator_status": result.status,
-        "message": result.message,
-    }
     if audit is not None:
         for key in ("n_params_paper", "rank_paper", "n_params_minimal", "rank_minimal"):
             record[key] = int(audit[key])
