@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -79,6 +79,7 @@ from .control import AdaptiveServoController
 from .errors import DegenerateLineError, ShapeError, SingularEstimateError
 from .gains import as_gain
 from .robots import as_joint_vector, inverse_pose_derivatives
+from .simulate import ServoSystem
 
 __all__ = [
     "LineFeature",
@@ -708,7 +709,7 @@ class LineController(AdaptiveServoController):
 
 # -- the servo system (what `vslib.simulate.simulate` runs) -------------------------
 @dataclass
-class LineServoSystem:
+class LineServoSystem(ServoSystem):
     """Everything that defines one closed-loop line-servo run (the line twin of
     `vslib.simulate.PointServoSystem`).
 
@@ -744,16 +745,6 @@ class LineServoSystem:
     substeps: int = 4
     min_chord_px: float = 50.0
 
-    @property
-    def feature(self):
-        """The controller's feature model."""
-        return self.controller.feature
-
-    @property
-    def yd(self):
-        """Desired normal, shape ``(1, 3)``."""
-        return self.controller.yd
-
     def measure(self, q):
         """True image-line normal ``(1, 3)`` and depth ``cz`` of ``line_point`` (m, ``(1,)``).
 
@@ -777,11 +768,3 @@ class LineServoSystem:
             normals[0], self.camera.width, self.camera.height, margin=self.image_margin
         )
         return chord - self.min_chord_px
-
-    def with_gains(self, scale):
-        """A copy whose gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``."""
-        return replace(self, controller=self.controller.with_gains(scale))
-
-    def with_policy(self, policy):
-        """A copy with another frame-selection policy."""
-        return replace(self, policy=policy)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +43,7 @@ from .errors import (
 )
 from .estimation import FrameSet
 
-__all__ = ["PointServoSystem", "SimulationResult", "simulate", "STOP_STATUSES"]
+__all__ = ["ServoSystem", "PointServoSystem", "SimulationResult", "simulate", "STOP_STATUSES"]
 
 #: Statuses of a run that stopped before its duration.
 STOP_STATUSES = (
@@ -55,8 +55,38 @@ STOP_STATUSES = (
 )
 
 
+class ServoSystem:
+    """What every servo system (points, lines) shares beyond its dataclass fields.
+
+    Subclasses are dataclasses with at least ``controller`` and ``policy`` fields and a
+    ``measure(q)`` and ``image_clearance(measurement)`` of their own.
+    """
+
+    @property
+    def feature(self):
+        """The controller's feature model."""
+        return self.controller.feature
+
+    @property
+    def yd(self):
+        """Desired feature values: image points ``(S, 2)`` or a normal ``(1, 3)``."""
+        return self.controller.yd
+
+    def with_gains(self, scale):
+        """A copy whose four gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``.
+
+        Multiplying every gain by ``s`` gives the closed loop of the literal gains on an
+        arm whose inertia is divided by ``s`` (``V / s`` is its Lyapunov function).
+        """
+        return replace(self, controller=self.controller.with_gains(scale))
+
+    def with_policy(self, policy):
+        """A copy with another frame-selection policy."""
+        return replace(self, policy=policy)
+
+
 @dataclass
-class PointServoSystem:
+class PointServoSystem(ServoSystem):
     """Everything that defines one closed-loop point-servo run.
 
     Attributes
@@ -103,16 +133,6 @@ class PointServoSystem:
     name: str = "point_servo"
     substeps: int = 4
 
-    @property
-    def feature(self):
-        """The controller's feature model."""
-        return self.controller.feature
-
-    @property
-    def yd(self):
-        """Desired image points, shape ``(S, 2)``."""
-        return self.controller.yd
-
     def measure(self, q):
         """True image points ``(S, 2)`` and depths ``cz`` (m, ``(S,)``) at joints ``q``."""
         te, _ = self.arm._kinematics(q)
@@ -134,24 +154,6 @@ class PointServoSystem:
             )
             - self.image_margin
         )
-
-    def with_gains(self, scale):
-        """A copy whose four gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``.
-
-        Multiplying every gain by ``s`` gives the closed loop of the literal gains on an
-        arm whose inertia is divided by ``s`` (``V / s`` is its Lyapunov function).
-        """
-        return _replace(self, controller=self.controller.with_gains(scale))
-
-    def with_policy(self, policy):
-        """A copy with another frame-selection policy."""
-        return _replace(self, policy=policy)
-
-
-def _replace(system, **changes):
-    from dataclasses import replace
-
-    return replace(system, **changes)
 
 
 @dataclass
