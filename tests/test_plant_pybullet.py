@@ -342,3 +342,158 @@ def test_hough_line_of_a_rendered_bar_matches_its_projection(system):
     for u in (50.0, 320.0, 590.0):  # distance (px) between the two lines along the image
         v_true = -(truth[0] * u + truth[2]) / truth[1]
         assert abs(line[0] * u + line[1] * v_true + line[2]) < 0.3
+
+
+# --- lines in pybullet (experiment C) -------------------------------------------------
+
+LINE_CONFIG = CONFIG.parent / "line.yaml"
+
+
+@pytest.fixture(scope="module")
+def line_cfg():
+    return load_config(LINE_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def line_system(line_cfg):
+    from vslib.experiments import build_line_system
+
+    return build_line_system(line_cfg).with_gains(line_cfg["sampled"]["gain_scale"])
+
+
+@pytest.fixture(scope="module")
+def line_scene(line_system):
+    with Scene.for_system(line_system) as world:
+        yield world
+
+
+def _line_poses(system, line_cfg, count=8, seed=3):
+    """q0, the desired joints and random joints near them (the line stays in view)."""
+    rng = np.random.default_rng(seed)
+    desired = np.asarray(line_cfg["joints"]["desired"], dtype=float)
+    poses = [system.q0, desired]
+    poses += [system.q0 + rng.uniform(-0.03, 0.03, 3) for _ in range(count - 2)]
+    return poses
+
+
+def test_rendered_line_normal_matches_project_line_over_poses(line_system, line_scene, line_cfg):
+    """Hough + refinement on the rendered bar against ``cam.project_line`` of the true 3-D
+    line, over 8 poses. Tolerances: angle 0.03 deg, offset at the image centre 0.25 px,
+    largest distance over the image 0.3 px. Measured: angle <= 0.01 deg, offset about
+    0.1 px, largest distance <= 0.15 px (the bar's axis image is the bisector of its two
+    silhouette edges; a parallel-edge fit was off by up to 0.9 px)."""
+    from vslib.lines import line_errors
+    from vslib.vision import LineTracker
+
+    camera, arm = line_system.camera, line_system.arm
+    worst = {"angle_deg": 0.0, "offset_px": 0.0, "max_px": 0.0}
+    for q in _line_poses(line_system, line_cfg):
+        line_scene.reset(q)
+        line = LineTracker().measure(line_scene.render())
+        truth = camera.project_line(
+            arm.fkine(q), line_system.line_point, line_system.line_direction
+        )
+        normal = line / np.linalg.norm(line)
+        normal *= np.sign(normal @ truth)
+        errors = line_errors(normal[None], truth, camera.width, camera.height)
+        for key in worst:
+            worst[key] = max(worst[key], float(np.abs(errors[key][0])))
+    print("rendered line against project_line, worst over 8 poses:", worst)
+    assert worst["angle_deg"] < 0.03
+    assert worst["offset_px"] < 0.25
+    assert worst["max_px"] < 0.3
+
+
+def test_line_sign_rule_along_a_motion_corrects_inconsistent_orientations(
+    line_system, line_scene, line_cfg
+):
+    """Along a short motion (q0 to the goal, 12 frames) the measured normal never flips;
+    fed with the raw lines multiplied by random signs, the rule (agree with b_hat at the
+    start, then with the previous normal) gives the true normal's sign at every frame."""
+    from vslib.plant_pybullet import _LineMeasurement
+    from vslib.vision import LineTracker
+
+    camera, arm = line_system.camera, line_system.arm
+    desired = np.asarray(line_cfg["joints"]["desired"], dtype=float)
+    tracker = LineTracker()
+    raw, truths = [], []
+    for s in np.linspace(0.0, 1.0, 12):
+        q = (1.0 - s) * line_system.q0 + s * desired
+        line_scene.reset(q)
+        raw.append(tracker.measure(line_scene.render()))
+        truths.append(
+            camera.project_line(arm.fkine(q), line_system.line_point, line_system.line_direction)
+        )
+    raw, truths = np.array(raw), np.array(truths)
+    flips = np.where(np.random.default_rng(0).random(len(raw)) < 0.5, -1.0, 1.0)
+    flips[:2] = (1.0, -1.0)  # both signs occur
+    fed = raw * flips[:, None]
+    assert np.any(np.einsum("ij,ij->i", fed, truths) < 0)  # inconsistent without the rule
+    rule = _LineMeasurement(line_system, {})
+    oriented = np.array([rule.orient(line) for line in fed])
+    assert np.all(np.einsum("ij,ij->i", oriented, truths) > 0)
+    assert np.all(np.einsum("ij,ij->i", oriented[1:], oriented[:-1]) > 0)
+    np.testing.assert_allclose(oriented, truths, atol=1e-5)
+    # the rule's start: the model's b_hat(q0, theta_hat0), which the truth agrees with
+    b_hat0 = line_system.feature.b(line_system.q0, line_system.theta_hat0)
+    assert oriented[0] @ b_hat0 > 0
+
+
+def test_pybullet_line_loop_with_rendered_lines_follows_the_exact_plant(line_system):
+    """Experiment C (rescaled sampled gains) over 0.8 s: pybullet with the line measured
+    from the pixels against the exact ODE plant with ideal sensing. Joints within 5e-4 rad
+    (measured about 1e-4), the detected line within 0.3 px of the truth over the image and
+    with its sign (|n_detected - n_true| < 1e-5; a wrong sign would give ~2)."""
+    exact = simulate(line_system, mode="sampled", duration=0.8)
+    plant = simulate_pybullet(line_system, duration=0.8)
+    assert exact.status == plant.status == "completed", plant.message
+    assert plant.info["feature"] == "line"
+    assert np.abs(plant.q - exact.q).max() < 5e-4
+    errors = plant.line_detection_error()
+    assert errors["max_px"].size == plant.t.size
+    assert errors["max_px"].max() < 0.3
+    assert errors["normal"].max() < 1e-5
+    assert plant.centroid_error.size == 0
+    assert plant.render_ms.size == plant.t.size
+    ideal = simulate_pybullet(line_system, duration=0.8, sensing=SensingOptions.ideal())
+    assert ideal.status == "completed"
+    assert np.abs(ideal.q - exact.q).max() < 5e-4
+
+
+def test_a_lost_line_stops_the_run_with_a_status(line_system):
+    """The bar out of view: the run stops at once with ``feature_lost``, nothing guessed."""
+    away = line_system.line_point + np.array([-1.0, -1.0, 0.0])
+    with Scene(
+        line_system.arm, line_system.camera, lines=[(away, line_system.line_direction)]
+    ) as world:
+        result = simulate_pybullet(line_system, duration=0.3, scene=world)
+    assert result.status == "feature_lost" and "no line" in result.message
+    assert result.t.size == 1
+    assert np.all(np.isfinite(result.y)) and result.y_measured.size == 0
+
+
+def test_a_line_leaving_the_image_is_lost_not_guessed(line_cfg):
+    """The literal gains under the hold throw the line out of view within a few frames:
+    the run stops with ``feature_lost`` (or the model's ``left_image``), never a NaN."""
+    from vslib.experiments import build_line_system
+
+    result = simulate_pybullet(build_line_system(line_cfg), duration=0.5)
+    assert result.status in ("feature_lost", "left_image", "estimated_depth_nonpositive")
+    assert result.t[-1] < 0.5
+    assert np.all(np.isfinite(result.q)) and np.all(np.isfinite(result.y_measured))
+
+
+def test_line_pixel_noise_moves_the_chord_ends_by_the_configured_spread(line_system):
+    from vslib.lines import image_line_segment
+    from vslib.plant_pybullet import _LineMeasurement
+
+    rule = _LineMeasurement(line_system, {})
+    normal, _ = line_system.measure(line_system.q0)
+    rng = np.random.default_rng(2)
+    ends = image_line_segment(normal[0], 640, 480)
+    distances = []
+    for _ in range(2000):
+        noisy = rule.perturb(normal, rng, 0.5)[0]
+        assert noisy @ normal[0] > 0
+        distances.extend(np.c_[ends, np.ones(2)] @ noisy / np.hypot(noisy[0], noisy[1]))
+    assert np.std(distances) == pytest.approx(0.5, rel=0.05)

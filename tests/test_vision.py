@@ -10,6 +10,7 @@ import pytest
 from vslib.vision import (
     BlobTracker,
     FeatureLostError,
+    LineTracker,
     blob_centroid,
     colour_mask,
     detect_line,
@@ -146,3 +147,25 @@ def test_detect_line_recovers_the_centre_line(through, direction):
 def test_absent_line_is_lost():
     with pytest.raises(FeatureLostError, match="no line"):
         detect_line(_canvas(), "b")
+
+
+def test_line_tracker_follows_a_moving_bar_in_its_band():
+    tracker = LineTracker()
+    for shift in (0.0, 3.0, 6.5, 9.0):
+        image, truth = _bar(_canvas(), (320.0, 240.0 + shift), (1.0, 0.3), 2.5, (10, 20, 220))
+        line = tracker.measure(image)
+        line *= np.sign(line @ truth)
+        np.testing.assert_allclose(line[:2], truth[:2], atol=2e-3)
+        assert abs(line[2] - truth[2]) < 0.3
+    assert tracker.last_method == "track"
+
+
+def test_line_tracker_refuses_a_jump_to_another_line():
+    tracker = LineTracker(max_jump_px=40.0)
+    image, _ = _bar(_canvas(), (320.0, 240.0), (1.0, 0.3), 2.5, (10, 20, 220))
+    tracker.measure(image)
+    elsewhere, _ = _bar(_canvas(), (320.0, 100.0), (1.0, -0.3), 2.5, (10, 20, 220))
+    with pytest.raises(FeatureLostError, match="jumped"):
+        tracker.measure(elsewhere)
+    with pytest.raises(FeatureLostError, match="no line"):
+        tracker.measure(_canvas())

@@ -14,7 +14,11 @@ controller (38)/(46) where a real robot would put it:
 * **the camera** is rendered with ``getCameraImage`` (TinyRenderer, CPU) at ``T_ec`` on
   the end-effector link, with an OpenGL projection built from ``au, av, u0, v0``, the
   image size and the near/far planes (`opengl_projection`); the features are measured
-  from the pixels by `vslib.vision`;
+  from the pixels by `vslib.vision`: point markers by their blob centroids
+  (`_PointMeasurement`), a line (a `LineServoSystem`, its line rendered as a thin bar) by
+  a Hough transform with a least-squares refinement, turned into ``n`` by the sign rule
+  of `vslib.lines` (`_LineMeasurement`). One loop runs both: only these measurement
+  objects differ;
 * **sensing** (`SensingOptions`, the ``sensing`` section of a configuration): encoder
   quantization, joint velocity by differencing, pixel noise, camera latency and torque
   limits.
@@ -29,7 +33,9 @@ A run returns a `PybulletResult`: the arrays of `vslib.simulate.SimulationResult
 
 Stop statuses are those of `vslib.simulate.STOP_STATUSES` plus ``"feature_lost"``: the
 vision refused a measurement (no blob, a blob cut by the image border, a sudden loss of
-area). A lost feature always stops the run; it is never replaced by a guess.
+area; no line, a line that jumped away from the tracked one, an undecidable sign, a chord
+in the image shorter than ``min_chord_px``). A lost feature always stops the run; it is
+never replaced by a guess.
 
 The image convention
 --------------------
@@ -55,11 +61,12 @@ from pathlib import Path
 import numpy as np
 
 from .camera import invert_transform
+from .errors import DegenerateLineError
 from .estimation import FrameSet
 from .lyapunov import lyapunov_along
 from .simulate import STOP_STATUSES, SimulationResult, _assemble, _check_start
 from .urdf import write_urdf
-from .vision import BlobTracker, FeatureLostError
+from .vision import BlobTracker, FeatureLostError, LineTracker
 
 __all__ = [
     "PHYSICS_DT",
@@ -326,6 +333,10 @@ class Scene:
         Physics step (s).
     sphere_radius, bar_radius, bar_length : float, optional
         Marker sizes (m).
+    bar_piece : float, optional
+        Length (m) of the pieces a bar is built from (one body each, see `_build`): 1 cm
+        rendered fastest (14 ms at 640 x 480 for the bar of experiment C, against 17 ms
+        with 2 cm and 23 ms with 4 cm pieces).
     near, far : float, optional
         Clipping planes of the rendered camera (m).
     row_offset, col_offset : float, optional
@@ -348,9 +359,9 @@ class Scene:
         backdrop=None,
         physics_dt=PHYSICS_DT,
         sphere_radius=0.0025,
-        bar_radius=0.0015,
+        bar_radius=0.001,
         bar_length=0.4,
-        bar_piece=0.02,
+        bar_piece=0.01,
         near=0.01,
         far=5.0,
         row_offset=ROW_OFFSET,
@@ -435,7 +446,9 @@ class Scene:
         self.line_bodies = []
         # TinyRenderer scans each triangle's screen bounding box: one long bar across the
         # view costs ~50 ms a frame, the same bar as short pieces a few ms (one body per
-        # piece: createVisualShapeArray crashes pybullet 3.2.7 beyond about 16 shapes)
+        # piece: createVisualShapeArray crashes pybullet 3.2.7 beyond about 16 shapes);
+        # shorter pieces shrink the scanned boxes of an oblique bar, more bodies cost a
+        # little per body: 1 cm was the fastest of 4, 2, 1 and 0.67 cm
         pieces = max(1, math.ceil(bar_length / float(bar_piece)))
         piece = bar_length / pieces
         shape = p.createVisualShape(
@@ -495,15 +508,21 @@ class Scene:
 
     @classmethod
     def for_system(cls, system, lines=(), backdrop="auto", **options):
-        """The scene of a `PointServoSystem`: its arm, camera and points.
+        """The scene of a `PointServoSystem` (its points) or a `LineServoSystem` (its line
+        as a bar): the system's arm and camera.
 
-        ``backdrop="auto"`` puts a 6 cm plate 15 cm behind the points' centroid, facing the
-        camera at the initial joints (it fills part of the view: rendering cost grows
-        with the pixels geometry covers, see `NOTES.md`).
+        ``backdrop="auto"`` puts a small plate 15 cm behind the features, facing the camera
+        at the initial joints (`auto_backdrop`; it fills part of the view: rendering cost
+        grows with the pixels geometry covers, see `NOTES.md`).
         """
         if isinstance(backdrop, str) and backdrop == "auto":
             backdrop = auto_backdrop(system)
-        return cls(system.arm, system.camera, system.points, lines, backdrop, **options)
+        if _is_line_system(system):
+            lines = [(system.line_point, system.line_direction), *lines]
+            points = ()
+        else:
+            points = system.points
+        return cls(system.arm, system.camera, points, lines, backdrop, **options)
 
     # -- lifetime ------------------------------------------------------------------------
     def close(self):
@@ -663,14 +682,35 @@ def project_overview(points, view, projection, width, height):
     return np.c_[(ndc[:, 0] + 1.0) * 0.5 * width, (1.0 - ndc[:, 1]) * 0.5 * height]
 
 
-def auto_backdrop(system, distance=0.15, size=0.06):
-    """A plate ``distance`` behind the points' centroid, facing the camera at ``q0``."""
+def auto_backdrop(system, distance=0.15, size=None):
+    """A plate ``distance`` behind the features, facing the camera at ``q0``.
+
+    Points: behind their centroid, 6 cm wide. A line: behind the point of the line
+    closest to the camera's optical axis, 2 cm wide (the camera of experiment C sees the
+    line at about 0.2 m: a 6 cm plate 15 cm behind would fill a third of the image; a 3 cm
+    one cost 2.4 ms more per frame than none, a 2 cm one 0.4 ms).
+    """
     te = system.arm.fkine(system.q0)
-    camera_centre = (te @ system.camera.T_ec)[:3, 3]
-    centroid = np.mean(np.atleast_2d(system.points), axis=0)
+    camera_pose = te @ system.camera.T_ec
+    camera_centre = camera_pose[:3, 3]
+    if _is_line_system(system):
+        axis = camera_pose[:3, 2]
+        direction = system.line_direction / np.linalg.norm(system.line_direction)
+        # closest points of the optical axis c + s axis and the line p + t direction
+        matrix = np.column_stack([axis, -direction])
+        _, t = np.linalg.lstsq(matrix, system.line_point - camera_centre, rcond=None)[0]
+        centroid = system.line_point + t * direction
+        size = 0.02 if size is None else size
+    else:
+        centroid = np.mean(np.atleast_2d(system.points), axis=0)
+        size = 0.06 if size is None else size
     ray = centroid - camera_centre
     ray /= np.linalg.norm(ray)
     return {"centre": centroid + distance * ray, "normal": -ray, "size": size}
+
+
+def _is_line_system(system):
+    return hasattr(system, "line_point")
 
 
 # -- the closed loop --------------------------------------------------------------------
@@ -699,11 +739,37 @@ class PybulletResult(SimulationResult):
 
     @property
     def centroid_error(self):
-        """``|y_detected - y_true_capture|`` of each point at each image (px), ``(T, S)``."""
-        if self.y_detected.size == 0:
+        """``|y_detected - y_true_capture|`` of each point at each image (px), ``(T, S)``
+        (empty for a line run: see `line_detection_error`)."""
+        if self.y_detected.size == 0 or self.info.get("feature") == "line":
             return np.zeros((0, 0))
         error = (self.y_detected - self.y_true_capture).reshape(len(self.y_detected), -1, 2)
         return np.linalg.norm(error, axis=2)
+
+    def line_detection_error(self):
+        """Errors of the detected image line against the true projection when each image
+        was taken (a line run with rendered features), a dict of arrays ``(T,)``:
+
+        * ``"normal"``: ``|n_detected - n_true|`` (both oriented by the sign rule, so a
+          wrong sign would show as ~2);
+        * ``"angle_deg"``: angle between the two image lines (deg, signed);
+        * ``"offset_px"``: difference of their signed distances from the image centre;
+        * ``"max_px"``: the largest distance of the true line's chord end points in the
+          image from the detected line (the line's error in pixels over the image).
+
+        Empty arrays for a point run or a run with model features.
+        """
+        from .lines import line_errors
+
+        keys = ("normal", "angle_deg", "offset_px", "max_px")
+        if self.y_detected.size == 0 or self.info.get("feature") != "line":
+            return {key: np.zeros(0) for key in keys}
+        width, height = self.info["image_size"]
+        rows = [
+            line_errors(detected[None], truth, width, height)
+            for detected, truth in zip(self.y_detected, self.y_true_capture, strict=True)
+        ]
+        return {key: np.array([float(row[key][0]) for row in rows]) for key in keys}
 
     @property
     def realtime_factor(self):
@@ -742,12 +808,109 @@ class _Sensors:
         self.q_previous = q_measured
         return q_measured, qd_measured
 
-    def image(self, q_measured, image):
-        """Push the image taken now; return ``(image_used, q_at_its_capture)``."""
+    def image(self, q_measured, image, perturb=None):
+        """Push the image taken now; return ``(image_used, q_at_its_capture)``.
+
+        Pixel noise: ``perturb(image, rng, std)`` when given (a line's noise is on its
+        image position, `_LineMeasurement.perturb`), else Gaussian noise on each coordinate.
+        """
         if self.options.pixel_noise_std > 0:
-            image = image + self.rng.normal(0.0, self.options.pixel_noise_std, image.shape)
+            if perturb is None:
+                image = image + self.rng.normal(0.0, self.options.pixel_noise_std, image.shape)
+            else:
+                image = perturb(image, self.rng, self.options.pixel_noise_std)
         self.queue.append((image, q_measured))
         return self.queue[0]
+
+
+class _PointMeasurement:
+    """Point features from the image: one `BlobTracker` per marker (colour ``s``)."""
+
+    kind = "point"
+    behind = "a point is behind the camera"
+    left = "a point left the image"
+
+    def __init__(self, system, tracker_options):
+        self.trackers = [
+            BlobTracker(POINT_COLOURS[s % len(POINT_COLOURS)], **tracker_options)
+            for s in range(system.points.shape[0])
+        ]
+
+    def detect(self, rgb):
+        """``(S, 2)`` centroids (px); raises `FeatureLostError`."""
+        return np.array([tracker.measure(rgb) for tracker in self.trackers])
+
+    perturb = None  # Gaussian noise on each coordinate (`_Sensors.image`)
+
+
+class _LineMeasurement:
+    """A line feature from the image: `LineTracker` (Hough + refinement), then ``n`` with
+    the sign rule of `vslib.lines`.
+
+    ``n = l / |l|`` for the detected homogeneous line ``l = (a, b, c)`` (pixels), the
+    uncalibrated normal of (16). Its sign: at the first image it agrees with the model,
+    ``n . b_hat(q0, theta_hat0) > 0`` (rule 1); after that with the previous measured
+    normal, ``n_k . n_{k-1} > 0`` (rule 2); ``nd`` is the controller's, which carries the
+    convention at the goal (rule 3, `vslib.experiments.build_line_system`). A sign that
+    cannot be decided (``n`` nearly orthogonal to its reference) or a line whose chord in
+    the image is shorter than ``system.min_chord_px`` is a lost feature.
+    """
+
+    kind = "line"
+    behind = "the line's reference point is behind the camera"
+    left = "the line left the image"
+
+    def __init__(self, system, tracker_options):
+        self.tracker = LineTracker(LINE_COLOUR, **tracker_options)
+        self.reference = system.feature.b(system.q0, system.theta_hat0)
+        self.width, self.height = system.camera.width, system.camera.height
+        self.min_chord_px = float(system.min_chord_px)
+        self.margin = float(system.image_margin)
+
+    def detect(self, rgb):
+        """``(1, 3)`` oriented unit normal; raises `FeatureLostError`."""
+        return self.orient(self.tracker.measure(rgb))[None, :]
+
+    def orient(self, line):
+        """The unit normal of the image line ``line`` (up to sign), oriented by the rule."""
+        from .lines import chord_length, orient_normal
+
+        normal = np.asarray(line, dtype=float) / np.linalg.norm(line)
+        try:
+            normal = orient_normal(normal, self.reference)
+        except DegenerateLineError as error:
+            raise FeatureLostError(
+                f"the sign of the measured line is undecidable: {error}"
+            ) from None
+        chord = chord_length(normal, self.width, self.height, margin=self.margin)
+        if chord < self.min_chord_px:
+            raise FeatureLostError(
+                f"the detected line crosses only {chord:.0f} px of the image "
+                f"(< min_chord_px = {self.min_chord_px:g})"
+            )
+        self.reference = normal
+        return normal
+
+    def perturb(self, normals, rng, std):
+        """Pixel noise on a line: each end of its chord in the image moves by ``N(0, std)``
+        px across the line; the noisy line joins the two moved ends (same orientation)."""
+        from .lines import image_line_segment
+
+        normal = normals[0]
+        segment = image_line_segment(normal, self.width, self.height)
+        if segment is None:
+            return normals
+        across = normal[:2] / math.hypot(normal[0], normal[1])
+        ends = segment + rng.normal(0.0, std, 2)[:, None] * across[None, :]
+        line = np.cross(np.r_[ends[0], 1.0], np.r_[ends[1], 1.0])
+        line /= np.linalg.norm(line)
+        return (line if line @ normal > 0 else -line)[None, :]
+
+
+def _measurement_for(system, tracker_options):
+    if _is_line_system(system):
+        return _LineMeasurement(system, tracker_options)
+    return _PointMeasurement(system, tracker_options)
 
 
 def simulate_pybullet(
@@ -762,10 +925,12 @@ def simulate_pybullet(
 
     Parameters
     ----------
-    system : PointServoSystem
+    system : PointServoSystem or LineServoSystem
         The same object `vslib.simulate.simulate` takes (rescale its gains with
         ``system.with_gains(cfg["sampled"]["gain_scale"])``: the literal gains are unstable
-        under a hold for this light arm, see `vslib.checks.damping_loop_poles`).
+        under a hold for this light arm, see `vslib.checks.damping_loop_poles`). A line
+        system's line is rendered as a bar and measured by `vslib.vision.LineTracker`
+        with the sign rule of `vslib.lines` (`_LineMeasurement`).
     duration : float
         Simulated time (s); the run has ``floor(duration / T)`` control periods.
     sensing : SensingOptions, optional
@@ -776,7 +941,8 @@ def simulate_pybullet(
     seed : int, optional
         Seed of the pixel noise.
     tracker_options : dict, optional
-        Keyword arguments of `vslib.vision.BlobTracker` (thresholds of the detection).
+        Keyword arguments of `vslib.vision.BlobTracker` (points) or
+        `vslib.vision.LineTracker` (a line): thresholds of the detection.
 
     Returns
     -------
@@ -807,11 +973,7 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
         )
     steps = int(math.floor(duration / period + 1e-9))
     frames = FrameSet(system.feature, ctrl.K3, policy.k)
-    n_points = system.points.shape[0]
-    trackers = [
-        BlobTracker(POINT_COLOURS[s % len(POINT_COLOURS)], **tracker_options)
-        for s in range(n_points)
-    ]
+    measurement = _measurement_for(system, tracker_options)
     sensors = _Sensors(sensing, period, system.q0, np.random.default_rng(seed))
     scene.reset(system.q0, system.qd0)
     theta_hat = system.theta_hat0.copy()
@@ -831,16 +993,16 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
         stop = None
         if sensing.features == "model":
             if np.any(true_depth <= 0):
-                stop = ("behind_camera", "a point is behind the camera")
+                stop = ("behind_camera", measurement.behind)
             elif system.image_clearance(true_image) < 0:
-                stop = ("left_image", "a point left the image")
+                stop = ("left_image", measurement.left)
             captured = true_image
         else:
             tick = time.perf_counter()
             rgb = scene.render()
             tock = time.perf_counter()
             try:
-                captured = np.array([tracker.measure(rgb) for tracker in trackers])
+                captured = measurement.detect(rgb)
             except FeatureLostError as error:
                 stop = ("feature_lost", str(error))
             log["render_ms"].append(1e3 * (tock - tick))
@@ -851,7 +1013,7 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
             status, message = stop[0], f"{stop[1]} at t = {t:.4g} s"
             break
         q_measured, qd_measured = sensors.joints(q, qd)
-        used, q_capture = sensors.image(q_measured, captured)
+        used, q_capture = sensors.image(q_measured, captured, measurement.perturb)
         log["q_measured"].append(q_measured)
         log["qd_measured"].append(qd_measured)
         log["y_measured"].append(used.ravel())
@@ -895,6 +1057,8 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
             "physics_dt": scene.physics_dt,
             "sensing": _sensing_record(sensing),
             "realtime_factor": result.realtime_factor,
+            "feature": measurement.kind,
+            "image_size": [system.camera.width, system.camera.height],
         }
     )
     return result

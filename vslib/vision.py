@@ -23,6 +23,8 @@ the blob's area (partly occluded). Never a silent wrong measurement.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import VslibError
@@ -35,6 +37,7 @@ __all__ = [
     "edge_pixels",
     "detect_line",
     "line_from_points",
+    "LineTracker",
 ]
 
 _CHANNELS = {"r": 0, "g": 1, "b": 2}
@@ -199,8 +202,9 @@ def detect_line(rgb, colour="b", margin=40, min_pixels=30, n_angles=360, band_px
     n_angles : int
         Angular resolution of the Hough accumulator over ``[-pi/2, pi/2)``.
     band_px : float, optional
-        Edge pixels within this distance of the Hough line are refined; default the bar's
-        apparent width (area over length) plus 3 px.
+        Edge pixels within this distance of the Hough line are refined; default 1.5 times
+        the bar's apparent width (area over length; perspective widens its near end) plus
+        3 px (the peak may lie on either edge).
 
     Returns
     -------
@@ -215,7 +219,6 @@ def detect_line(rgb, colour="b", margin=40, min_pixels=30, n_angles=360, band_px
     FeatureLostError
         Too few pixels of the colour, or a refinement on too few pixels.
     """
-    from skimage.transform import hough_line, hough_line_peaks
 
     mask = colour_mask(rgb, colour, margin)
     edges = edge_pixels(mask)
@@ -225,15 +228,10 @@ def detect_line(rgb, colour="b", margin=40, min_pixels=30, n_angles=360, band_px
             f"no line of colour {colour!r} in the image ({rows.size} edge pixels < {min_pixels})"
         )
     angles = np.linspace(-np.pi / 2, np.pi / 2, n_angles, endpoint=False)
-    accumulator, theta, distance = hough_line(edges, theta=angles)
-    _, peak_theta, peak_distance = hough_line_peaks(accumulator, theta, distance, num_peaks=1)
-    if peak_theta.size == 0:
-        raise FeatureLostError(f"the Hough transform found no line of colour {colour!r}")
-    # skimage: x cos(theta) + y sin(theta) = rho, x = column (u), y = row (v)
-    a, b, c = np.cos(peak_theta[0]), np.sin(peak_theta[0]), -peak_distance[0]
+    a, b, c = _hough_peak(edges, angles, colour)
     if band_px is None:
         extent = max(np.ptp(cols), np.ptp(rows), 1)
-        band_px = mask.sum() / extent + 3.0
+        band_px = 1.5 * mask.sum() / extent + 3.0
     near = np.abs(a * cols + b * rows + c) <= band_px
     if near.sum() < min_pixels:
         raise FeatureLostError(
@@ -243,21 +241,206 @@ def detect_line(rgb, colour="b", margin=40, min_pixels=30, n_angles=360, band_px
     return _centre_line(u, v, line_from_points(u, v)), int(near.sum())
 
 
+def _hough_peak(edges, angles, colour):
+    """``(cos t, sin t, -rho)`` of the strongest line of an edge image (skimage Hough).
+
+    The peak is the accumulator's global maximum: what ``hough_line_peaks(...,
+    num_peaks=1)`` returns first, without its peak-suppression filter over the whole
+    accumulator (9-23 ms at 640 x 480 with 360 angles, against 0.3 ms).
+    """
+    from skimage.transform import hough_line
+
+    accumulator, theta, distance = hough_line(edges, theta=angles)
+    index = int(np.argmax(accumulator))
+    row, column = divmod(index, accumulator.shape[1])
+    if accumulator[row, column] < 2:
+        raise FeatureLostError(f"the Hough transform found no line of colour {colour!r}")
+    # skimage: x cos(theta) + y sin(theta) = rho, x = column (u), y = row (v)
+    return np.cos(theta[column]), np.sin(theta[column]), -distance[row]
+
+
 def _centre_line(u, v, provisional, min_gap_px=2.0):
     """The centre line of a bar from the pixels of its two edges (least squares).
 
-    The two edges are fitted as parallel lines, each about its own centroid, with one
-    common normal (the smallest principal direction of the pooled, per-edge centred
-    pixels); the centre line lies midway. Pooling the raw pixels instead would tilt the
-    line whenever the image border cuts the two edges at different places.
+    Each edge (the pixels on one side of ``provisional``) gets its own total-least-squares
+    line; the centre line is their bisector, the locus of points equidistant from both
+    (``l1 + l2`` for unit normals oriented alike). In perspective the two silhouette edges
+    of a cylinder converge towards the vanishing point of its axis, and the image of the
+    axis is (to second order in their small angle) that bisector: on rendered bars a
+    common-normal fit of two parallel edges was off by up to 0.9 px over the image, the
+    bisector by 0.13 px (``tests/test_plant_pybullet.py``). Fitting each edge about its
+    own centroid also keeps the line straight when the image border cuts the two edges at
+    different places.
     """
     residual = provisional[0] * u + provisional[1] * v + provisional[2]
     sides = [residual > 0, residual <= 0]
-    if min(s.sum() for s in sides) < 2 or np.ptp(residual) < min_gap_px:
+    if min(s.sum() for s in sides) < 3 or np.ptp(residual) < min_gap_px:
         return provisional
-    centres = [np.array([u[s].mean(), v[s].mean()]) for s in sides]
-    pooled = np.vstack([np.c_[u[s], v[s]] - c for s, c in zip(sides, centres, strict=True)])
-    _, _, vt = np.linalg.svd(pooled, full_matrices=False)
-    normal = vt[-1]
-    offset = -0.5 * (normal @ centres[0] + normal @ centres[1])
-    return np.array([normal[0], normal[1], offset])
+    first, second = (line_from_points(u[s], v[s]) for s in sides)
+    if first[:2] @ second[:2] < 0:
+        second = -second
+    middle = first + second
+    size = math.hypot(middle[0], middle[1])
+    if size < 1e-9:
+        return provisional
+    return middle / size
+
+
+def _strip_pixels(rgb, line, half_width, colour, margin):
+    """The colour mask in a band of ``half_width`` px about ``line``, gathered column by
+    column (rows by row for a steep line), and its edge pixels across the band.
+
+    Returns ``(u, v, width_px, contained)``: the edge pixels (a mask pixel whose
+    neighbour across the band is not in the mask; pixels on the image border are never
+    edges), the bar's apparent width (px, across the line) and whether the bar lies inside
+    the band (no mask pixel on the band's two outer rows).
+    """
+    image = np.asarray(rgb)
+    a, b, c = line
+    steep = abs(a) > abs(b)
+    if steep:  # work on the transposed image: the line becomes shallow
+        image = image.transpose(1, 0, 2)
+        a, b = b, a
+    height, width = image.shape[:2]
+    reach = int(math.ceil(half_width / abs(b)))
+    major = np.arange(width)
+    centre = np.rint(-(a * major + c) / b).astype(int)
+    offsets = np.arange(-reach, reach + 1)
+    rows = centre[:, None] + offsets[None, :]
+    keep = (rows[:, -1] >= 0) & (rows[:, 0] < height) & (major > 0) & (major < width - 1)
+    rows, major = rows[keep], major[keep]
+    valid = (rows >= 0) & (rows < height)
+    pixels = image[np.clip(rows, 0, height - 1), major[:, None]]
+    mask = colour_mask(pixels, colour, margin) & valid
+    # a band's outer rows inside the image must be clear, else the bar may leave the band
+    contained = not (mask[:, 0].any() or mask[:, -1].any())
+    inner = (rows > 0) & (rows < height - 1)
+    up = np.zeros_like(mask)
+    down = np.zeros_like(mask)
+    up[:, 1:] = mask[:, :-1]
+    down[:, :-1] = mask[:, 1:]
+    edges = mask & inner & ~(up & down)
+    edges[:, 0] = edges[:, -1] = False
+    i, k = np.nonzero(edges)
+    u, v = major[i], rows[i, k]
+    columns = np.count_nonzero(mask.any(axis=1))
+    width_px = (mask.sum() / columns) * abs(b) if columns else 0.0
+    if steep:
+        u, v = v, u
+    return u.astype(float), v.astype(float), float(width_px), contained
+
+
+class LineTracker:
+    """Measure one line frame after frame: a full-image Hough detection (`detect_line`)
+    the first time, then a Hough transform restricted to a band about the previous line.
+
+    Tracking step (``measure`` after a first success):
+
+    1. gather the colour mask in a band of ``search_px`` plus half the bar's width about
+       the previous line (one strip per column; `_strip_pixels`), and its edge pixels
+       across the band;
+    2. Hough transform (`skimage.transform.hough_line`) of those edge pixels over
+       ``+-window_deg`` about the previous angle in steps of ``step_deg``;
+    3. least-squares refinement of the two parallel edges near the peak (`_centre_line`),
+       as in `detect_line`.
+
+    When the bar is not inside the band (it moved more than ``search_px`` in a frame) or
+    too few edge pixels are found, a full-image detection follows; its result is refused
+    (`FeatureLostError`) if it lies more than ``max_jump_px`` from the previous line over
+    the image (a different object, not the tracked line). So the measurement is never a
+    silent switch to something else.
+
+    Returns lines ``(a, b, c)``, ``a^2 + b^2 = 1``, up to sign (the sign rule of
+    `vslib.lines` orients them).
+    """
+
+    def __init__(
+        self,
+        colour="b",
+        margin=40,
+        min_pixels=30,
+        n_angles=360,
+        search_px=20.0,
+        window_deg=2.0,
+        step_deg=0.05,
+        max_jump_px=40.0,
+    ):
+        _split_channels(colour)
+        self.colour = colour
+        self.margin = margin
+        self.min_pixels = int(min_pixels)
+        self.n_angles = int(n_angles)
+        self.search_px = float(search_px)
+        self.window_deg = float(window_deg)
+        self.step_deg = float(step_deg)
+        self.max_jump_px = float(max_jump_px)
+        self.line = None
+        self.width_px = None
+        #: How each measurement was made: "full" or "track".
+        self.last_method = None
+
+    def reset(self):
+        """Forget the previous line (the next measurement is a full detection)."""
+        self.line = None
+        self.width_px = None
+
+    def measure(self, rgb):
+        """The line ``(a, b, c)`` in this image; raises `FeatureLostError`."""
+        line = None
+        if self.line is not None:
+            line = self._track(rgb)
+        if line is None:
+            line, _ = detect_line(rgb, self.colour, self.margin, self.min_pixels, self.n_angles)
+            if self.line is not None:
+                jump = _line_distance(line, self.line, rgb.shape[1], rgb.shape[0])
+                if jump > self.max_jump_px:
+                    raise FeatureLostError(
+                        f"the line of colour {self.colour!r} jumped {jump:.0f} px from the "
+                        f"tracked one (> {self.max_jump_px:g} px): another object, not the line"
+                    )
+            self.last_method = "full"
+            # refine once more in the band, so that every measurement uses the same edges
+            self.line = line
+            tracked = self._track(rgb)
+            line = line if tracked is None else tracked
+        else:
+            self.last_method = "track"
+        self.line = line
+        return line.copy()
+
+    def _track(self, rgb):
+        previous = self.line
+        mask_width = 0.0 if self.width_px is None else self.width_px
+        half = self.search_px + 0.5 * mask_width + 2.0
+        u, v, width_px, contained = _strip_pixels(rgb, previous, half, self.colour, self.margin)
+        if not contained or u.size < self.min_pixels:
+            return None
+        angle = math.atan2(previous[1], previous[0])
+        window = math.radians(self.window_deg)
+        step = math.radians(self.step_deg)
+        angles = angle + np.arange(-window, window + 0.5 * step, step)
+        # the Hough image is the edges' bounding box (rho shifted back to the full image)
+        cols, rows = u.astype(int), v.astype(int)
+        c0, r0 = cols.min(), rows.min()
+        edges = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
+        edges[rows - r0, cols - c0] = True
+        a, b, c = _hough_peak(edges, angles, self.colour)
+        c -= a * c0 + b * r0
+        band = 1.5 * width_px + 3.0
+        near = np.abs(a * u + b * v + c) <= band
+        if near.sum() < self.min_pixels:
+            return None
+        self.width_px = width_px
+        u, v = u[near], v[near]
+        return _centre_line(u, v, line_from_points(u, v))
+
+
+def _line_distance(line, other, width, height):
+    """Largest distance (px) of ``other``'s chord end points in the image from ``line``."""
+    from .lines import image_line_segment
+
+    segment = image_line_segment(other, width, height)
+    if segment is None:
+        return math.inf
+    ends = np.c_[segment, np.ones(2)]
+    return float(np.max(np.abs(ends @ line)) / math.hypot(line[0], line[1]))
