@@ -7,7 +7,10 @@ Then, with the pybullet extra, the cost of rendering the eye-in-hand camera at 6
 plus the blob detection (goal <= 15 ms a frame) and the realtime factor of the rendered
 closed loop at the paper's 15 ms sampling period (goal >= 1). Last, the line control step
 of experiment C (controller (62) + law (66), k = 54 frames, goal <= 100 us) and its wall
-time. Run with ``make bench``.
+time. Appended last: the line in pybullet, the cost of rendering the bar at 640 x 480 plus
+its Hough detection (full image, and tracked in a band about the previous line; goal
+<= 15 ms a frame), and the realtime factor of the rendered line loop at the paper's 27 ms
+period. Run with ``make bench``.
 Numbers, not asserts: timing never gates a test.
 """
 
@@ -166,7 +169,53 @@ def line_section():
         )
 
 
+def pybullet_line_section():
+    """Experiment C in pybullet: render + Hough detection of the bar at 640 x 480 (goal
+    <= 15 ms a frame) and the realtime factor of the rendered line loop (goal >= 1)."""
+    try:
+        from vslib.plant_pybullet import Scene, SensingOptions, simulate_pybullet
+        from vslib.vision import LineTracker, detect_line
+    except ImportError as error:
+        print(f"pybullet line plant: skipped ({error})")
+        return
+    from vslib.experiments import build_line_system
+
+    config = load_config(LINE_CONFIG)
+    system = build_line_system(config).with_gains(config["sampled"]["gain_scale"])
+    camera = system.camera
+    with Scene.for_system(system) as scene:
+        scene.reset(system.q0)
+        image = scene.render()
+        render = per_call_us(scene.render, repeat=5, number=20) / 1e3
+        full = per_call_us(lambda: detect_line(image, "b"), repeat=5, number=50) / 1e3
+        tracker = LineTracker()
+        tracker.measure(image)
+        tracked = per_call_us(lambda: tracker.measure(image), repeat=5, number=50) / 1e3
+    print(
+        f"pybullet line, camera {camera.width} x {camera.height} (TinyRenderer, bar of "
+        "experiment C, goal <= 15 ms):"
+    )
+    print(f"  render (getCameraImage):    {render:7.2f} ms")
+    print(f"  Hough, whole image:         {full:7.2f} ms (first frame, or a lost track)")
+    print(f"  Hough, tracked band:        {tracked:7.2f} ms")
+    print(f"  render + tracked detection: {render + tracked:7.2f} ms per frame")
+    period = config["sampling_period"]
+    duration = 2.0
+    print(f"line closed loop at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
+    for label, sensing in (
+        ("ideal sensing, rendered image", SensingOptions.ideal(features="rendered")),
+        ("sensing of the config", SensingOptions.from_config(config["sensing"])),
+        ("ideal sensing, model features", SensingOptions.ideal(features="model")),
+    ):
+        result = simulate_pybullet(system, duration=duration, sensing=sensing)
+        print(
+            f"  {label:30s} wall {result.wall_time_s:6.3f} s  "
+            f"{result.realtime_factor:6.2f}x real time  status {result.status}"
+        )
+
+
 if __name__ == "__main__":
     main()
     line_section()
     pybullet_section(load_config(CONFIG))
+    pybullet_line_section()

@@ -6,9 +6,11 @@
   expected_status: not_converged
 05_pybullet:
   duration: 0.6
+  line_duration: 0.6
   mode: "rendered"
   # 0.6 s of the rescaled sampled loop leaves the error far above 1 px (under 1 px from
-  # about 5 s): summarize reports "not_converged".
+  # about 5 s): summarize reports "not_converged" (the status is the point run's; the
+  # line run of experiment C, 0.6 s too, reports "not_converged" in line_status).
   expected_status: not_converged
 02_three_points:
   duration: 1.0
