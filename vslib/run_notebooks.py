@@ -65,9 +65,9 @@ def main(argv=None):
     if not args.all and not args.names:
         parser.error("name notebooks or pass --all")
     ci = yaml.safe_load((ROOT / "data" / "ci.yaml").read_text()) if args.ci else {}
+    output_dir = Path(args.output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
     for path in notebook_paths(None if args.all else args.names):
-        output_dir = Path(args.output_dir).resolve() / path.stem
-        output_dir.mkdir(parents=True, exist_ok=True)
         parameters = {k: v for k, v in (ci.get(path.stem) or {}).items() if k != "expected_status"}
         seconds = run(path, output_dir, Path(args.build_dir), parameters)
         summary = output_dir / "summary.json"
