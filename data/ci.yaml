@@ -21,7 +21,8 @@
 04_six_dof:
   duration: 0.5
   mode: "continuous"
-  # 0.5 s leaves about 20 px (the full 8 s run reaches about 2.5 px): "not_converged".
+  # 0.5 s leaves about 20 px (the full 8 s run with experiment B's gains reaches about
+  # 2.5 px; the stiffer run of the notebook about 0.8 px): "not_converged".
   expected_status: not_converged
 03_line:
   duration: 0.5

@@ -127,3 +127,14 @@ def test_wrong_state_shapes_raise_shape_error(system):
         controller.torque(q, np.zeros(3), image, np.full(38, np.nan))
     with pytest.raises(ShapeError, match="^y:"):
         controller.torque(q, np.zeros(3), np.zeros(3), theta_hat)
+
+
+def test_with_visual_gains_scales_b_k3_gamma_and_keeps_k1(system):
+    controller = system.controller
+    scaled = controller.with_visual_gains(30.0)
+    np.testing.assert_array_equal(scaled.K1, controller.K1)
+    np.testing.assert_allclose(scaled.B, 30.0 * controller.B)
+    np.testing.assert_allclose(scaled.K3, 30.0 * controller.K3)
+    np.testing.assert_allclose(scaled.law.Gamma, 30.0 * controller.law.Gamma)
+    with pytest.raises(GainError, match="positive"):
+        controller.with_visual_gains(0.0)

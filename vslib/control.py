@@ -77,6 +77,24 @@ class AdaptiveServoController:
             gravity=self.gravity,
         )
 
+    def with_visual_gains(self, scale):
+        """A copy with ``B``, ``K3`` and ``Gamma`` multiplied by ``scale``, ``K1`` kept.
+
+        A stiffer image term under the same damping; the adaptation keeps its pace relative
+        to the visual torque (``Yp`` scales with ``B``, the history term with ``K3``).
+        """
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        return type(self)(
+            self.feature,
+            self.yd,
+            self.K1,
+            scale * self.B,
+            scale * self.K3,
+            scale * self.law.Gamma,
+            gravity=self.gravity,
+        )
+
     def _check(self, q, qd, measurement, theta_hat):
         q = as_joint_vector(q, self.n, "q")
         qd = as_joint_vector(qd, self.n, "qd")

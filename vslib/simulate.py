@@ -80,6 +80,10 @@ class ServoSystem:
         """
         return replace(self, controller=self.controller.with_gains(scale))
 
+    def with_visual_gains(self, scale):
+        """A copy with ``B``, ``K3`` and ``Gamma`` multiplied by ``scale`` and ``K1`` kept."""
+        return replace(self, controller=self.controller.with_visual_gains(scale))
+
     def with_policy(self, policy):
         """A copy with another frame-selection policy."""
         return replace(self, policy=policy)
