@@ -64,8 +64,14 @@ from .camera import invert_transform
 from .errors import DegenerateLineError
 from .estimation import FrameSet
 from .lyapunov import lyapunov_along
-from .simulate import STOP_STATUSES, SimulationResult, _assemble, _check_start
-from .urdf import write_urdf
+from .simulate import (
+    STOP_STATUSES,
+    SimulationResult,
+    _assemble,
+    _check_start,
+    sampling_instant,
+)
+from .urdf import load_torque_controlled, write_urdf
 from .vision import BlobTracker, FeatureLostError, LineTracker
 
 __all__ = [
@@ -400,32 +406,9 @@ class Scene:
                 arm.alpha,
                 arm.link_inertial_parameters(),
             )
-            self.body = p.loadURDF(
-                str(path),
-                useFixedBase=True,
-                flags=p.URDF_USE_INERTIA_FROM_FILE,
-                physicsClientId=cid,
-            )
+            self.body = load_torque_controlled(p, path, cid)
         self.joints = list(range(self.n))
         self.ee_link = self.n  # the fixed "ee" link: DH frame n
-        for link in (-1, *range(p.getNumJoints(self.body, physicsClientId=cid))):
-            p.changeDynamics(
-                self.body,
-                link,
-                linearDamping=0.0,
-                angularDamping=0.0,
-                jointDamping=0.0,
-                maxJointVelocity=1e4,
-                physicsClientId=cid,
-            )
-        # pybullet drives every joint by a velocity motor by default: switch them off
-        p.setJointMotorControlArray(
-            self.body,
-            self.joints,
-            p.VELOCITY_CONTROL,
-            forces=[0.0] * self.n,
-            physicsClientId=cid,
-        )
         self.point_bodies = []
         markers = np.asarray(points, dtype=float).reshape(-1, 3)
         for s, x in enumerate(markers):
@@ -1022,11 +1005,11 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
             log["y_true_capture"].append(true_image.ravel())
         if k == steps:
             break
-        policy.update(t, q_capture.copy(), used, frames)
-        tau, theta_hat_dot, depth_hat = ctrl._step(q_measured, qd_measured, used, theta_hat, frames)
-        if np.any(depth_hat <= 0):
-            status = "estimated_depth_nonpositive"
-            message = f"an estimated depth is not positive at t = {t:.4g} s"
+        tau, theta_hat_dot, stop = sampling_instant(
+            ctrl, policy, frames, t, q_capture, q_measured, qd_measured, used, theta_hat
+        )
+        if stop is not None:
+            status, message = stop
             break
         if limits is not None:
             tau = np.clip(tau, -limits, limits)

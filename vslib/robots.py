@@ -509,6 +509,8 @@ class PybulletArm(DHArm):
         import tempfile
         from pathlib import Path
 
+        from .urdf import load_torque_controlled
+
         pb = self._pb
         self._client = pb.connect(pb.DIRECT)
         client = self._client
@@ -516,33 +518,15 @@ class PybulletArm(DHArm):
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / f"{self.name}.urdf"
             path.write_text(self.urdf)
-            self.body = pb.loadURDF(
-                str(path),
-                useFixedBase=True,
-                flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                physicsClientId=client,
-            )
+            self.body = load_torque_controlled(pb, path, client)
         for i, link in enumerate(self._links):
             inertia = link["inertia"]
             if not np.allclose(inertia, np.diag(np.diag(inertia)), rtol=0.0, atol=1e-15):
                 raise ValueError(f"link {i + 1}: only inertias diagonal in the DH frame")
+            # the published moments, which the URDF may carry only approximately (see above)
             pb.changeDynamics(
-                self.body,
-                i,
-                localInertiaDiagonal=list(np.diag(inertia)),
-                linearDamping=0.0,
-                angularDamping=0.0,
-                jointDamping=0.0,
-                physicsClientId=client,
+                self.body, i, localInertiaDiagonal=list(np.diag(inertia)), physicsClientId=client
             )
-        # pybullet's default velocity motors would resist motion in stepSimulation
-        pb.setJointMotorControlArray(
-            self.body,
-            list(range(self.n)),
-            pb.VELOCITY_CONTROL,
-            forces=[0.0] * self.n,
-            physicsClientId=client,
-        )
         self._zeros = [0.0] * self.n
 
     def close(self):

@@ -43,7 +43,14 @@ from .errors import (
 )
 from .estimation import FrameSet
 
-__all__ = ["ServoSystem", "PointServoSystem", "SimulationResult", "simulate", "STOP_STATUSES"]
+__all__ = [
+    "ServoSystem",
+    "PointServoSystem",
+    "SimulationResult",
+    "simulate",
+    "sampling_instant",
+    "STOP_STATUSES",
+]
 
 #: Statuses of a run that stopped before its duration.
 STOP_STATUSES = (
@@ -450,6 +457,26 @@ def _rk4_hold(arm, q, qd, tau, period, substeps):
     return state[:n], state[n:]
 
 
+def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta_hat):
+    """What the controller does at one sampling instant of a sampled (held) loop.
+
+    Store the frame ``(q_frame, measurement)`` if the policy wants it, then evaluate the
+    control law (38)/(62) and the adaptive law (46)/(66) on the readings ``(q, qd)``.
+
+    Returns
+    -------
+    tau, theta_hat_dot : ndarray
+    stop : None or (status, message)
+        ``("estimated_depth_nonpositive", ...)`` when an estimated depth is not positive.
+    """
+    policy.update(t, np.array(q_frame, dtype=float), measurement, frames)
+    tau, theta_hat_dot, depth_hat = ctrl._step(q, qd, measurement, theta_hat, frames)
+    if np.any(depth_hat <= 0):
+        message = f"an estimated depth is not positive at t = {t:.4g} s"
+        return tau, theta_hat_dot, ("estimated_depth_nonpositive", message)
+    return tau, theta_hat_dot, None
+
+
 def _run_sampled(system, frames, duration):
     arm, ctrl, policy = system.arm, system.controller, system.policy
     period = system.sampling_period
@@ -478,11 +505,11 @@ def _run_sampled(system, frames, duration):
         states.append(state)
         if k == steps:
             break
-        policy.update(t, q.copy(), image, frames)
-        tau, theta_hat_dot, depth_hat = ctrl._step(q, qd, image, theta_hat, frames)
-        if np.any(depth_hat <= 0):
-            status = "estimated_depth_nonpositive"
-            message = f"an estimated depth is not positive at t = {t:.4g} s"
+        tau, theta_hat_dot, stop = sampling_instant(
+            ctrl, policy, frames, t, q, q, qd, image, theta_hat
+        )
+        if stop is not None:
+            status, message = stop
             break
         with np.errstate(over="ignore", invalid="ignore"):
             q, qd = _rk4_hold(arm, q, qd, tau, period, system.substeps)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["dh_to_urdf", "physical_inertia", "write_urdf"]
+__all__ = ["dh_to_urdf", "physical_inertia", "write_urdf", "load_torque_controlled"]
 
 _COLOURS = ("0.85 0.45 0.1 1", "0.2 0.4 0.8 1", "0.3 0.7 0.3 1")
 
@@ -208,3 +208,49 @@ def write_urdf(path, name, d, a, alpha, links, base_link="base", radius=None):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dh_to_urdf(name, d, a, alpha, links, base_link=base_link, radius=radius))
     return path
+
+
+def load_torque_controlled(pb, path, client):
+    """Load a URDF written by `dh_to_urdf` into pybullet, ready for torque control.
+
+    Fixed base, the inertias of the file (``URDF_USE_INERTIA_FROM_FILE``), no link or joint
+    damping (pybullet's defaults are 0.04), no joint-velocity cap, and pybullet's default
+    velocity motors switched off (they would otherwise hold the joints).
+
+    Parameters
+    ----------
+    pb : module
+        The ``pybullet`` module.
+    path : str or Path
+        The URDF file.
+    client : int
+        The physics client id.
+
+    Returns
+    -------
+    int
+        The body id; its joints ``0 .. n-1`` are the DH joints.
+    """
+    body = pb.loadURDF(
+        str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
+    )
+    n_joints = pb.getNumJoints(body, physicsClientId=client)
+    for link in (-1, *range(n_joints)):
+        pb.changeDynamics(
+            body,
+            link,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            jointDamping=0.0,
+            maxJointVelocity=1e4,
+            physicsClientId=client,
+        )
+    revolute = [
+        j
+        for j in range(n_joints)
+        if pb.getJointInfo(body, j, physicsClientId=client)[2] == pb.JOINT_REVOLUTE
+    ]
+    pb.setJointMotorControlArray(
+        body, revolute, pb.VELOCITY_CONTROL, forces=[0.0] * len(revolute), physicsClientId=client
+    )
+    return body
