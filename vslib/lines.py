@@ -708,7 +708,7 @@ class LineController(AdaptiveServoController):
 
 
 # -- the servo system (what `vslib.simulate.simulate` runs) -------------------------
-@dataclass
+@dataclass(kw_only=True)
 class LineServoSystem(ServoSystem):
     """Everything that defines one closed-loop line-servo run (the line twin of
     `vslib.simulate.PointServoSystem`).
@@ -729,20 +729,9 @@ class LineServoSystem(ServoSystem):
         ``image_margin``) is at least this long (px).
     """
 
-    arm: object
-    camera: object
     line_point: np.ndarray
     line_direction: np.ndarray
-    controller: object
-    theta: np.ndarray
-    theta_hat0: np.ndarray
-    q0: np.ndarray
-    qd0: np.ndarray
-    policy: object
-    sampling_period: float
-    image_margin: float = 0.0
     name: str = "line_servo"
-    substeps: int = 4
     min_chord_px: float = 50.0
 
     def measure(self, q):

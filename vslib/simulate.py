@@ -62,12 +62,27 @@ STOP_STATUSES = (
 )
 
 
+@dataclass(kw_only=True)
 class ServoSystem:
-    """What every servo system (points, lines) shares beyond its dataclass fields.
+    """What every servo system (points, lines) shares: the fields below (keyword-only),
+    the controller's feature and goal, and copies with other gains or frame policies.
 
-    Subclasses are dataclasses with at least ``controller`` and ``policy`` fields and a
-    ``measure(q)`` and ``image_clearance(measurement)`` of their own.
+    Subclasses add their features and a ``measure(q)`` and
+    ``image_clearance(measurement)`` of their own.
     """
+
+    arm: object
+    camera: object
+    controller: object
+    theta: np.ndarray
+    theta_hat0: np.ndarray
+    q0: np.ndarray
+    qd0: np.ndarray
+    policy: object
+    sampling_period: float
+    image_margin: float = 0.0
+    name: str = "servo"
+    substeps: int = 4
 
     @property
     def feature(self):
@@ -96,7 +111,7 @@ class ServoSystem:
         return replace(self, policy=policy)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class PointServoSystem(ServoSystem):
     """Everything that defines one closed-loop point-servo run.
 
@@ -130,19 +145,8 @@ class PointServoSystem(ServoSystem):
         Experiment name, carried into the summary.
     """
 
-    arm: object
-    camera: object
     points: np.ndarray
-    controller: object
-    theta: np.ndarray
-    theta_hat0: np.ndarray
-    q0: np.ndarray
-    qd0: np.ndarray
-    policy: object
-    sampling_period: float
-    image_margin: float = 0.0
     name: str = "point_servo"
-    substeps: int = 4
 
     def measure(self, q):
         """True image points ``(S, 2)`` and depths ``cz`` (m, ``(S,)``) at joints ``q``."""
