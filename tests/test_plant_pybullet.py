@@ -497,3 +497,13 @@ def test_line_pixel_noise_moves_the_chord_ends_by_the_configured_spread(line_sys
         assert noisy @ normal[0] > 0
         distances.extend(np.c_[ends, np.ones(2)] @ noisy / np.hypot(noisy[0], noisy[1]))
     assert np.std(distances) == pytest.approx(0.5, rel=0.05)
+
+
+def test_torque_saturation_is_counted_not_hidden():
+    from dataclasses import replace
+
+    system = build_point_system(CONFIG, gain_scale=5e-4)
+    tight = replace(SensingOptions.ideal(), torque_limits=np.full(3, 0.05))
+    result = simulate_pybullet(system, duration=0.06, sensing=tight)
+    assert result.info["torque_saturated_samples"] > 0
+    assert np.all(np.abs(result.tau[:-1]) <= 0.05 + 1e-12)

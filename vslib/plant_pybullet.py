@@ -964,6 +964,7 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
     times, states = [], []
     status, message = "completed", f"reached t = {steps * period:g} s"
     limits = sensing.torque_limits
+    saturated = 0  # samples at which a torque limit cut the controller's torque
     start = time.perf_counter()
     for k in range(steps + 1):
         t = k * period
@@ -1012,6 +1013,8 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
             status, message = stop
             break
         if limits is not None:
+            # a physical actuator limit, not a hidden divergence: counted and reported
+            saturated += int(np.any(np.abs(tau) > limits))
             tau = np.clip(tau, -limits, limits)
         log["tau"].append(tau)
         scene.step(tau, physics_steps)
@@ -1042,6 +1045,7 @@ def _run(system, duration, sensing, scene, seed, tracker_options):
             "realtime_factor": result.realtime_factor,
             "feature": measurement.kind,
             "image_size": [system.camera.width, system.camera.height],
+            "torque_saturated_samples": saturated,
         }
     )
     return result
