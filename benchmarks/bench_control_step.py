@@ -83,25 +83,21 @@ def main():
         )
 
 
-def pybullet_section(config):
-    """Render + detection at 640 x 480, and the rendered closed loop's realtime factor."""
-    try:
-        from vslib.plant_pybullet import Scene, SensingOptions, simulate_pybullet
-        from vslib.vision import blob_centroid
-    except ImportError as error:  # the pybullet extra is not installed
-        print(f"pybullet plant: skipped ({error})")
-        return
-    system = build_point_system(config).with_gains(config["sampled"]["gain_scale"])
-    camera = system.camera
+def _rendered_frame(system):
+    """One rendered camera image at ``q0`` and the median render cost (ms)."""
+    from vslib.plant_pybullet import Scene
+
     with Scene.for_system(system) as scene:
         scene.reset(system.q0)
         image = scene.render()
         render = per_call_us(scene.render, repeat=5, number=20) / 1e3
-        detect = per_call_us(lambda: blob_centroid(image, "r"), repeat=5, number=200) / 1e3
-    print(f"pybullet plant, camera {camera.width} x {camera.height} (TinyRenderer, goal <= 15 ms):")
-    print(f"  render (getCameraImage):    {render:7.2f} ms")
-    print(f"  blob detection:             {detect:7.2f} ms")
-    print(f"  render + detection:         {render + detect:7.2f} ms per frame")
+    return image, render
+
+
+def _closed_loop_table(system, config, title):
+    """Realtime factor of the pybullet loop, 2 s, for ideal, configured and model sensing."""
+    from vslib.plant_pybullet import SensingOptions, simulate_pybullet
+
     period = config["sampling_period"]
     duration = 2.0
     runs = {
@@ -109,13 +105,32 @@ def pybullet_section(config):
         "sensing of the config": SensingOptions.from_config(config["sensing"]),
         "ideal sensing, model features": SensingOptions.ideal(features="model"),
     }
-    print(f"closed loop at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
+    print(f"{title} at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
     for label, sensing in runs.items():
         result = simulate_pybullet(system, duration=duration, sensing=sensing)
         print(
             f"  {label:30s} wall {result.wall_time_s:6.3f} s  "
             f"{result.realtime_factor:6.2f}x real time  status {result.status}"
         )
+
+
+def pybullet_section(config):
+    """Render + detection at 640 x 480, and the rendered closed loop's realtime factor."""
+    try:
+        import vslib.plant_pybullet  # noqa: F401 - is the pybullet extra installed?
+        from vslib.vision import blob_centroid
+    except ImportError as error:  # the pybullet extra is not installed
+        print(f"pybullet plant: skipped ({error})")
+        return
+    system = build_point_system(config).with_gains(config["sampled"]["gain_scale"])
+    camera = system.camera
+    image, render = _rendered_frame(system)
+    detect = per_call_us(lambda: blob_centroid(image, "r"), repeat=5, number=200) / 1e3
+    print(f"pybullet plant, camera {camera.width} x {camera.height} (TinyRenderer, goal <= 15 ms):")
+    print(f"  render (getCameraImage):    {render:7.2f} ms")
+    print(f"  blob detection:             {detect:7.2f} ms")
+    print(f"  render + detection:         {render + detect:7.2f} ms per frame")
+    _closed_loop_table(system, config, "closed loop")
 
 
 def _line_step_us(system, k):
@@ -173,7 +188,7 @@ def pybullet_line_section():
     """Experiment C in pybullet: render + Hough detection of the bar at 640 x 480 (goal
     <= 15 ms a frame) and the realtime factor of the rendered line loop (goal >= 1)."""
     try:
-        from vslib.plant_pybullet import Scene, SensingOptions, simulate_pybullet
+        import vslib.plant_pybullet  # noqa: F401 - is the pybullet extra installed?
         from vslib.vision import LineTracker, detect_line
     except ImportError as error:
         print(f"pybullet line plant: skipped ({error})")
@@ -183,14 +198,11 @@ def pybullet_line_section():
     config = load_config(LINE_CONFIG)
     system = build_line_system(config).with_gains(config["sampled"]["gain_scale"])
     camera = system.camera
-    with Scene.for_system(system) as scene:
-        scene.reset(system.q0)
-        image = scene.render()
-        render = per_call_us(scene.render, repeat=5, number=20) / 1e3
-        full = per_call_us(lambda: detect_line(image, "b"), repeat=5, number=50) / 1e3
-        tracker = LineTracker()
-        tracker.measure(image)
-        tracked = per_call_us(lambda: tracker.measure(image), repeat=5, number=50) / 1e3
+    image, render = _rendered_frame(system)
+    full = per_call_us(lambda: detect_line(image, "b"), repeat=5, number=50) / 1e3
+    tracker = LineTracker()
+    tracker.measure(image)
+    tracked = per_call_us(lambda: tracker.measure(image), repeat=5, number=50) / 1e3
     print(
         f"pybullet line, camera {camera.width} x {camera.height} (TinyRenderer, bar of "
         "experiment C, goal <= 15 ms):"
@@ -199,19 +211,7 @@ def pybullet_line_section():
     print(f"  Hough, whole image:         {full:7.2f} ms (first frame, or a lost track)")
     print(f"  Hough, tracked band:        {tracked:7.2f} ms")
     print(f"  render + tracked detection: {render + tracked:7.2f} ms per frame")
-    period = config["sampling_period"]
-    duration = 2.0
-    print(f"line closed loop at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
-    for label, sensing in (
-        ("ideal sensing, rendered image", SensingOptions.ideal(features="rendered")),
-        ("sensing of the config", SensingOptions.from_config(config["sensing"])),
-        ("ideal sensing, model features", SensingOptions.ideal(features="model")),
-    ):
-        result = simulate_pybullet(system, duration=duration, sensing=sensing)
-        print(
-            f"  {label:30s} wall {result.wall_time_s:6.3f} s  "
-            f"{result.realtime_factor:6.2f}x real time  status {result.status}"
-        )
+    _closed_loop_table(system, config, "line closed loop")
 
 
 if __name__ == "__main__":
