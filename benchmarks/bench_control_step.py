@@ -60,7 +60,8 @@ def main():
     theta_hat = system.theta_hat0
 
     print(f"control step, one point, k = {len(frames)} frames (controller (38) + law (46)):")
-    unchecked = per_call_us(lambda: ctrl._step(q, qd, image, theta_hat, frames))
+    image = system.feature.check_measurement(image)
+    unchecked = per_call_us(lambda: ctrl.step(q, qd, image, theta_hat, frames, check=False))
     checked = per_call_us(lambda: ctrl.step(q, qd, image, theta_hat, frames))
     print(f"  unchecked (simulator path): {unchecked:7.1f} us")
     print(f"  checked (public step):      {checked:7.1f} us")
@@ -144,7 +145,7 @@ def _line_step_us(system, k):
     q, qd = system.q0, np.array([0.1, -0.2, 0.3])
     normal, _ = system.measure(q)
     theta_hat = system.theta_hat0
-    unchecked = per_call_us(lambda: ctrl._step(q, qd, normal, theta_hat, frames))
+    unchecked = per_call_us(lambda: ctrl.step(q, qd, normal, theta_hat, frames, check=False))
     checked = per_call_us(lambda: ctrl.step(q, qd, normal, theta_hat, frames))
     return unchecked, checked
 

@@ -10,19 +10,18 @@ import pytest
 from vslib.camera import Camera, intrinsic_matrix
 from vslib.checks import line_rank_audit, numerical_rank, stacked_line_regressor
 from vslib.config import load_config
+from vslib.control import LineController
 from vslib.errors import DegenerateLineError, GainError, ShapeError, SingularEstimateError
 from vslib.estimation import FrameSet
 from vslib.experiments import build_line_system
-from vslib.lines import (
-    LineController,
-    LineFeature,
+from vslib.imagelines import (
     chord_length,
-    cofactor,
     line_errors,
     normal_from_hough,
     orient_normal,
     orient_sequence,
 )
+from vslib.lines import LineFeature, cofactor
 from vslib.robots import DHArm, PaperArm
 from vslib.simulate import simulate
 

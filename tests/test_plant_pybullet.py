@@ -15,17 +15,16 @@ from vslib.config import load_config, validate_config  # noqa: E402
 from vslib.errors import ConfigError  # noqa: E402
 from vslib.experiments import build_point_system  # noqa: E402
 from vslib.plant_pybullet import (  # noqa: E402
-    PYBULLET_STOP_STATUSES,
     PybulletResult,
     Scene,
     SensingOptions,
-    _Sensors,
+    Sensors,
     encoder_resolution,
     opengl_projection,
     simulate_pybullet,
     torque_limits_from_power,
 )
-from vslib.simulate import simulate  # noqa: E402
+from vslib.simulate import STOP_STATUSES, simulate  # noqa: E402
 from vslib.vision import blob_centroid, detect_line  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "data" / "experiments" / "one_point.yaml"
@@ -212,7 +211,7 @@ def test_a_lost_feature_stops_the_run_with_a_status(sampled_system):
     with Scene.for_system(sampled_system) as world:
         world.set_marker_position(0, [-1.0, 0.0, 0.1])  # behind the arm, out of view
         result = simulate_pybullet(sampled_system, duration=0.3, scene=world)
-    assert result.status == "feature_lost" and result.status in PYBULLET_STOP_STATUSES
+    assert result.status == "feature_lost" and result.status in STOP_STATUSES
     assert "no blob" in result.message
     assert result.t.size == 1
     assert np.all(np.isfinite(result.y))
@@ -251,7 +250,7 @@ def test_sensors_quantize_difference_filter_and_delay():
         velocity_filter_time_constant=0.01,
         camera_latency_frames=1,
     )
-    sensors = _Sensors(options, 0.01, np.zeros(3), np.random.default_rng(0))
+    sensors = Sensors(options, 0.01, np.zeros(3), np.random.default_rng(0))
     q_measured, qd_measured = sensors.joints(np.array([0.015, -0.015, 0.12]), np.ones(3))
     np.testing.assert_allclose(q_measured, [0.01, -0.02, 0.1])
     np.testing.assert_array_equal(qd_measured, np.zeros(3))  # no earlier reading
@@ -266,7 +265,7 @@ def test_sensors_quantize_difference_filter_and_delay():
 
 
 def test_pixel_noise_has_the_configured_spread():
-    sensors = _Sensors(
+    sensors = Sensors(
         SensingOptions(pixel_noise_std=0.5), 0.01, np.zeros(3), np.random.default_rng(1)
     )
     samples = np.array([sensors.image(None, np.zeros((1, 2)))[0].ravel() for _ in range(4000)])
@@ -382,7 +381,7 @@ def test_rendered_line_normal_matches_project_line_over_poses(line_system, line_
     largest distance over the image 0.3 px. Measured: angle <= 0.01 deg, offset about
     0.1 px, largest distance <= 0.15 px (the bar's axis image is the bisector of its two
     silhouette edges; a parallel-edge fit was off by up to 0.9 px)."""
-    from vslib.lines import line_errors
+    from vslib.imagelines import line_errors
     from vslib.vision import LineTracker
 
     camera, arm = line_system.camera, line_system.arm
@@ -410,7 +409,7 @@ def test_line_sign_rule_along_a_motion_corrects_inconsistent_orientations(
     """Along a short motion (q0 to the goal, 12 frames) the measured normal never flips;
     fed with the raw lines multiplied by random signs, the rule (agree with b_hat at the
     start, then with the previous normal) gives the true normal's sign at every frame."""
-    from vslib.plant_pybullet import _LineMeasurement
+    from vslib.plant_pybullet import LineMeasurement
     from vslib.vision import LineTracker
 
     camera, arm = line_system.camera, line_system.arm
@@ -429,7 +428,7 @@ def test_line_sign_rule_along_a_motion_corrects_inconsistent_orientations(
     flips[:2] = (1.0, -1.0)  # both signs occur
     fed = raw * flips[:, None]
     assert np.any(np.einsum("ij,ij->i", fed, truths) < 0)  # inconsistent without the rule
-    rule = _LineMeasurement(line_system, {})
+    rule = LineMeasurement(line_system, {})
     oriented = np.array([rule.orient(line) for line in fed])
     assert np.all(np.einsum("ij,ij->i", oriented, truths) > 0)
     assert np.all(np.einsum("ij,ij->i", oriented[1:], oriented[:-1]) > 0)
@@ -484,10 +483,10 @@ def test_a_line_leaving_the_image_is_lost_not_guessed(line_cfg):
 
 
 def test_line_pixel_noise_moves_the_chord_ends_by_the_configured_spread(line_system):
-    from vslib.lines import image_line_segment
-    from vslib.plant_pybullet import _LineMeasurement
+    from vslib.imagelines import image_line_segment
+    from vslib.plant_pybullet import LineMeasurement
 
-    rule = _LineMeasurement(line_system, {})
+    rule = LineMeasurement(line_system, {})
     normal, _ = line_system.measure(line_system.q0)
     rng = np.random.default_rng(2)
     ends = image_line_segment(normal[0], 640, 480)

@@ -16,8 +16,9 @@ from vslib.camera import Camera
 from vslib.checks import numerical_rank, random_frames
 from vslib.errors import GainError, ShapeError, SingularEstimateError
 from vslib.experiments import build_point_system
+from vslib.linalg import skew
 from vslib.points import PointFeature
-from vslib.robots import PaperArm, skew
+from vslib.robots import PaperArm
 
 #: The 6 parameters ``Omega_i3 x_3`` and ``Omega_i3`` that never enter the projection
 #: for the 3-DOF arm (``R_33 = xi_3 = 0`` for every ``q``).

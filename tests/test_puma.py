@@ -60,10 +60,10 @@ def test_interface(arm):
     assert arm.inertia(q).shape == (6, 6)
     assert arm.inertia_derivatives(q).shape == (6, 6, 6)
     assert arm.coriolis(q, q).shape == (6, 6)
-    H, C, G = arm._dynamics(q, q)
+    H, C, G = arm.dynamics(q, q)
     assert np.allclose(H, arm.inertia(q)) and np.allclose(G, arm.gravity(q))
     assert np.allclose(C, arm.coriolis(q, q))
-    assert np.allclose(arm._forward_dynamics(q, q, G), arm.forward_dynamics(q, q, G))
+    assert np.allclose(arm.forward_dynamics(q, q, G, check=False), arm.forward_dynamics(q, q, G))
     with pytest.raises(ShapeError):
         arm.inertia(np.zeros(3))
     # the published parameters, as in Corke's toolbox

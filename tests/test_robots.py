@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from vslib.errors import ShapeError
-from vslib.robots import DHArm, PaperArm, christoffel_coriolis, skew
+from vslib.linalg import skew
+from vslib.robots import DHArm, PaperArm, christoffel_coriolis
 
 #: Point masses per rod for the discretized energies (midpoint rule).
 N_ROD_POINTS = 2000

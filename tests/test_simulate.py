@@ -11,7 +11,7 @@ from vslib.checks import lyapunov_checks, random_frames
 from vslib.errors import FeatureOutOfViewError, SingularEstimateError
 from vslib.estimation import FrameSet
 from vslib.experiments import build_point_system
-from vslib.simulate import STOP_STATUSES, SimulationResult, _rhs_factory, _rk4_hold, simulate
+from vslib.simulate import STOP_STATUSES, SimulationResult, _rhs_factory, rk4_hold, simulate
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +150,7 @@ def test_rk4_hold_matches_dop853(system, rng):
     reference = solve_ivp(
         plant, (0.0, period), np.concatenate([q, qd]), method="DOP853", rtol=1e-11, atol=1e-13
     ).y[:, -1]
-    q_end, qd_end = _rk4_hold(arm, q, qd, tau, period, system.substeps)
+    q_end, qd_end = rk4_hold(arm, q, qd, tau, period, system.substeps)
     np.testing.assert_allclose(np.concatenate([q_end, qd_end]), reference, rtol=0, atol=1e-7)
     assert np.abs(qd_end - qd).max() > 1e-3  # the test is not trivially at rest
 

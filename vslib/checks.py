@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
+import scipy.linalg
 
+from .imagelines import line_errors
+from .linalg import RANK_RTOL, numerical_rank, singular_values
+from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
 from .lyapunov import FrameTerms
 
 __all__ = [
@@ -32,36 +35,6 @@ __all__ = [
     "line_ranks_along",
     "summarize_line",
 ]
-
-#: Relative tolerance of the numerical ranks (after column equilibration).
-RANK_RTOL = 1e-9
-
-
-def singular_values(matrix, equilibrate=True):
-    """Singular values of ``matrix``, after scaling its non-zero columns to unit norm.
-
-    Column equilibration makes the rank independent of the units of the parameters
-    (pixels times metres, metres, ...). Columns that are zero up to round-off (norm below
-    ``1e-12`` of the largest) are set to zero first, so that equilibration cannot blow
-    round-off up into a spurious direction.
-    """
-    matrix = np.asarray(matrix, dtype=float)
-    if equilibrate and matrix.size:
-        norms = np.linalg.norm(matrix, axis=0)
-        zero = norms <= 1e-12 * norms.max()
-        norms[zero] = 1.0
-        matrix = np.where(zero[None, :], 0.0, matrix / norms)
-    if matrix.size == 0:
-        return np.zeros(0)
-    return np.linalg.svd(matrix, compute_uv=False)
-
-
-def numerical_rank(matrix, rtol=RANK_RTOL, equilibrate=True):
-    """Number of singular values above ``rtol`` times the largest (see `singular_values`)."""
-    values = singular_values(matrix, equilibrate)
-    if values.size == 0 or values[0] == 0:
-        return 0
-    return int(np.sum(values > rtol * values[0]))
 
 
 def identifiability_rank(feature, frame_q, frame_y, rtol=RANK_RTOL):
@@ -229,6 +202,8 @@ def damping_loop_poles(arm, q, K1, period):
     """
     n = arm.n
     K1 = np.asarray(K1, dtype=float) * (np.eye(n) if np.ndim(K1) == 0 else 1.0)
+    import control  # python-control costs about 1.2 s and 53 MiB to import: only here
+
     plant = control.ss(np.zeros((n, n)), np.linalg.inv(arm.inertia(q)), np.eye(n), np.zeros((n, n)))
     discrete = control.sample_system(plant, period, method="zoh")
     loop = control.feedback(discrete, control.ss([], [], [], K1, dt=period))
@@ -264,7 +239,6 @@ def visual_stiffness(system, q=None):
     directions : ndarray, shape (n, n)
         Joint-space directions (columns).
     """
-    import scipy.linalg
 
     q = system.q0 if q is None else np.asarray(q, dtype=float)
     feature = system.feature
@@ -300,7 +274,6 @@ def line_rank_audit(arm, M, xP, u, n_configurations=200, rng=None, rtol=RANK_RTO
     ``Phi_l``, the independent products before the scale is removed) and the lifted rank
     ``rank_lifted`` (independent functions in ``h(q)``, at most 18).
     """
-    from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
 
     rng = np.random.default_rng(0) if rng is None else rng
     configurations = rng.uniform(-np.pi, np.pi, size=(n_configurations, arm.n))
@@ -357,7 +330,6 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     completed with it below ``tolerance_px``. ``audit`` (from `line_rank_audit`) adds
     ``n_params_paper, rank_paper, n_params_minimal, rank_minimal``.
     """
-    from .lines import line_errors
 
     camera = system.camera
     errors = line_errors(result.y, result.yd, camera.width, camera.height)

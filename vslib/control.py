@@ -1,27 +1,33 @@
-"""The adaptive image-based controller for point features (Sec. III.B, III.E;
-Eqs. (38), (46), (61)).
+"""The adaptive image-based controllers for points and lines, side by side
+(Sec. III.B, III.E, IV.A-B; Eqs. (38), (46), (61), (62), (66)).
 
 ``tau = G(q) - K1 qd - sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s``        (38), (61)
 
 ``dtheta_hat/dt = -Gamma^-1 (Yp^T qd + sum_j Wp_j^T K3 ep_j)``                 (46)
 
+``tau = G(q) - K1 qd - (L_hat^T + c_hat^T dn^T / 2) B dn``                     (62)
+
+``dtheta_hat/dt = -Gamma^-1 (Yl^T qd + sum_j Wl_j^T K3 el_j)``                 (66)
+
 Both use one pass over the kinematics. With ``w_s = D(y_s)^T B dy_s + e3 dy_s^T B dy_s/2``
 the visual torque is ``-sum_s dh/dq^T Theta_hat_s^T w_s`` and ``Yp^T qd`` has the entries
 ``-w_s[r] (dh/dq qd)[c]`` in the ``Theta`` layout (see `vslib.points`), so neither ``A_hat``
-nor ``Yp`` is formed explicitly in the control step.
+nor ``Yp`` is formed explicitly in the control step; the line controller works the same
+way (`vslib.lines.LineFeature.control_terms`).
 """
 
 from __future__ import annotations
+
+from functools import partial
 
 import numpy as np
 
 from .errors import GainError, ShapeError
 from .estimation import AdaptiveLaw, feature_gain
 from .gains import as_gain
-from .points import lift_pose
-from .robots import as_joint_vector
+from .linalg import as_joint_vector
 
-__all__ = ["AdaptiveServoController", "PointController"]
+__all__ = ["AdaptiveServoController", "PointController", "LineController"]
 
 
 class AdaptiveServoController:
@@ -56,12 +62,12 @@ class AdaptiveServoController:
         self.feature = feature
         self.arm = feature.arm
         self.n = feature.n
-        self.yd = feature._measurement(yd, self._goal_name)
+        self.yd = feature.check_measurement(yd, self._goal_name)
         self.K1 = as_gain(K1, self.n, "K1")
         self.B = as_gain(B, feature.error_size, "B")
         self.K3 = feature_gain(K3, feature, "K3")
         self.law = AdaptiveLaw(Gamma, feature.n_params)
-        self.gravity = gravity if gravity is not None else self.arm._gravity
+        self.gravity = gravity if gravity is not None else partial(self.arm.gravity, check=False)
 
     def with_gains(self, scale):
         """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
@@ -98,7 +104,7 @@ class AdaptiveServoController:
     def _check(self, q, qd, measurement, theta_hat):
         q = as_joint_vector(q, self.n, "q")
         qd = as_joint_vector(qd, self.n, "qd")
-        measurement = self.feature._measurement(measurement)
+        measurement = self.feature.check_measurement(measurement)
         theta_hat = np.asarray(theta_hat, dtype=float)
         if theta_hat.shape != (self.feature.n_params,):
             raise ShapeError(
@@ -109,20 +115,18 @@ class AdaptiveServoController:
         return q, qd, measurement, theta_hat
 
     def _visual(self, q, qd, measurement, theta_hat):
-        raise NotImplementedError
+        return self.feature.control_terms(q, qd, measurement, self.yd, theta_hat, self.B)
 
-    def _step(self, q, qd, measurement, theta_hat, frames):
-        visual, regressor_qd, depth_hat = self._visual(q, qd, measurement, theta_hat)
-        tau = self.gravity(q) - self.K1 @ qd + visual
-        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
-        return tau, theta_hat_dot, depth_hat
+    def torque(self, q, qd, y, theta_hat, check=True):
+        """Joint torque, shape ``(n,)``: Eq. (38)/(61) for points, Eq. (62) for a line.
 
-    def torque(self, q, qd, y, theta_hat):
-        """Joint torque, shape ``(n,)``: Eq. (38)/(61) for points, Eq. (62) for a line."""
-        q, qd, measurement, theta_hat = self._check(q, qd, y, theta_hat)
-        return self.gravity(q) - self.K1 @ qd + self._visual(q, qd, measurement, theta_hat)[0]
+        ``check=False`` skips the input checks (arrays of the right shape and dtype).
+        """
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        return self.gravity(q) - self.K1 @ qd + self._visual(q, qd, y, theta_hat)[0]
 
-    def step(self, q, qd, y, theta_hat, frames):
+    def step(self, q, qd, y, theta_hat, frames, check=True):
         """One control step: ``(tau, dtheta_hat/dt, depth_hat)``, Eqs. (38)/(62), (46)/(66).
 
         Parameters
@@ -135,6 +139,10 @@ class AdaptiveServoController:
             Current estimate.
         frames : FrameSet
             The stored frames of the estimator.
+        check : bool, optional
+            Check the inputs (default). The simulators pass arrays they made themselves
+            (float, the right shapes, a measurement as the feature's ``check_measurement``
+            returns it) and skip the checks with ``check=False``.
 
         Returns
         -------
@@ -144,8 +152,12 @@ class AdaptiveServoController:
             The estimated scaled depths (``Theta_hat_3 h`` per point, ``|b_hat|`` for a
             line); the simulator stops when one is not positive.
         """
-        q, qd, measurement, theta_hat = self._check(q, qd, y, theta_hat)
-        return self._step(q, qd, measurement, theta_hat, frames)
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        visual, regressor_qd, depth_hat = self._visual(q, qd, y, theta_hat)
+        tau = self.gravity(q) - self.K1 @ qd + visual
+        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        return tau, theta_hat_dot, depth_hat
 
 
 class PointController(AdaptiveServoController):
@@ -176,12 +188,38 @@ class PointController(AdaptiveServoController):
     ((3, 3), (38, 38))
     """
 
-    def _visual(self, q, qd, image, theta_hat):
-        feature = self.feature
-        lifted, d_lifted = lift_pose(self.arm, q)
-        theta_matrices = np.append(theta_hat, feature.fixed_sign)[feature._index]
-        weights = feature._weights(image, image - self.yd, self.B)
-        # Theta_hat_s dh/dq stacked: (S, 3, n); the visual torque is -sum_s (.)^T w_s
-        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
-        regressor_qd = feature._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[0]
-        return visual, regressor_qd, theta_matrices[:, 2, :] @ lifted
+
+class LineController(AdaptiveServoController):
+    """Adaptive controller (62) and adaptive law (66) for one image line.
+
+    ``tau = G(q) - K1 qd - (L_hat^T + c_hat^T dn^T / 2) B dn``, ``dn = n - nd``. With
+    ``w = (I - n n^T) B dn + n dn^T B dn / 2`` the visual torque is
+    ``-dh/dq^T Theta_hat^T w`` and ``Yl^T qd`` has the entries ``-w[r] (dh/dq qd)[c]`` in the
+    ``Theta`` layout, so neither ``L_hat`` nor ``Yl`` is formed in the control step.
+
+    Parameters
+    ----------
+    feature : LineFeature
+    nd : array_like, shape (3,)
+        Desired image-line normal (unit, with the convention of the measured ``n``).
+    K1 : float or array_like
+        Joint damping, ``n x n``.
+    B : float or array_like
+        Image-error gain, ``3 x 3``.
+    K3 : float or array_like
+        Weight of the stored frames' errors, ``3 x 3``.
+    Gamma : float or array_like
+        Estimator gain, ``n_params x n_params``.
+    gravity : callable, optional
+        ``G(q)``; default the arm's own model.
+    """
+
+    _goal_name = "nd"
+
+    def __init__(self, feature, nd, K1, B, K3, Gamma, gravity=None):
+        super().__init__(feature, nd, K1, B, K3, Gamma, gravity=gravity)
+
+    @property
+    def nd(self):
+        """Desired normal, shape (3,)."""
+        return self.yd[0]

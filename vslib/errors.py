@@ -13,6 +13,7 @@ __all__ = [
     "FeatureOutOfViewError",
     "SingularEstimateError",
     "DegenerateLineError",
+    "SimulationInputError",
 ]
 
 
@@ -48,3 +49,8 @@ class DegenerateLineError(VslibError, ValueError):
     """A line feature is degenerate: a zero direction, a line through the camera centre
     (``b = 0``: its image is a point), an image normal that is not a unit vector, or a
     sign of the image normal that cannot be decided (Sec. II.D)."""
+
+
+class SimulationInputError(VslibError, ValueError):
+    """A simulator was asked for something it cannot run: an unknown mode, a duration
+    that is not positive, more samples than the simulator's bound."""

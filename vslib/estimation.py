@@ -54,7 +54,7 @@ class FrameSet:
 
     Parameters
     ----------
-    feature : PointFeature or a feature with ``_estimation_terms(q, y)``
+    feature : PointFeature, LineFeature or another `vslib.protocols.Feature`
         Gives ``(W_j, w_fixed_j)`` for a frame.
     K3 : array_like
         Weight of the projection errors (scalar or ``m x m``, ``m`` error components).
@@ -87,18 +87,13 @@ class FrameSet:
         """Joint angles of the most recently stored frame (None if empty)."""
         return self._records[-1]["q"] if self._records else None
 
-    @property
-    def last_time(self):
-        """Time of the most recently stored frame (None if empty)."""
-        return self._records[-1]["t"] if self._records else None
-
     def add(self, t, q, y):
         """Store frame ``(q, y)`` taken at time ``t`` (raises when full)."""
         if self.full:
             raise RuntimeError(f"frame set is full ({self.capacity} frames)")
         q = np.array(q, dtype=float)
         y = np.array(y, dtype=float)
-        W, w_fixed = self.feature._estimation_terms(q, self.feature._measurement(y))
+        W, w_fixed = self.feature.estimation_terms(q, self.feature.check_measurement(y))
         self._records.append({"t": float(t), "q": q, "y": y, "W": W, "c": w_fixed * self._fixed})
         self.log.append([float(t), math.inf, q, y])
         self._rebuild()

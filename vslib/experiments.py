@@ -11,13 +11,13 @@ import numpy as np
 
 from .camera import Camera, intrinsic_matrix
 from .config import load_config
-from .control import PointController
+from .control import LineController, PointController
 from .estimation import make_policy
 from .gains import as_gain
-from .lines import LineController, LineFeature, LineServoSystem
+from .lines import LineFeature
 from .points import PointFeature
 from .robots import PaperArm, Puma560
-from .simulate import PointServoSystem
+from .systems import LineServoSystem, PointServoSystem
 
 __all__ = [
     "ROBOT_MODELS",

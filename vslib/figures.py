@@ -27,6 +27,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from .imagelines import image_line_segment
+
 __all__ = [
     "save_figure",
     "plot_initial_desired",
@@ -411,7 +413,6 @@ def plot_singular_values(values, rtol=None):
 # -- line features (Sec. V.C, Figs. 11-13): owned by the line-feature work -------------
 def _draw_image_line(ax, normal, width, height, **style):
     """Draw the chord of the image line ``normal`` inside the image; return the line."""
-    from .lines import image_line_segment
 
     segment = image_line_segment(normal, width, height)
     if segment is None:

@@ -1,6 +1,8 @@
 """Line features: linear parameterization of ``b``, the depth-independent interaction
-matrix ``L``, the regressors, the adaptive line controller and its servo system
-(Sec. II.D, Sec. IV; Eqs. (16)-(35), (62)-(78)).
+matrix ``L``, the regressors and the terms of the line controller
+(Sec. II.D, Sec. IV; Eqs. (16)-(35), (62)-(78)). The controller itself is
+`vslib.control.LineController`, the servo system `vslib.systems.LineServoSystem`, and the
+image-line geometry (sign rule, chords, errors in pixels) `vslib.imagelines`.
 
 The structure that makes everything linear
 ------------------------------------------
@@ -71,37 +73,28 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
 
 import numpy as np
 
-from .control import AdaptiveServoController
 from .errors import DegenerateLineError, ShapeError, SingularEstimateError
 from .gains import as_gain
-from .robots import as_joint_vector, inverse_pose_derivatives
-from .simulate import ServoSystem
+from .linalg import SKEW_BASIS, as_joint_vector, numerical_rank
+from .robots import inverse_pose_derivatives
 
 __all__ = [
     "LineFeature",
-    "LineController",
-    "LineServoSystem",
     "PARAMETERIZATIONS",
-    "n_line_parameters",
+    "LINE_PARAMETERIZATIONS",
     "cofactor",
     "lift_line_pose",
-    "orient_normal",
-    "orient_sequence",
-    "normal_from_hough",
-    "image_line_segment",
-    "chord_length",
-    "line_angle_offset",
-    "line_errors",
 ]
 
 #: Length of the lifted pose vector ``h(q) = [vec(R); vec(sk(xi) R)]``.
 N_LIFT = 18
 #: The two parameterizations and their number of products ``phi`` (one is fixed).
 PARAMETERIZATIONS = {"paper": 108, "minimal": 54}
+#: Names of the parameterizations (what a configuration may ask for).
+LINE_PARAMETERIZATIONS = tuple(PARAMETERIZATIONS)
 #: Default fixed parameter (a term-(24) product ``N_ij u_k``, 1-based names).
 DEFAULT_FIXED = "N31*u2"
 #: ``|n| - 1`` tolerated in a measured normal.
@@ -109,24 +102,6 @@ UNIT_TOL = 1e-6
 
 #: Ordered pairs ``(a, b)``, ``a != b``, of the paper's term (23) products ``x_a u_b``.
 _PAIRS = [(a, b) for a in range(3) for b in range(3) if a != b]
-#: ``sk(w).ravel() = w @ _SKEW``.
-_SKEW = np.array(
-    [
-        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
-        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
-        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ]
-)
-
-
-def n_line_parameters(parameterization="paper"):
-    """Number of estimated parameters of one line: 107 (``"paper"``) or 53 (``"minimal"``)."""
-    try:
-        return PARAMETERIZATIONS[parameterization] - 1
-    except KeyError:
-        raise ValueError(
-            f"unknown parameterization {parameterization!r} (allowed: 'paper', 'minimal')"
-        ) from None
 
 
 def cofactor(matrix):
@@ -142,7 +117,7 @@ def cofactor(matrix):
 
 
 def _sk(vector):
-    return (vector @ _SKEW).reshape(3, 3)
+    return (vector @ SKEW_BASIS).reshape(3, 3)
 
 
 def lift_line_pose(arm, q):
@@ -155,7 +130,7 @@ def lift_line_pose(arm, q):
     lifted = np.empty(N_LIFT)
     lifted[:9] = rotation.ravel()
     lifted[9:] = (skew_xi @ rotation).ravel()
-    d_skew = (d_xi @ _SKEW).reshape(-1, 3, 3)  # sk(dxi/dq_m), (n, 3, 3)
+    d_skew = (d_xi @ SKEW_BASIS).reshape(-1, 3, 3)  # sk(dxi/dq_m), (n, 3, 3)
     d_lifted = np.empty((N_LIFT, arm.n))
     d_lifted[:9] = d_rotation.reshape(arm.n, 9).T
     d_lifted[9:] = (d_skew @ rotation + skew_xi @ d_rotation).reshape(arm.n, 9).T
@@ -294,12 +269,6 @@ class LineFeature:
         """Names of the ``n_params`` estimated parameters, in the order of ``theta``."""
         return [self._names[i] for i in self._free]
 
-    def parameter_rows(self):
-        """Row ``i`` (0-based) of ``b`` (and of ``Theta``) that each estimated parameter
-        enters: every product ``N_i. ..., P_i. ...`` feeds ``b_i`` only. Shape (n_params,)."""
-        rows = np.array([int(name[1]) - 1 for name in self._names])
-        return rows[self._free]
-
     def products(self, M, xP, u):
         """Unscaled products ``phi`` of Eqs. (22)-(25) for ``M`` and the line ``(xP, u)``."""
         M = np.asarray(M, dtype=float)
@@ -385,8 +354,6 @@ class LineFeature:
                 for _ in range(n_configurations)
             ]
         )
-        from .checks import numerical_rank
-
         others = np.delete(stacked, self._fixed_index, axis=1)
         if numerical_rank(stacked) == numerical_rank(others):
             raise SingularEstimateError(
@@ -396,7 +363,8 @@ class LineFeature:
             )
 
     # -- checks ---------------------------------------------------------------------
-    def _measurement(self, n, name="n"):
+    def check_measurement(self, n, name="n"):
+        """``n`` as a ``(1, 3)`` unit normal, or raise `ShapeError`/`DegenerateLineError`."""
         normal = np.asarray(n, dtype=float)
         if normal.shape not in ((3,), (1, 3)):
             raise ShapeError(f"{name}: expected shape (3,) or (1, 3), got {normal.shape}")
@@ -449,12 +417,12 @@ class LineFeature:
 
     def depth_rate(self, q, n, theta):
         """``c = n^T db/dq`` (n,), ``d|b|/dt = c . qd`` for ``n = b/|b|``, Eq. (33)."""
-        normal = self._measurement(n)[0]
+        normal = self.check_measurement(n)[0]
         return normal @ self.b_jacobian(q, theta)
 
     def interaction_matrix(self, q, n, theta):
         """Depth-independent ``L = (I - n n^T) db/dq`` (3, n), ``ndot = L qd / |b|``, Eq. (34)."""
-        normal = self._measurement(n)[0]
+        normal = self.check_measurement(n)[0]
         jac = self.b_jacobian(q, theta)
         return jac - np.outer(normal, normal @ jac)
 
@@ -464,7 +432,7 @@ class LineFeature:
         What the Lyapunov rate (72) needs: ``ndot = L qd / |b|``, ``d|b|/dt = c . qd``.
         """
         q = self._q(q)
-        normal = self._measurement(n)[0]
+        normal = self.check_measurement(n)[0]
         lifted, d_lifted = lift_line_pose(self.arm, q)
         theta_matrix = self.theta_matrix(theta)
         jac = theta_matrix @ d_lifted
@@ -479,8 +447,8 @@ class LineFeature:
         Equal to ``L^T + c^T dn^T / 2`` with ``dn = n - nd``. At the invariant set (76) it
         multiplies ``B dn``; ``det(I - (n/2 + nd/2) n^T) = (1 - n^T nd)/2`` (78).
         """
-        normal = self._measurement(n)[0]
-        goal = self._measurement(nd, "nd")[0]
+        normal = self.check_measurement(n)[0]
+        goal = self.check_measurement(nd, "nd")[0]
         jac = self.b_jacobian(q, theta)
         return jac.T @ (np.eye(3) - np.outer(0.5 * (normal + goal), normal)).T
 
@@ -512,7 +480,7 @@ class LineFeature:
         For every ``theta_hat``,
         ``Yl (theta_hat - theta) = (L^T + c^T dn^T/2) B dn - (L_hat^T + c_hat^T dn^T/2) B dn``.
         """
-        normal = self._measurement(n)
+        normal = self.check_measurement(n)
         error = self._error(dn)
         _, d_lifted = lift_line_pose(self.arm, self._q(q))
         weights = self._weights(normal, error, self._gain(B))[0]
@@ -521,10 +489,11 @@ class LineFeature:
 
     def estimation_regressor(self, q, n):
         """``Wl`` (3, n_params) of Eq. (65): ``el(theta_hat) = Wl (theta_hat - theta)``."""
-        return self._estimation_terms(self._q(q), self._measurement(n))[0]
+        return self.estimation_terms(self._q(q), self.check_measurement(n))[0]
 
-    def _estimation_terms(self, q, normals):
-        """``(Wl, w_fixed)`` with ``el(theta_hat) = Wl theta_hat + w_fixed * fixed_sign``."""
+    def estimation_terms(self, q, normals):
+        """``(Wl, w_fixed)`` with ``el(theta_hat) = Wl theta_hat + w_fixed * fixed_sign``
+        (Eq. (65)); no input checks (``q`` float ``(n,)``, ``normals`` ``(1, 3)`` unit)."""
         lifted, _ = lift_line_pose(self.arm, q)
         normal = normals[0]
         projector = np.eye(3) - np.outer(normal, normal)
@@ -533,9 +502,34 @@ class LineFeature:
 
     def projection_error(self, q, n, theta):
         """``el = b_hat - (b_hat^T n) n`` (3,) of Eq. (65); zero at the true parameters."""
-        normal = self._measurement(n)[0]
+        normal = self.check_measurement(n)[0]
         b = self.b(q, theta)
         return b - (b @ normal) * normal
+
+    def control_terms(self, q, qd, normals, nd, theta_hat, B):
+        """The visual torque of Eq. (62), ``Yl^T qd`` of Eq. (66) and ``|b_hat|``, in one pass.
+
+        ``tau_visual = -(L_hat^T + c_hat^T dn^T / 2) B dn`` with ``dn = n - nd``. With
+        ``w = (I - n n^T) B dn + n dn^T B dn / 2`` it is ``-dh/dq^T Theta_hat^T w``, and
+        ``Yl^T qd`` has the entries ``-w[r] (dh/dq qd)[c]`` in the ``Theta`` layout, so
+        neither ``L_hat`` nor ``Yl`` is formed. No input checks (the controller's hot path).
+
+        Returns
+        -------
+        tau_visual : ndarray, shape (n,)
+        regressor_qd : ndarray, shape (n_params,)
+            ``Yl^T qd`` (the paper's (66) prints ``Yl qd``; the transpose is meant).
+        depth_hat : ndarray, shape (1,)
+        """
+        lifted, d_lifted = lift_line_pose(self.arm, q)
+        theta_matrix = (self._E_free @ theta_hat + self.fixed_sign * self._e_fixed).reshape(
+            3, N_LIFT
+        )
+        weights = self._weights(normals, normals - nd, B)[0]
+        visual = -(weights @ theta_matrix) @ d_lifted
+        regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ self._E_free
+        depth_hat = np.array([math.sqrt(float(np.sum((theta_matrix @ lifted) ** 2)))])
+        return visual, regressor_qd, depth_hat
 
 
 def _line(xP, u):
@@ -549,211 +543,3 @@ def _line(xP, u):
     if not np.any(u):
         raise DegenerateLineError("u = 0: a line needs a non-zero direction")
     return xP, u
-
-
-# -- the sign rule and image-line geometry ---------------------------------------------
-def orient_normal(n, reference, tol=1e-3):
-    """``+n`` or ``-n``, whichever has a positive dot product with ``reference``.
-
-    Rule 1 with ``reference = b_hat(q0, theta_hat0)`` and rule 2 with ``reference`` the
-    previous normal (module docstring). Raises `DegenerateLineError` when
-    ``|n . reference| <= tol |reference|``: the sign cannot be decided.
-    """
-    n = np.asarray(n, dtype=float).reshape(3)
-    reference = np.asarray(reference, dtype=float).reshape(3)
-    dot = float(n @ reference)
-    if not abs(dot) > tol * float(np.linalg.norm(reference)) * float(np.linalg.norm(n)):
-        raise DegenerateLineError(
-            f"cannot decide the sign of n: n . reference = {dot:.3g} is too close to 0"
-        )
-    return n if dot > 0 else -n
-
-
-def orient_sequence(normals, b_hat0):
-    """Orient a sequence of normals known up to sign (e.g. from a Hough transform).
-
-    The first agrees with the model, ``n_0 . b_hat0 > 0``; each next one with its
-    predecessor, ``n_k . n_{k-1} > 0``. Returns an array of the shape of ``normals``.
-    """
-    normals = np.asarray(normals, dtype=float).reshape(-1, 3)
-    out = np.empty_like(normals)
-    reference = b_hat0
-    for k, normal in enumerate(normals):
-        out[k] = orient_normal(normal, reference)
-        reference = out[k]
-    return out
-
-
-def normal_from_hough(rho, angle):
-    """Unit normal of the image line ``u cos(angle) + v sin(angle) = rho`` (px, rad), up to sign."""
-    n = np.array([math.cos(angle), math.sin(angle), -float(rho)])
-    return n / np.linalg.norm(n)
-
-
-def image_line_segment(n, width, height, margin=0.0):
-    """End points ``(2, 2)`` (px) of the image line ``n`` inside the image, or None.
-
-    The rectangle is ``[margin, width - margin] x [margin, height - margin]``.
-    """
-    n1, n2, n3 = np.asarray(n, dtype=float).reshape(3)
-    size = math.hypot(n1, n2)
-    if size == 0.0:
-        return None
-    start = -n3 * np.array([n1, n2]) / size**2  # the point of the line closest to (0, 0)
-    direction = np.array([-n2, n1]) / size
-    low, high = -math.inf, math.inf
-    bounds = ((margin, width - margin), (margin, height - margin))
-    for axis in range(2):
-        lo, hi = bounds[axis]
-        if abs(direction[axis]) < 1e-15:
-            if not lo <= start[axis] <= hi:
-                return None
-            continue
-        t1 = (lo - start[axis]) / direction[axis]
-        t2 = (hi - start[axis]) / direction[axis]
-        low, high = max(low, min(t1, t2)), min(high, max(t1, t2))
-    if high <= low:
-        return None
-    return np.array([start + low * direction, start + high * direction])
-
-
-def chord_length(n, width, height, margin=0.0):
-    """Length (px) of the image line ``n`` inside the image (0 if it misses it)."""
-    segment = image_line_segment(n, width, height, margin)
-    return 0.0 if segment is None else float(np.linalg.norm(segment[1] - segment[0]))
-
-
-def line_angle_offset(n, centre):
-    """Angle (deg) of the oriented normal ``(n1, n2)`` and signed distance (px) of the line
-    from ``centre``: ``n1 u + n2 v + n3 = 0`` is ``(u, v) . (cos a, sin a) = offset + ...``."""
-    normals = np.asarray(n, dtype=float).reshape(-1, 3)
-    size = np.hypot(normals[:, 0], normals[:, 1])
-    angle = np.degrees(np.arctan2(normals[:, 1], normals[:, 0]))
-    offset = (normals[:, 0] * centre[0] + normals[:, 1] * centre[1] + normals[:, 2]) / size
-    return angle, offset
-
-
-def line_errors(n, nd, width, height):
-    """Errors of image lines ``n`` (T, 3) against ``nd``: ``|dn|``, angle (deg), offset (px)
-    at the image centre and the largest distance (px) of the desired chord's end points
-    from the current line (the line's error in pixels over the image).
-
-    Returns a dict of arrays of shape (T,).
-    """
-    normals = np.asarray(n, dtype=float).reshape(-1, 3)
-    goal = np.asarray(nd, dtype=float).reshape(3)
-    centre = (0.5 * width, 0.5 * height)
-    angle, offset = line_angle_offset(normals, centre)
-    angle_d, offset_d = line_angle_offset(goal, centre)
-    segment = image_line_segment(goal, width, height)
-    if segment is None:
-        raise DegenerateLineError("the desired image line misses the image")
-    ends = np.column_stack([segment, np.ones(2)])  # (2, 3) homogeneous
-    distance = np.abs(normals @ ends.T) / np.hypot(normals[:, 0], normals[:, 1])[:, None]
-    return {
-        "normal": np.linalg.norm(normals - goal, axis=1),
-        "angle_deg": (angle - angle_d + 180.0) % 360.0 - 180.0,
-        "offset_px": offset - offset_d,
-        "max_px": distance.max(axis=1),
-    }
-
-
-# -- the controller (Sec. IV.A-B) -----------------------------------------------------
-class LineController(AdaptiveServoController):
-    """Adaptive controller (62) and adaptive law (66) for one image line.
-
-    ``tau = G(q) - K1 qd - (L_hat^T + c_hat^T dn^T / 2) B dn``, ``dn = n - nd``. With
-    ``w = (I - n n^T) B dn + n dn^T B dn / 2`` the visual torque is
-    ``-dh/dq^T Theta_hat^T w`` and ``Yl^T qd`` has the entries ``-w[r] (dh/dq qd)[c]`` in the
-    ``Theta`` layout, so neither ``L_hat`` nor ``Yl`` is formed in the control step.
-
-    Parameters
-    ----------
-    feature : LineFeature
-    nd : array_like, shape (3,)
-        Desired image-line normal (unit, with the convention of the measured ``n``).
-    K1 : float or array_like
-        Joint damping, ``n x n``.
-    B : float or array_like
-        Image-error gain, ``3 x 3``.
-    K3 : float or array_like
-        Weight of the stored frames' errors, ``3 x 3``.
-    Gamma : float or array_like
-        Estimator gain, ``n_params x n_params``.
-    gravity : callable, optional
-        ``G(q)``; default the arm's own model.
-    """
-
-    _goal_name = "nd"
-
-    def __init__(self, feature, nd, K1, B, K3, Gamma, gravity=None):
-        super().__init__(feature, nd, K1, B, K3, Gamma, gravity=gravity)
-
-    @property
-    def nd(self):
-        """Desired normal, shape (3,)."""
-        return self.yd[0]
-
-    def _visual(self, q, qd, normal, theta_hat):
-        feature = self.feature
-        lifted, d_lifted = lift_line_pose(self.arm, q)
-        theta_matrix = (
-            feature._E_free @ theta_hat + feature.fixed_sign * feature._e_fixed
-        ).reshape(3, N_LIFT)
-        weights = feature._weights(normal, normal - self.yd, self.B)[0]
-        visual = -(weights @ theta_matrix) @ d_lifted
-        regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ feature._E_free
-        depth_hat = np.array([math.sqrt(float(np.sum((theta_matrix @ lifted) ** 2)))])
-        return visual, regressor_qd, depth_hat
-
-
-# -- the servo system (what `vslib.simulate.simulate` runs) -------------------------
-@dataclass(kw_only=True)
-class LineServoSystem(ServoSystem):
-    """Everything that defines one closed-loop line-servo run (the line twin of
-    `vslib.simulate.PointServoSystem`).
-
-    Attributes
-    ----------
-    arm, camera : the plant and the true camera.
-    line_point, line_direction : ndarray, shape (3,)
-        The true line (base frame), ``line_direction`` oriented by the sign rule, so that
-        the measurement ``n = b / |b|`` agrees with the model at the start.
-    controller : LineController
-    theta, theta_hat0 : ndarray
-        True scaled parameters (checks only) and the initial estimate.
-    q0, qd0, policy, sampling_period, image_margin, name, substeps :
-        As for points.
-    min_chord_px : float
-        The image line counts as visible while its chord inside the image (shrunk by
-        ``image_margin``) is at least this long (px).
-    """
-
-    line_point: np.ndarray
-    line_direction: np.ndarray
-    name: str = "line_servo"
-    min_chord_px: float = 50.0
-
-    def measure(self, q):
-        """True image-line normal ``(1, 3)`` and depth ``cz`` of ``line_point`` (m, ``(1,)``).
-
-        ``n = b / |b|`` (Eq. (20), (31)) with the oriented ``line_direction``: continuous
-        in ``q`` as long as the line does not pass through the camera centre, which is
-        rule 2 of the sign rule. The depth-like value is the camera-frame depth of the
-        line's reference point: the simulator stops when it is not positive.
-        """
-        te, _ = self.arm._kinematics(q)
-        rotation = te[:3, :3].T
-        omega, chi = self.camera.M[:, :3], self.camera.M[:, 3]
-        through = omega @ (rotation @ (self.line_point - te[:3, 3])) + chi
-        along = omega @ (rotation @ self.line_direction)
-        b = np.cross(through, along)
-        return (b / np.linalg.norm(b))[None, :], np.array([through[2]])
-
-    def image_clearance(self, normals):
-        """Chord (px) of the image line inside the image (less ``image_margin`` at the
-        border) minus ``min_chord_px``: ``>= 0`` while the line is visible."""
-        chord = chord_length(
-            normals[0], self.camera.width, self.camera.height, margin=self.image_margin
-        )
-        return chord - self.min_chord_px

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["lyapunov_function", "frame_error_energy", "lyapunov_along", "FrameTerms"]
+__all__ = ["lyapunov_function", "lyapunov_along", "FrameTerms"]
 
 
 class FrameTerms:
@@ -29,7 +29,7 @@ class FrameTerms:
         self.t_added = np.asarray(frame_t, dtype=float)
         self.t_removed = np.asarray(frame_t_removed, dtype=float)
         terms = [
-            feature._estimation_terms(np.asarray(q, float), feature._measurement(y))
+            feature.estimation_terms(np.asarray(q, float), feature.check_measurement(y))
             for q, y in zip(frame_q, frame_y, strict=True)
         ]
         m = feature.n_params
@@ -68,11 +68,6 @@ def lyapunov_function(system, q, qd, theta_hat):
     kinetic = qd @ system.arm.inertia(q) @ qd
     visual = float(np.sum(depth * np.einsum("si,ij,sj->s", error, ctrl.B, error)))
     return 0.5 * (kinetic + visual + delta @ ctrl.law.Gamma @ delta)
-
-
-def frame_error_energy(system, frame_terms, t, theta_hat):
-    """``sum_j ep_j^T K3 ep_j`` over the frames stored at time ``t`` (Eq. (54))."""
-    return frame_terms.energy(t, theta_hat)
 
 
 def lyapunov_along(system, result):

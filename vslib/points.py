@@ -47,7 +47,8 @@ import numpy as np
 
 from .errors import FeatureBehindCameraError, ShapeError, SingularEstimateError
 from .gains import as_gain
-from .robots import as_joint_vector, inverse_pose_derivatives
+from .linalg import as_joint_vector
+from .robots import inverse_pose_derivatives
 
 __all__ = ["PointFeature", "n_point_parameters", "lift_pose"]
 
@@ -294,8 +295,9 @@ class PointFeature:
             raise ShapeError(f"{name}: contains non-finite values {image.ravel()}")
         return image
 
-    #: The generic name used by the estimator and the simulator for a checked measurement.
-    _measurement = _image
+    def check_measurement(self, y, name="y"):
+        """``y`` as ``(S, 2)`` finite image points (px), or raise `ShapeError`."""
+        return self._image(y, name)
 
     def _q(self, q):
         return as_joint_vector(q, self.n)
@@ -467,10 +469,11 @@ class PointFeature:
         ndarray, shape (2 S, n_params)
             Independent of the unknown parameters.
         """
-        return self._estimation_terms(self._q(q), self._image(y))[0]
+        return self.estimation_terms(self._q(q), self._image(y))[0]
 
-    def _estimation_terms(self, q, image):
-        """``(Wp, w_fixed)`` with ``ep(theta_hat) = Wp theta_hat + w_fixed * fixed_sign``."""
+    def estimation_terms(self, q, image):
+        """``(Wp, w_fixed)`` with ``ep(theta_hat) = Wp theta_hat + w_fixed * fixed_sign``
+        (Eq. (43)); no input checks (``q`` float ``(n,)``, ``image`` ``(S, 2)``)."""
         lifted, _ = lift_pose(self.arm, q)
         n_points = self.n_points
         # ep_s = -D(y_s) Theta_s h: d ep_s[e] / d Theta_s[r, c] = -D_s[e, r] h_c
@@ -502,3 +505,27 @@ class PointFeature:
         lifted, _ = lift_pose(self.arm, self._q(q))
         homogeneous = self.theta_matrices(theta) @ lifted  # (S, 3)
         return (image * homogeneous[:, 2:3] - homogeneous[:, :2]).ravel()
+
+    def control_terms(self, q, qd, image, yd, theta_hat, B):
+        """The visual torque of Eqs. (38)/(61), ``Yp^T qd`` of Eq. (46) and the estimated
+        depths, in one pass over the kinematics.
+
+        ``tau_visual = -sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s`` with
+        ``dy_s = y_s - yd_s``. With ``w_s = D(y_s)^T B dy_s + e3 dy_s^T B dy_s / 2`` it is
+        ``-sum_s dh/dq^T Theta_hat_s^T w_s``, and ``Yp^T qd`` has the entries
+        ``-w_s[r] (dh/dq qd)[c]`` in the ``Theta`` layout, so neither ``A_hat`` nor ``Yp`` is
+        formed. No input checks (the controller's hot path).
+
+        Returns
+        -------
+        tau_visual : ndarray, shape (n,)
+        regressor_qd : ndarray, shape (n_params,)
+        depth_hat : ndarray, shape (S,)
+        """
+        lifted, d_lifted = lift_pose(self.arm, q)
+        theta_matrices = np.append(theta_hat, self.fixed_sign)[self._index]
+        weights = self._weights(image, image - yd, B)
+        # Theta_hat_s dh/dq stacked: (S, 3, n); the visual torque is -sum_s (.)^T w_s
+        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
+        regressor_qd = self._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[0]
+        return visual, regressor_qd, theta_matrices[:, 2, :] @ lifted

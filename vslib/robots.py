@@ -26,74 +26,32 @@ What the controllers and simulators use of an arm, so that other arms can be add
 ``n``; ``fkine(q)`` (4, 4); ``jacobian(q)`` (6, n) with rows ``[v; omega]`` in the base
 frame, ``v`` at the end-effector origin; ``kinematics(q)`` both at once; ``inertia(q)``,
 ``inertia_derivatives(q)`` (n, n, n) indexed ``[k, i, j] = dH_ij/dq_k``,
-``coriolis(q, qd)``, ``gravity(q)``, ``forward_dynamics(q, qd, tau)``. The public methods
-check their inputs; the simulators call the unchecked ``_kinematics``, ``_dynamics``
-(``(H, C, G)``), ``_gravity`` and ``_forward_dynamics``.
+``coriolis(q, qd)``, ``gravity(q)``, ``dynamics(q, qd)`` (``(H, C, G)`` at once),
+``forward_dynamics(q, qd, tau)``: the `vslib.protocols.Arm` protocol. The methods check
+their inputs; ``kinematics``, ``dynamics``, ``gravity`` and ``forward_dynamics`` take
+``check=False`` for the simulators' hot path, which passes float arrays it made itself.
 """
 
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
 from .errors import ShapeError
+from .linalg import SKEW_BASIS, as_joint_vector, cross_rows
+from .urdf import dh_to_urdf, import_pybullet, load_torque_controlled
 
 __all__ = [
     "DHArm",
     "PaperArm",
     "PybulletArm",
     "Puma560",
-    "skew",
-    "cross_rows",
-    "as_joint_vector",
     "christoffel_coriolis",
     "inverse_pose_derivatives",
 ]
-
-
-#: ``sk(w).ravel() = w @ _SKEW_BASIS``: a skew matrix from one small matrix product.
-_SKEW_BASIS = np.array(
-    [
-        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
-        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
-        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ]
-)
-
-
-def skew(vector):
-    """Skew-symmetric matrix ``sk(x)`` with ``sk(x) y = x x y``.
-
-    Parameters
-    ----------
-    vector : array_like, shape (3,)
-
-    Returns
-    -------
-    ndarray, shape (3, 3)
-    """
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def cross_rows(first, second):
-    """Row-wise cross products of two ``(m, 3)`` arrays (cheaper than ``np.cross``)."""
-    out = np.empty(np.broadcast_shapes(first.shape, second.shape))
-    out[..., 0] = first[..., 1] * second[..., 2] - first[..., 2] * second[..., 1]
-    out[..., 1] = first[..., 2] * second[..., 0] - first[..., 0] * second[..., 2]
-    out[..., 2] = first[..., 0] * second[..., 1] - first[..., 1] * second[..., 0]
-    return out
-
-
-def as_joint_vector(value, n, name="q"):
-    """Return ``value`` as a finite float array of shape ``(n,)`` or raise `ShapeError`."""
-    array = np.asarray(value, dtype=float)
-    if array.shape != (n,):
-        raise ShapeError(f"{name}: expected shape ({n},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ShapeError(f"{name}: contains non-finite values {array}")
-    return array
 
 
 class DHArm:
@@ -172,9 +130,25 @@ class DHArm:
         frames = self.fkine_all(q)
         return frames[-1], self._jacobian_from_frames(frames, frames[-1, :3, 3])
 
-    def kinematics(self, q):
-        """``(Te, J)`` computed together (one forward pass)."""
-        return self._kinematics(self._check_q(q))
+    def kinematics(self, q, check=True):
+        """``(Te, J)`` computed together (one forward pass).
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+        check : bool, optional
+            Check ``q`` (shape, finite). The simulators and controllers pass float arrays
+            they made themselves and skip the check (``check=False``), as scipy's
+            ``check_finite=False`` does.
+        """
+        return self._kinematics(self._check_q(q) if check else q)
+
+    def dynamics(self, q, qd, check=True):
+        """``(H, C, G)`` at ``(q, qd)`` at once: inertia, Christoffel Coriolis matrix and
+        gravity torque of ``H qdd + C qd + G = tau`` (Eq. (36)); ``check`` as in `kinematics`."""
+        if check:
+            q, qd = self._check_q(q), self._check_q(qd, "qd")
+        return self._dynamics(q, qd)
 
 
 class PaperArm(DHArm):
@@ -359,9 +333,9 @@ class PaperArm(DHArm):
         g3 = self._g23 * c23
         return np.array([0.0, self._g2 * c2 + g3, g3])
 
-    def gravity(self, q):
-        """Gravity torque ``G(q) = dU/dq``, shape ``(3,)``."""
-        return self._gravity(self._check_q(q))
+    def gravity(self, q, check=True):
+        """Gravity torque ``G(q) = dU/dq``, shape ``(3,)``; ``check`` as in `kinematics`."""
+        return self._gravity(self._check_q(q) if check else q)
 
     def potential_energy(self, q):
         """Gravitational potential energy ``U(q)`` (J), zero at the base plane."""
@@ -388,11 +362,12 @@ class PaperArm(DHArm):
         det = h22 * h33 - h23 * h23
         return np.array([r1 / h11, (h33 * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det])
 
-    def forward_dynamics(self, q, qd, tau):
-        """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``."""
-        q = self._check_q(q)
-        qd = self._check_q(qd, "qd")
-        tau = self._check_q(tau, "tau")
+    def forward_dynamics(self, q, qd, tau, check=True):
+        """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``; ``check`` as in `kinematics`."""
+        if check:
+            q = self._check_q(q)
+            qd = self._check_q(qd, "qd")
+            tau = self._check_q(tau, "tau")
         return self._forward_dynamics(q, qd, tau)
 
 
@@ -418,11 +393,11 @@ def inverse_pose_derivatives(arm, q):
     dxi : ndarray, shape (n, 3)
         ``dxi[k] = dxi/dq_k``.
     """
-    te, jac = arm._kinematics(q)
+    te, jac = arm.kinematics(q, check=False)
     rotation = te[:3, :3].T
     position = te[:3, 3]
     xi = -rotation @ position
-    skews = (jac[3:].T @ _SKEW_BASIS).reshape(-1, 3, 3)  # sk(omega_k), (n, 3, 3)
+    skews = (jac[3:].T @ SKEW_BASIS).reshape(-1, 3, 3)  # sk(omega_k), (n, 3, 3)
     d_rotation = -(rotation @ skews)
     d_xi = (skews @ position - jac[:3].T) @ rotation.T
     return rotation, xi, d_rotation, d_xi
@@ -484,9 +459,7 @@ class PybulletArm(DHArm):
     FD_STEP = 1e-5
 
     def __init__(self, d, a, alpha, links, g=9.81, name="pybullet_arm"):
-        import pybullet
-
-        from .urdf import dh_to_urdf
+        pybullet = import_pybullet()
 
         super().__init__(d, a, alpha, name=name)
         self.g = float(g)
@@ -506,11 +479,6 @@ class PybulletArm(DHArm):
         self._connect()
 
     def _connect(self):
-        import tempfile
-        from pathlib import Path
-
-        from .urdf import load_torque_controlled
-
         pb = self._pb
         self._client = pb.connect(pb.DIRECT)
         client = self._client
@@ -601,9 +569,9 @@ class PybulletArm(DHArm):
         q = self._check_q(q)
         return christoffel_coriolis(self._inertia_derivatives(q), self._check_q(qd, "qd"))
 
-    def gravity(self, q):
+    def gravity(self, q, check=True):
         """Gravity torque ``G(q)`` (pybullet ``calculateInverseDynamics(q, 0, 0)``)."""
-        return self._gravity(self._check_q(q))
+        return self._gravity(self._check_q(q) if check else q)
 
     def potential_energy(self, q):
         """Gravitational potential energy ``U(q) = g sum_i m_i z_i`` (J), from the DH frames."""
@@ -624,11 +592,12 @@ class PybulletArm(DHArm):
     def _forward_dynamics(self, q, qd, tau):
         return np.linalg.solve(self._inertia(q), tau - self._bias(q, qd))
 
-    def forward_dynamics(self, q, qd, tau):
+    def forward_dynamics(self, q, qd, tau, check=True):
         """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``, all terms from pybullet."""
-        q = self._check_q(q)
-        qd = self._check_q(qd, "qd")
-        tau = self._check_q(tau, "tau")
+        if check:
+            q = self._check_q(q)
+            qd = self._check_q(qd, "qd")
+            tau = self._check_q(tau, "tau")
         return self._forward_dynamics(q, qd, tau)
 
 

@@ -5,23 +5,46 @@ camera measures the true pinhole projection of `vslib.camera`. The state is
 ``(q, qd, theta_hat)``. Two modes:
 
 ``"continuous"``
-    The controller (38) and the adaptive law (46) run inside the ODE right-hand side:
-    the setting of the theory. With the paper's gains the loop is stiff (``K1 / H`` is
-    about 10^4 1/s for this light arm), so scipy's implicit ``Radau`` solver is used with
-    a Jacobian whose ``qd`` and ``theta_hat`` blocks are exact (``d(C qd)/d qd = 2 C`` for
-    the Christoffel ``C``, ``d tau/d theta_hat = Yp``) and whose ``q`` block is a finite
-    difference. Frames are stored at the policy's instants, which split the integration.
+    The controller (38)/(62) and the adaptive law (46)/(66) run inside the ODE right-hand
+    side: the setting of the theory. With the paper's gains the loop is stiff (``K1 / H``
+    is about 10^4 1/s for this light arm), so scipy's implicit ``Radau`` solver is used
+    with a Jacobian whose ``qd`` and ``theta_hat`` blocks are exact
+    (``d(C qd)/d qd = 2 C`` for the Christoffel ``C``, ``d tau/d theta_hat = Yp``) and
+    whose ``q`` block is a finite difference. Frames are stored at the policy's
+    instants, which split the integration. BLAS runs on one thread inside the solver
+    (threadpoolctl): its matrices are small, and two threads make ``lu_factor`` many times
+    slower on two cores.
 ``"sampled"``
     Zero-order hold at the sampling period: camera frames and joint readings are taken at
     the sampling instants, the torque and the estimator rate are held in between (the
-    estimate is advanced by one Euler step), and the plant is integrated between instants
-    by classical Runge-Kutta with a fixed number of substeps.
+    estimate is advanced by one Euler step). One loop, `run_sampled`, serves every plant
+    of the `vslib.protocols.Plant` protocol: `ExactPlant` integrates the exact model
+    between instants by classical Runge-Kutta with a fixed number of substeps;
+    `vslib.plant_pybullet.PybulletPlant` steps pybullet and renders the camera.
 
-A run never returns NaN arrays: it stops with a status when the feature leaves the image
-(``"left_image"``), goes behind the camera (``"behind_camera"``), an estimated depth is no
-longer positive (``"estimated_depth_nonpositive"``), the state is non-finite
-(``"non_finite"``) or the solver fails (``"solver_failed"``); otherwise the status is
-``"completed"``. Nothing is clamped.
+Statuses
+--------
+A run never raises once it has started and never returns a non-finite array. It ends with
+one of these statuses, with ``message`` naming the cause and the time:
+
+``"completed"``
+    The duration was reached.
+``"left_image"``
+    A feature left the image (points: less than ``image_margin`` px from the border;
+    a line: its chord in the image is shorter than ``min_chord_px``).
+``"behind_camera"``
+    A feature's true depth is not positive.
+``"estimated_depth_nonpositive"``
+    An estimated depth is not positive: the controller (38) divides by it.
+``"non_finite"``
+    The state, the torque or a logged quantity is not finite (a gain too large for the
+    hold, an overflow).
+``"solver_failed"``
+    The implicit solver failed (step size underflow, a singular or non-finite Jacobian).
+``"feature_lost"``
+    The pybullet plant's vision lost the feature (no blob, no line, an undecidable sign).
+
+The arrays run up to the last sample at which everything was finite. Nothing is clamped.
 """
 
 from __future__ import annotations
@@ -29,156 +52,71 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from threadpoolctl import threadpool_limits
 
 from .errors import (
     FeatureBehindCameraError,
     FeatureOutOfViewError,
     ShapeError,
+    SimulationInputError,
     SingularEstimateError,
 )
 from .estimation import FrameSet
+from .lyapunov import lyapunov_along
 
 __all__ = [
-    "ServoSystem",
-    "PointServoSystem",
     "SimulationResult",
     "simulate",
+    "run_sampled",
+    "ExactPlant",
+    "SensorReading",
     "sampling_instant",
+    "check_start",
+    "assemble_result",
+    "strict_json",
+    "MODES",
     "STOP_STATUSES",
+    "STATUSES",
+    "MAX_SAMPLES",
 ]
 
-#: Statuses of a run that stopped before its duration.
+#: Modes of `simulate`.
+MODES = ("continuous", "sampled")
+#: Statuses of a run that stopped before its duration (module docstring).
 STOP_STATUSES = (
     "left_image",
     "behind_camera",
     "estimated_depth_nonpositive",
     "non_finite",
     "solver_failed",
+    "feature_lost",
 )
+#: Every status a run can end with.
+STATUSES = ("completed", *STOP_STATUSES)
+#: Largest number of logged samples (sampling instants, or continuous logging points) of
+#: one run: a bound that keeps a mistyped duration or period from filling the memory.
+MAX_SAMPLES = 2_000_000
 
-
-@dataclass(kw_only=True)
-class ServoSystem:
-    """What every servo system (points, lines) shares: the fields below (keyword-only),
-    the controller's feature and goal, and copies with other gains or frame policies.
-
-    Subclasses add their features and a ``measure(q)`` and
-    ``image_clearance(measurement)`` of their own.
-    """
-
-    arm: object
-    camera: object
-    controller: object
-    theta: np.ndarray
-    theta_hat0: np.ndarray
-    q0: np.ndarray
-    qd0: np.ndarray
-    policy: object
-    sampling_period: float
-    image_margin: float = 0.0
-    name: str = "servo"
-    substeps: int = 4
-
-    @property
-    def feature(self):
-        """The controller's feature model."""
-        return self.controller.feature
-
-    @property
-    def yd(self):
-        """Desired feature values: image points ``(S, 2)`` or a normal ``(1, 3)``."""
-        return self.controller.yd
-
-    def with_gains(self, scale):
-        """A copy whose four gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``.
-
-        Multiplying every gain by ``s`` gives the closed loop of the literal gains on an
-        arm whose inertia is divided by ``s`` (``V / s`` is its Lyapunov function).
-        """
-        return replace(self, controller=self.controller.with_gains(scale))
-
-    def with_visual_gains(self, scale):
-        """A copy with ``B``, ``K3`` and ``Gamma`` multiplied by ``scale`` and ``K1`` kept."""
-        return replace(self, controller=self.controller.with_visual_gains(scale))
-
-    def with_policy(self, policy):
-        """A copy with another frame-selection policy."""
-        return replace(self, policy=policy)
-
-
-@dataclass(kw_only=True)
-class PointServoSystem(ServoSystem):
-    """Everything that defines one closed-loop point-servo run.
-
-    Attributes
-    ----------
-    arm : PaperArm
-        The plant (its true dynamics) and the kinematics known to the controller.
-    camera : Camera
-        The true camera (unknown to the controller).
-    points : ndarray, shape (S, 3)
-        The true feature points in the base frame (unknown to the controller).
-    controller : PointController
-        Controller (38)/(61) with its gains, the desired image points and the adaptive law.
-        Any controller with ``_step``, ``torque``, ``with_gains``, ``yd``, ``B``, ``K1``,
-        ``K3`` and ``law`` works, with a feature that has ``depth``, ``n_errors``,
-        ``error_size``, ``closed_loop_terms``, ``control_regressor`` and
-        ``_estimation_terms`` (the line feature does).
-    theta : ndarray
-        The true scaled parameters (for the checks and V only).
-    theta_hat0 : ndarray
-        The initial estimate.
-    q0, qd0 : ndarray
-        Initial joint angles and velocities.
-    policy : TimeSpacedPolicy or MotionThresholdPolicy
-        Frame selection; ``policy.k`` frames at most.
-    sampling_period : float
-        Seconds between camera frames in sampled mode.
-    image_margin : float
-        Pixels at the border treated as outside the image.
-    name : str
-        Experiment name, carried into the summary.
-    """
-
-    points: np.ndarray
-    name: str = "point_servo"
-
-    def measure(self, q):
-        """True image points ``(S, 2)`` and depths ``cz`` (m, ``(S,)``) at joints ``q``."""
-        te, _ = self.arm._kinematics(q)
-        rotation = te[:3, :3].T
-        in_ee = self.points @ rotation.T - rotation @ te[:3, 3]  # R x + xi, (S, 3)
-        homogeneous = in_ee @ self.camera.M[:, :3].T + self.camera.M[:, 3]
-        depth = homogeneous[:, 2]
-        return homogeneous[:, :2] / depth[:, None], depth
-
-    def image_clearance(self, image):
-        """Smallest distance (px) of the image points to the border, less the margin."""
-        width, height = self.camera.width, self.camera.height
-        return float(
-            min(
-                image[:, 0].min(),
-                width - image[:, 0].max(),
-                image[:, 1].min(),
-                height - image[:, 1].max(),
-            )
-            - self.image_margin
-        )
+#: What numpy, scipy and the models raise when a state has blown up.
+_NUMERIC_ERRORS = (ArithmeticError, ValueError, np.linalg.LinAlgError)
 
 
 @dataclass
 class SimulationResult:
     """Arrays of one run, logged at ``t``; saved as ``arrays.npz`` plus ``summary.json``.
 
-    ``y`` is ``(T, 2 S)`` (pixels), ``depth`` and ``depth_hat`` ``(T, S)`` (scaled),
+    ``y`` is ``(T, 2 S)`` (pixels; ``(T, 3)``, the normal, for a line), ``depth``
+    ``(T, S)`` the scaled depth of the truth and ``depth_hat`` ``(T, S)`` that of the
+    estimate (``Theta_hat_3 h`` per point, ``|b_hat|`` for a line), ``tau`` the torque
+    applied after each sample (the control law at the logged state),
     ``V`` Eq. (48), ``Vdot`` from the closed-loop dynamics (52), ``Vdot_predicted``
-    Eq. (54). ``frame_*`` describe every stored frame: the time it was added and removed
-    (``inf`` if kept), its joints and image points.
+    Eq. (54). Every per-sample array is finite. ``frame_*`` describe every stored frame:
+    the time it was added and removed (``inf`` if kept), its joints and image points.
     """
 
     t: np.ndarray
@@ -215,7 +153,10 @@ class SimulationResult:
         return np.linalg.norm(error, axis=2)
 
     def save(self, directory, summary=None):
-        """Write ``arrays.npz`` and ``summary.json`` (``summary`` or the run's own info)."""
+        """Write ``arrays.npz`` and ``summary.json`` (``summary`` or the run's own info).
+
+        The summary is strict JSON: a number that is not finite is written as ``null``.
+        """
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(directory / "arrays.npz", **{k: getattr(self, k) for k in self.ARRAYS})
@@ -228,7 +169,7 @@ class SimulationResult:
         }
         if summary is not None:
             record.update(summary)
-        (directory / "summary.json").write_text(json.dumps(record, indent=2, default=_json_default))
+        (directory / "summary.json").write_text(strict_json(record))
         return directory
 
     @classmethod
@@ -248,19 +189,40 @@ class SimulationResult:
         )
 
 
-def _json_default(value):
+def _finite_or_none(value):
+    if isinstance(value, dict):
+        return {str(k): _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _finite_or_none(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
-def _check_start(system):
+def strict_json(record):
+    """``record`` as strict JSON text (RFC 8259): numpy values converted, and every
+    number that is not finite written as ``null``."""
+    return json.dumps(_finite_or_none(record), indent=2, allow_nan=False) + "\n"
+
+
+def check_start(system):
+    """Refuse a system that cannot start: a non-finite initial state, a feature behind
+    the camera or outside the image, or an initial estimate with a non-positive depth.
+
+    Raises
+    ------
+    SimulationInputError, FeatureBehindCameraError, FeatureOutOfViewError, SingularEstimateError
+    """
     for name in ("q0", "qd0", "theta_hat0"):
         value = np.asarray(getattr(system, name), dtype=float)
         if not np.all(np.isfinite(value)):
-            raise ShapeError(f"{name}: the initial state must be finite, got {value}")
+            raise ShapeError(f"{name}: the initial state must be finite")
     image, depth = system.measure(system.q0)
     if np.any(depth <= 0):
         raise FeatureBehindCameraError(f"initial depth {depth} m: a feature is behind the camera")
@@ -272,15 +234,40 @@ def _check_start(system):
         )
 
 
-def simulate(system, mode="continuous", duration=3.0, log_dt=None, rtol=1e-7, atol=1e-9):
+def _duration(system, mode, duration):
+    if duration is None:
+        duration = system.duration
+        if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
+            duration = system.sampled_duration
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise SimulationInputError(
+            f"duration: expected a number of seconds, got {type(duration).__name__}"
+        ) from None
+    if not (math.isfinite(duration) and duration > 0):
+        raise SimulationInputError(f"duration: must be positive and finite, got {duration}")
+    return duration
+
+
+def _check_samples(count, what):
+    if count > MAX_SAMPLES:
+        raise SimulationInputError(
+            f"{what}: the run would log {count:.3g} samples, more than MAX_SAMPLES = "
+            f"{MAX_SAMPLES:,}; shorten the duration or lengthen the period"
+        )
+
+
+def simulate(system, mode="continuous", duration=None, log_dt=None, rtol=1e-7, atol=1e-9):
     """Run the closed loop and return a `SimulationResult`.
 
     Parameters
     ----------
-    system : PointServoSystem
+    system : PointServoSystem or LineServoSystem
     mode : {"continuous", "sampled"}
-    duration : float
-        Simulated time (s).
+    duration : float, optional
+        Simulated time (s). Default: the system's own (``system.duration``, or
+        ``system.sampled_duration`` in sampled mode), as the configuration gives it.
     log_dt : float, optional
         Logging interval in continuous mode (default ``sampling_period / 3``). Sampled
         mode logs every sampling instant.
@@ -290,21 +277,38 @@ def simulate(system, mode="continuous", duration=3.0, log_dt=None, rtol=1e-7, at
     Returns
     -------
     SimulationResult
+        With a status of `STATUSES` (module docstring); a run that stops returns its
+        arrays up to the stop.
+
+    Raises
+    ------
+    SimulationInputError
+        For a bad mode, duration or logging interval, or more than `MAX_SAMPLES` samples.
+    VslibError
+        When the system cannot start (`check_start`).
     """
-    if mode not in ("continuous", "sampled"):
-        raise ValueError(f"mode must be 'continuous' or 'sampled', got {mode!r}")
-    if not duration > 0:
-        raise ValueError(f"duration must be positive, got {duration}")
-    _check_start(system)
-    frames = FrameSet(system.feature, system.controller.K3, system.policy.k)
+    if mode not in MODES:
+        raise SimulationInputError(f"mode: must be one of {', '.join(MODES)}; got {mode!r}")
+    duration = _duration(system, mode, duration)
+    check_start(system)
     start = time.perf_counter()
     if mode == "continuous":
         log_dt = system.sampling_period / 3.0 if log_dt is None else float(log_dt)
-        t, states, status, message = _run_continuous(system, frames, duration, log_dt, rtol, atol)
+        if not (math.isfinite(log_dt) and log_dt > 0):
+            raise SimulationInputError(f"log_dt: must be positive and finite, got {log_dt}")
+        _check_samples(duration / log_dt, "log_dt")
+        frames = FrameSet(system.feature, system.controller.K3, system.policy.k)
+        with threadpool_limits(limits=1, user_api="blas"):
+            t, states, status, message = _run_continuous(
+                system, frames, duration, log_dt, rtol, atol
+            )
+        applied = None
     else:
-        t, states, status, message = _run_sampled(system, frames, duration)
+        _check_samples(duration / system.sampling_period, "sampling_period")
+        run = run_sampled(system, ExactPlant(system), duration)
+        t, states, frames, status, message, applied = run
     wall = time.perf_counter() - start
-    return _assemble(system, frames, t, states, status, message, mode, wall)
+    return assemble_result(system, frames, t, states, status, message, mode, wall)
 
 
 # -- continuous mode -------------------------------------------------------------------
@@ -318,15 +322,15 @@ def _rhs_factory(system, frames):
     def rhs(_t, z):
         q, qd, theta_hat = _split(z, n)
         image, _ = system.measure(q)
-        tau, theta_hat_dot, _ = ctrl._step(q, qd, image, theta_hat, frames)
-        return np.concatenate([qd, arm._forward_dynamics(q, qd, tau), theta_hat_dot])
+        tau, theta_hat_dot, _ = ctrl.step(q, qd, image, theta_hat, frames, check=False)
+        return np.concatenate([qd, arm.forward_dynamics(q, qd, tau, check=False), theta_hat_dot])
 
     def jac(t, z):
         q, qd, theta_hat = _split(z, n)
         m = theta_hat.size
         image, _ = system.measure(q)
         regressor = ctrl.feature.control_regressor(q, image, image - ctrl.yd, ctrl.B)
-        inertia, coriolis, _ = arm._dynamics(q, qd)
+        inertia, coriolis, _ = arm.dynamics(q, qd, check=False)
         inertia_inv = np.linalg.inv(inertia)
         out = np.zeros((2 * n + m, 2 * n + m))
         out[:n, n : 2 * n] = np.eye(n)
@@ -378,6 +382,14 @@ def _events_factory(system, frames):
     return events
 
 
+def _as_solution(solution, size):
+    """``(t, y)`` of a solve_ivp solution as arrays ``(K,)``, ``(size, K)``, even when the
+    solver stopped before the first logging point (scipy then leaves lists)."""
+    t = np.asarray(solution.t, dtype=float).reshape(-1)
+    y = np.asarray(solution.y, dtype=float).reshape(size, -1) if t.size else np.zeros((size, 0))
+    return t, y
+
+
 def _run_continuous(system, frames, duration, log_dt, rtol, atol):
     n = system.arm.n
     rhs, jac = _rhs_factory(system, frames)
@@ -401,34 +413,46 @@ def _run_continuous(system, frames, duration, log_dt, rtol, atol):
         if t_next <= t + 1e-12:
             t_next = min(duration, t + log_dt)
         t_eval = grid[(grid > t + 1e-12) & (grid <= t_next + 1e-12)]
+        # a logging point within 1e-12 s of the segment end (one ulp above it, say) is
+        # the segment end: solve_ivp refuses a t_eval outside t_span
+        t_eval = np.minimum(t_eval, t_next)
         if t_eval.size == 0 or t_eval[-1] < t_next - 1e-12:
             t_eval = np.append(t_eval, t_next)
-        solution = solve_ivp(
-            rhs,
-            (t, t_next),
-            z,
-            method="Radau",
-            jac=jac,
-            t_eval=t_eval,
-            events=functions,
-            rtol=rtol,
-            atol=atol,
-        )
-        for k in range(solution.t.size):
-            if solution.t[k] > times[-1] + 1e-12:
-                times.append(float(solution.t[k]))
-                states.append(solution.y[:, k].copy())
-        if solution.status == -1:
-            status, message = "solver_failed", solution.message
+        try:
+            with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+                solution = solve_ivp(
+                    rhs,
+                    (t, t_next),
+                    z,
+                    method="Radau",
+                    jac=jac,
+                    t_eval=t_eval,
+                    events=functions,
+                    rtol=rtol,
+                    atol=atol,
+                )
+        except FloatingPointError as error:
+            status, message = "non_finite", f"{error} in the closed loop after t = {t:.4g} s"
             break
-        if not np.all(np.isfinite(solution.y)):
-            status, message = "non_finite", f"non-finite state near t = {solution.t[-1]:.4g} s"
+        except _NUMERIC_ERRORS as error:
+            status, message = "solver_failed", f"the solver failed after t = {t:.4g} s: {error}"
+            break
+        sol_t, sol_y = _as_solution(solution, z.size)
+        for k in range(sol_t.size):
+            if sol_t[k] > times[-1] + 1e-12 and np.all(np.isfinite(sol_y[:, k])):
+                times.append(float(sol_t[k]))
+                states.append(sol_y[:, k].copy())
+        if solution.status == -1:
+            status, message = "solver_failed", f"{solution.message} (after t = {t:.4g} s)"
+            break
+        if not np.all(np.isfinite(sol_y)):
+            status, message = "non_finite", f"non-finite state after t = {t:.4g} s"
             break
         if solution.status == 1:
             fired = [i for i, te in enumerate(solution.t_events) if te.size]
             index = fired[0]
             t = float(solution.t_events[index][0])
-            z = solution.y_events[index][0].copy()
+            z = np.asarray(solution.y_events[index][0], dtype=float).copy()
             if names[index] != "frame":
                 if t > times[-1] + 1e-12:
                     times.append(t)
@@ -437,20 +461,32 @@ def _run_continuous(system, frames, duration, log_dt, rtol, atol):
                 message = f"{names[index].replace('_', ' ')} at t = {t:.4g} s"
                 break
             continue
-        t = float(solution.t[-1])
-        z = solution.y[:, -1].copy()
+        t = float(sol_t[-1])
+        z = sol_y[:, -1].copy()
     return np.array(times), np.array(states), status, message
 
 
-# -- sampled mode ----------------------------------------------------------------------
-def _rk4_hold(arm, q, qd, tau, period, substeps):
+# -- sampled mode: one loop, several plants --------------------------------------------
+@dataclass
+class SensorReading:
+    """What the sensors give the controller at one sampling instant
+    (`vslib.protocols.Reading`)."""
+
+    q_frame: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    measurement: np.ndarray
+    stop: tuple[str, str] | None = None
+
+
+def rk4_hold(arm, q, qd, tau, period, substeps):
     """Integrate ``H qdd + C qd + G = tau`` over ``period`` with ``tau`` held (RK4)."""
     h = period / substeps
     n = q.size
     state = np.concatenate([q, qd])
 
     def f(x):
-        return np.concatenate([x[n:], arm._forward_dynamics(x[:n], x[n:], tau)])
+        return np.concatenate([x[n:], arm.forward_dynamics(x[:n], x[n:], tau, check=False)])
 
     for _ in range(substeps):
         k1 = f(state)
@@ -459,6 +495,36 @@ def _rk4_hold(arm, q, qd, tau, period, substeps):
         k4 = f(state + h * k3)
         state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return state[:n], state[n:]
+
+
+class ExactPlant:
+    """The exact model under a zero-order hold: true joint readings, the true projection,
+    and `rk4_hold` between sampling instants (``system.substeps`` substeps)."""
+
+    mode = "sampled"
+
+    def __init__(self, system):
+        self.system = system
+        self.q = np.array(system.q0, dtype=float)
+        self.qd = np.array(system.qd0, dtype=float)
+
+    def state(self):
+        return self.q, self.qd
+
+    def sense(self, t, q, qd):
+        image, depth = self.system.measure(q)
+        stop = None
+        if np.any(depth <= 0):
+            stop = ("behind_camera", f"a feature is behind the camera at t = {t:.4g} s")
+        elif self.system.image_clearance(image) < 0:
+            stop = ("left_image", f"a feature left the image at t = {t:.4g} s")
+        return SensorReading(q, q, qd, image, stop)
+
+    def actuate(self, tau, period):
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.q, self.qd = rk4_hold(
+                self.system.arm, self.q, self.qd, tau, period, self.system.substeps
+            )
 
 
 def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta_hat):
@@ -471,60 +537,111 @@ def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta
     -------
     tau, theta_hat_dot : ndarray
     stop : None or (status, message)
-        ``("estimated_depth_nonpositive", ...)`` when an estimated depth is not positive.
+        ``("estimated_depth_nonpositive", ...)`` when an estimated depth is not positive,
+        ``("non_finite", ...)`` when the torque or the estimator rate is not finite.
     """
     policy.update(t, np.array(q_frame, dtype=float), measurement, frames)
-    tau, theta_hat_dot, depth_hat = ctrl._step(q, qd, measurement, theta_hat, frames)
+    with np.errstate(all="ignore"):
+        tau, theta_hat_dot, depth_hat = ctrl.step(
+            q, qd, measurement, theta_hat, frames, check=False
+        )
     if np.any(depth_hat <= 0):
         message = f"an estimated depth is not positive at t = {t:.4g} s"
         return tau, theta_hat_dot, ("estimated_depth_nonpositive", message)
+    if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta_hat_dot))):
+        message = f"the control law gave a non-finite torque or estimator rate at t = {t:.4g} s"
+        return tau, theta_hat_dot, ("non_finite", message)
     return tau, theta_hat_dot, None
 
 
-def _run_sampled(system, frames, duration):
-    arm, ctrl, policy = system.arm, system.controller, system.policy
+def run_sampled(system, plant, duration):
+    """The sampled (zero-order-hold) loop, for any `vslib.protocols.Plant`.
+
+    At each instant ``t_k = k T``: read the true state, stop if it is not finite, read
+    the sensors (which may stop the run: the feature left the image, ...), log, store a
+    frame if the policy wants it, evaluate the control and adaptive laws on the readings,
+    apply the torque held for ``T`` and advance the estimate by one Euler step.
+
+    Returns
+    -------
+    t : ndarray, shape (K,)
+    states : ndarray, shape (K, 2 n + n_params)
+        ``(q, qd, theta_hat)`` at each instant.
+    frames : FrameSet
+    status, message : str
+    applied : ndarray, shape (K', n)
+        The torque handed to the plant after each instant (``K' <= K``).
+    """
+    ctrl, policy = system.controller, system.policy
     period = system.sampling_period
     steps = int(math.floor(duration / period + 1e-9))
-    q, qd, theta_hat = system.q0.copy(), system.qd0.copy(), system.theta_hat0.copy()
-    times, states = [], []
+    frames = FrameSet(system.feature, ctrl.K3, policy.k)
+    theta_hat = np.array(system.theta_hat0, dtype=float)
+    times, states, applied = [], [], []
     status, message = "completed", f"reached t = {steps * period:g} s"
     for k in range(steps + 1):
         t = k * period
+        q, qd = plant.state()
         state = np.concatenate([q, qd, theta_hat])
         if not np.all(np.isfinite(state)):
             status, message = "non_finite", f"non-finite state at t = {t:.4g} s"
             break
-        image, depth = system.measure(q)
-        if np.any(depth <= 0):
-            status, message = "behind_camera", f"a feature is behind the camera at t = {t:.4g} s"
-            times.append(t)
-            states.append(state)
-            break
-        if system.image_clearance(image) < 0:
-            status, message = "left_image", f"a feature left the image at t = {t:.4g} s"
-            times.append(t)
-            states.append(state)
-            break
+        reading = plant.sense(t, q, qd)
         times.append(t)
         states.append(state)
+        if reading.stop is not None:
+            status, message = reading.stop
+            break
         if k == steps:
             break
         tau, theta_hat_dot, stop = sampling_instant(
-            ctrl, policy, frames, t, q, q, qd, image, theta_hat
+            ctrl,
+            policy,
+            frames,
+            t,
+            reading.q_frame,
+            reading.q,
+            reading.qd,
+            reading.measurement,
+            theta_hat,
         )
         if stop is not None:
             status, message = stop
             break
-        with np.errstate(over="ignore", invalid="ignore"):
-            q, qd = _rk4_hold(arm, q, qd, tau, period, system.substeps)
+        try:
+            tau = _actuate(plant, tau, period)
+        except _NUMERIC_ERRORS as error:
+            status, message = "non_finite", f"the plant blew up after t = {t:.4g} s: {error}"
+            break
+        applied.append(tau)
         theta_hat = theta_hat + period * theta_hat_dot
-    return np.array(times), np.array(states), status, message
+    n = system.arm.n
+    return (
+        np.array(times),
+        np.array(states),
+        frames,
+        status,
+        message,
+        np.array(applied).reshape(-1, n),
+    )
+
+
+def _actuate(plant, tau, period):
+    """Apply ``tau`` and return the torque the plant actually applied (limits)."""
+    applied = plant.actuate(tau, period)
+    return tau if applied is None else applied
 
 
 # -- post-processing -------------------------------------------------------------------
-def _assemble(system, frames, t, states, status, message, mode, wall):
-    from .lyapunov import lyapunov_along
+def assemble_result(system, frames, t, states, status, message, mode, wall, applied=None):
+    """The `SimulationResult` of a run from its states: the logged measurements, torques,
+    depths and the Lyapunov terms (48), (52), (54).
 
+    ``applied``, if given, is the torque the plant received after each sample (sensing and
+    limits make it differ from the control law at the true state); it replaces ``tau`` on
+    those samples. Samples from the first one at which a derived quantity is not finite
+    are dropped, and a run that had completed is then ``"non_finite"``.
+    """
     n = system.arm.n
     q, qd, theta_hat = states[:, :n], states[:, n : 2 * n], states[:, 2 * n :]
     frame_t, frame_t_removed, frame_q, frame_y = frames.log_arrays()
@@ -534,12 +651,18 @@ def _assemble(system, frames, t, states, status, message, mode, wall):
     tau = np.empty((count, n))
     depth = np.empty((count, feature.n_features))
     depth_hat = np.empty((count, feature.n_features))
-    for i in range(count):
-        measured, _ = system.measure(q[i])
-        image[i] = measured.ravel()
-        tau[i] = ctrl.torque(q[i], qd[i], measured, theta_hat[i])
-        depth[i] = feature.depth(q[i], system.theta)
-        depth_hat[i] = feature.depth(q[i], theta_hat[i])
+    with np.errstate(all="ignore"):
+        for i in range(count):
+            measured, _ = system.measure(q[i])
+            image[i] = measured.ravel()
+            visual, _, estimated = feature.control_terms(
+                q[i], qd[i], measured, ctrl.yd, theta_hat[i], ctrl.B
+            )
+            tau[i] = ctrl.gravity(q[i]) - ctrl.K1 @ qd[i] + visual
+            depth_hat[i] = estimated
+            depth[i] = feature.depth(q[i], system.theta)
+    if applied is not None and len(applied):
+        tau[: len(applied)] = applied
     result = SimulationResult(
         t=t,
         q=q,
@@ -563,5 +686,28 @@ def _assemble(system, frames, t, states, status, message, mode, wall):
         wall_time_s=wall,
         info={"experiment": system.name, "policy": system.policy.name, "n_frames": len(frames)},
     )
-    result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result)
+    with np.errstate(all="ignore"):
+        result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result)
+    return _drop_non_finite(result)
+
+
+_PER_SAMPLE = "t q qd theta_hat y tau depth depth_hat V Vdot Vdot_predicted".split()
+
+
+def _drop_non_finite(result):
+    finite = np.ones(result.t.size, dtype=bool)
+    for name in _PER_SAMPLE:
+        values = getattr(result, name).reshape(result.t.size, -1)
+        finite &= np.all(np.isfinite(values), axis=1)
+    if finite.all():
+        return result
+    keep = int(np.argmin(finite))  # the first sample with a non-finite quantity
+    for name in _PER_SAMPLE:
+        setattr(result, name, getattr(result, name)[:keep])
+    when = f"t = {result.t[-1]:.4g} s" if keep else "the start"
+    if result.status == "completed":
+        result.status = "non_finite"
+        result.message = f"a logged quantity is not finite after {when}"
+    else:
+        result.message += f" (samples after {when} dropped: not finite)"
     return result

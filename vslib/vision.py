@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from .errors import VslibError
+from .imagelines import image_line_segment
 
 __all__ = [
     "FeatureLostError",
@@ -437,7 +438,6 @@ class LineTracker:
 
 def _line_distance(line, other, width, height):
     """Largest distance (px) of ``other``'s chord end points in the image from ``line``."""
-    from .lines import image_line_segment
 
     segment = image_line_segment(other, width, height)
     if segment is None:
