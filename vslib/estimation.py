@@ -32,8 +32,15 @@ __all__ = [
     "TimeSpacedPolicy",
     "MotionThresholdPolicy",
     "make_policy",
+    "FRAME_POLICIES",
+    "WHEN_FULL_POLICIES",
     "AdaptiveLaw",
 ]
+
+#: Names of the frame-selection policies (`make_policy`).
+FRAME_POLICIES = ("time", "motion")
+#: What `MotionThresholdPolicy` does when ``k`` frames are stored and a new one qualifies.
+WHEN_FULL_POLICIES = ("keep", "replace_oldest")
 
 
 def feature_gain(value, feature, name):
@@ -200,7 +207,7 @@ class MotionThresholdPolicy:
             raise ValueError(f"k must be a non-negative integer, got {k}")
         if not threshold > 0:
             raise ValueError(f"threshold must be positive, got {threshold}")
-        if when_full not in ("keep", "replace_oldest"):
+        if when_full not in WHEN_FULL_POLICIES:
             raise ValueError(f"when_full must be 'keep' or 'replace_oldest', got {when_full!r}")
         self.k = int(k)
         self.threshold = float(threshold)

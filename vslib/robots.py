@@ -49,6 +49,8 @@ __all__ = [
     "PaperArm",
     "PybulletArm",
     "Puma560",
+    "ROBOT_MODELS",
+    "ROBOT_DOF",
     "christoffel_coriolis",
     "inverse_pose_derivatives",
 ]
@@ -676,3 +678,9 @@ class Puma560(PybulletArm):
         real arm's joints are, e.g. for the sampled-gain analysis.
         """
         return np.array(self.motor_inertias) * np.array(self.gear_ratios) ** 2
+
+
+#: The robot models by the names the experiment files use.
+ROBOT_MODELS = {"paper_arm": PaperArm, "puma560": Puma560}
+#: Their numbers of joints, known without building a model (a `Puma560` loads pybullet).
+ROBOT_DOF = {"paper_arm": 3, "puma560": len(Puma560.d_dh)}
