@@ -5,13 +5,17 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LAB_STAMP := $(VENV)/.installed-lab
 PYTEST_ARGS ?=
+# Extra arguments of `vslib notebooks` for `make figures`, e.g. NOTEBOOKS_ARGS="01 -p mode=sampled".
+NOTEBOOKS_ARGS ?=
+EXTRAS := test,pybullet,notebooks,book
 
-# No display on CI; also inherited by the papermill kernels.
-export MPLBACKEND := Agg
 # The venv has the pybullet extra: its tests must run, not skip (tests/conftest.py).
 export VSLIB_REQUIRE_EXTRAS := 1
+# No MPLBACKEND is exported: tests/conftest.py picks Agg for the tests, and the notebook
+# kernels get the inline backend from the runner (vslib/runner.py), so that the executed
+# notebooks and JupyterLab show every figure.
 
-.PHONY: venv test test-fast figures lab bench lint clean
+.PHONY: venv test test-fast figures book lab bench lint clean
 
 venv: $(STAMP)
 
@@ -19,34 +23,49 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
 # Reinstall only when the dependency declarations change. The pins in constraints.txt
-# were made on Python 3.11 and several need it (numpy, scipy, matplotlib, ipython), so
-# on Python 3.10 pip resolves the unpinned ranges of pyproject.toml instead.
-$(STAMP): pyproject.toml constraints.txt | $(BIN)/python
+# (and constraints-lab.txt for the lab, book and browser-test packages) were made on
+# Python 3.11 and several need it (numpy, scipy, matplotlib, ipython), so on Python 3.10
+# pip resolves the unpinned ranges of pyproject.toml instead.
+$(STAMP): pyproject.toml constraints.txt constraints-lab.txt | $(BIN)/python
 	$(BIN)/python -m pip install --upgrade pip
 	@if $(BIN)/python -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then \
-		pins='-c constraints.txt'; \
+		pins='-c constraints.txt -c constraints-lab.txt'; \
 	else \
 		pins=''; echo "warning: $$($(BIN)/python -V) is older than the 3.11 of constraints.txt; installing unpinned"; \
 	fi; \
-	echo "$(BIN)/python -m pip install $$pins -e '.[test,pybullet]'"; \
-	$(BIN)/python -m pip install $$pins -e '.[test,pybullet]'
+	echo "$(BIN)/python -m pip install $$pins -e '.[$(EXTRAS)]'"; \
+	$(BIN)/python -m pip install $$pins -e '.[$(EXTRAS)]'
 	touch $@
 
+# The browser test of the book runs where /usr/bin/chromium exists (CI installs it in
+# .ci/run; elsewhere: apt-get install chromium) and is skipped, with the reason, elsewhere.
 test: venv
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-fast: venv
-	$(BIN)/python -m pytest -m "not notebook" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -m "not notebook and not browser" $(PYTEST_ARGS)
 
+# Every notebook at full size: figures into figures/, summaries into figures/summaries/,
+# executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
+# to build/runs/<notebook>-<parameters>/ instead and the default figures stay.
 figures: venv
-	$(BIN)/python -m vslib.run_notebooks --all
+	$(BIN)/vslib notebooks $(NOTEBOOKS_ARGS)
+
+# Static HTML site of the executed notebooks in build/site/ (index.html); runs the
+# notebooks first when build/notebooks/ lacks some of them.
+book: venv
+	$(BIN)/python book/build.py --run-missing
 
 $(LAB_STAMP): $(STAMP) constraints-lab.txt
-	$(BIN)/python -m pip install -c constraints.txt -c constraints-lab.txt -e '.[notebooks]'
+	$(BIN)/python -m pip install -c constraints.txt -c constraints-lab.txt -e '.[$(EXTRAS),lab]'
 	touch $@
 
+# Inline figures (no MPLBACKEND reaches the kernels), CurveZMQ between server and kernels,
+# --allow-root only when run as root (the usual case in a container).
 lab: $(LAB_STAMP)
-	$(BIN)/jupyter lab notebooks/
+	env -u MPLBACKEND $(BIN)/jupyter lab notebooks/ \
+		--KernelManager.transport_encryption=auto \
+		$$(if [ "$$(id -u)" = 0 ]; then echo --allow-root; fi)
 
 bench: venv
 	$(BIN)/python benchmarks/bench_control_step.py

@@ -1,0 +1,508 @@
+"""Run the notebooks of a checkout through papermill: behind ``vslib notebooks``.
+
+Notebooks are found in a folder given by the caller (``notebooks/`` of the current
+directory for the command line), never from paths computed from this file, so the runner
+works from any checkout whether or not vslib is installed in editable mode.
+
+Outputs are atomic per notebook. A notebook runs with ``output_dir`` set to a fresh
+temporary folder inside its target folder (``.partial-<stem>-<pid>-*``, same file
+system); only when it finished are its files moved into place:
+
+* its figures, arrays and other files into the target folder;
+* its ``summary.json`` to ``<target>/summaries/<stem>.json``, moved last, after the old
+  summary was removed first: a summary therefore never stands beside a mix of old and
+  new files, and a run that was killed or failed leaves the previous files untouched;
+* the list of what it wrote to ``<target>/.manifests/<stem>.txt``, so that files an
+  earlier version of the notebook wrote and this one no longer writes are removed.
+
+A failed notebook leaves its target untouched; its executed copy (with the traceback)
+goes to ``<executed dir>/failed/<name>``.
+
+The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
+(``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ
+transport encryption (the kernelspec of ipykernel supports it), which also keeps
+ipykernel's "Kernel is running over TCP without encryption" warning away.
+
+papermill, nbclient, ipykernel and nbformat come with the ``notebooks`` extra
+(``pip install -e '.[notebooks]'``) and are imported only when a notebook runs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from vslib.errors import VslibError
+
+__all__ = [
+    "INLINE_BACKEND",
+    "NotebookRun",
+    "RunnerError",
+    "find_notebooks",
+    "inspect_parameters",
+    "install_outputs",
+    "kernel_environment",
+    "load_ci_parameters",
+    "parameter_slug",
+    "parse_parameter",
+    "plan_outputs",
+    "run_notebook",
+    "run_notebooks",
+]
+
+#: matplotlib backend of the kernels: figures are shown inline in the executed copies.
+INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
+#: Kernel the notebooks run on (ipykernel's native kernel: this interpreter).
+KERNEL_NAME = "python3"
+#: Keys of a ``data/ci.yaml`` entry that are for the tests, not notebook parameters.
+CI_ONLY_KEYS = ("expected_status",)
+PARTIAL_PREFIX = ".partial-"
+MANIFEST_DIR = ".manifests"
+SUMMARY_NAME = "summary.json"
+DEFAULT_OUTPUT_DIR = "figures"
+DEFAULT_EXECUTED_DIR = "build/notebooks"
+
+
+class RunnerError(VslibError, ValueError):
+    """Bad input to the notebook runner: a missing folder, an unknown notebook or
+    parameter, a missing extra."""
+
+
+@dataclass
+class NotebookRun:
+    """What happened to one notebook."""
+
+    name: str
+    seconds: float = 0.0
+    error: str | None = None
+    target: Path | None = None
+    executed: Path | None = None
+    files: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def _require_extra():
+    """Import papermill, or say which extra brings it."""
+    try:
+        import nbformat  # noqa: F401
+        import papermill
+    except ImportError as error:
+        raise RunnerError(
+            f"running notebooks needs the 'notebooks' extra ({error.name} is missing): "
+            "pip install -e '.[notebooks]'"
+        ) from error
+    return papermill
+
+
+def find_notebooks(notebook_dir, names=None) -> list[Path]:
+    """The notebooks ``notebook_dir/*.ipynb``, sorted, or those named by ``names``.
+
+    A name is a stem (``01_one_point``), a file name (``01_one_point.ipynb``) or a
+    unique prefix (``01``).
+    """
+    directory = Path(notebook_dir)
+    if not directory.is_dir():
+        raise RunnerError(
+            f"notebook folder {str(directory)!r} does not exist: run from the root of a "
+            "checkout or pass --notebook-dir"
+        )
+    paths = sorted(directory.glob("*.ipynb"))
+    if not paths:
+        raise RunnerError(f"no notebooks (*.ipynb) in {str(directory)!r}")
+    if not names:
+        return paths
+    known = {path.stem: path for path in paths}
+    chosen = []
+    for name in names:
+        stem = name[: -len(".ipynb")] if name.endswith(".ipynb") else name
+        stem = Path(stem).name
+        matches = (
+            [known[stem]] if stem in known else [p for s, p in known.items() if s.startswith(stem)]
+        )
+        if len(matches) != 1:
+            what = "is ambiguous" if matches else "is not a notebook"
+            raise RunnerError(f"{name!r} {what} in {str(directory)!r} (known: {', '.join(known)})")
+        if matches[0] not in chosen:
+            chosen.append(matches[0])
+    return chosen
+
+
+def load_ci_parameters(path) -> dict[str, dict]:
+    """The small parameters of ``data/ci.yaml``: ``{stem: {name: value}}``, without the
+    keys that are for the tests (``expected_status``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunnerError(f"--ci needs {str(path)!r}, which does not exist")
+    entries = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    if not isinstance(entries, dict) or not all(
+        isinstance(value or {}, dict) for value in entries.values()
+    ):
+        raise RunnerError(f"{str(path)!r} must map notebook stems to parameter mappings")
+    return {
+        stem: {k: v for k, v in (value or {}).items() if k not in CI_ONLY_KEYS}
+        for stem, value in entries.items()
+    }
+
+
+def parse_parameter(text: str) -> tuple[str, object]:
+    """``"KEY=VALUE"`` -> ``(KEY, value)``, the value read as a YAML scalar.
+
+    >>> parse_parameter("mode=sampled")
+    ('mode', 'sampled')
+    >>> parse_parameter("duration=2.5")
+    ('duration', 2.5)
+    >>> parse_parameter("duration=null")
+    ('duration', None)
+    """
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key.isidentifier():
+        raise RunnerError(f"-p {text!r}: expected KEY=VALUE with KEY a Python name")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as error:
+        raise RunnerError(f"-p {key}: {raw!r} is not a YAML scalar ({error})") from None
+    if isinstance(value, (dict, list)):
+        raise RunnerError(f"-p {key}: {raw!r} is not a scalar (quote it to pass text)")
+    return key, value
+
+
+def parameter_slug(parameters: dict) -> str:
+    """A folder-name fragment for a set of parameters: ``mode-sampled_seed-3``."""
+    parts = []
+    for key in sorted(parameters):
+        value = parameters[key]
+        value = Path(value).stem if isinstance(value, str) and "/" in value else value
+        parts.append(f"{key}-{value}")
+    slug = re.sub(r"[^A-Za-z0-9.+_-]+", "-", "_".join(parts)).strip("-.") or "default"
+    if len(slug) > 60:
+        digest = hashlib.sha1(slug.encode()).hexdigest()[:8]
+        slug = f"{slug[:51]}-{digest}"
+    return slug
+
+
+def inspect_parameters(path) -> dict[str, object]:
+    """The parameters that a notebook declares in its cell tagged ``parameters``."""
+    papermill = _require_extra()
+    return dict(papermill.inspect_notebook(str(path)))
+
+
+@contextlib.contextmanager
+def kernel_environment():
+    """Environment inherited by the kernels: the inline matplotlib backend.
+
+    ``MPLBACKEND=Agg`` (exported for CI and the tests) would otherwise reach the kernels,
+    and the executed copies would show no figure.
+    """
+    saved = os.environ.get("MPLBACKEND")
+    os.environ["MPLBACKEND"] = INLINE_BACKEND
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("MPLBACKEND", None)
+        else:
+            os.environ["MPLBACKEND"] = saved
+
+
+def _kernel_config():
+    """Kernel manager configuration: CurveZMQ encryption where the kernelspec offers it."""
+    from traitlets.config import Config
+
+    config = Config()
+    config.KernelManager.transport_encryption = "auto"
+    return config
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_partials(target: Path, stem: str) -> None:
+    """Remove staging folders of ``stem`` left by runs that were killed."""
+    for stale in target.glob(f"{PARTIAL_PREFIX}{stem}-*"):
+        match = re.match(rf"{re.escape(PARTIAL_PREFIX + stem)}-(\d+)-", stale.name)
+        if match and int(match.group(1)) != os.getpid() and not _pid_alive(int(match.group(1))):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+def _replace(source: Path, destination: Path) -> None:
+    """Move ``source`` onto ``destination`` (a file or a folder), replacing it."""
+    if destination.is_dir() and not destination.is_symlink():
+        shutil.rmtree(destination)
+    os.replace(source, destination)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def install_outputs(staging, target, stem: str) -> list[str]:
+    """Move what a finished notebook wrote into ``staging`` into ``target``.
+
+    The old summary goes first and the new one comes last, so a summary only ever stands
+    beside the files of its own run; entries of the previous manifest that this run did
+    not write again are removed. Returns the names moved (the summary excluded).
+    """
+    staging, target = Path(staging), Path(target)
+    summaries = target / "summaries"
+    manifests = target / MANIFEST_DIR
+    summary_source = staging / SUMMARY_NAME
+    summary_target = summaries / f"{stem}.json"
+    manifest = manifests / f"{stem}.txt"
+    names = sorted(p.name for p in staging.iterdir() if p.name != SUMMARY_NAME)
+    reserved = {"summaries", MANIFEST_DIR}
+    clashing = [name for name in names if name in reserved or name.startswith(PARTIAL_PREFIX)]
+    if clashing:
+        raise RunnerError(f"{stem} wrote {clashing}, names the runner keeps for itself")
+    previous = manifest.read_text(encoding="utf-8").split() if manifest.exists() else []
+    others = set()
+    for other in manifests.glob("*.txt") if manifests.is_dir() else ():
+        if other != manifest:
+            others.update(other.read_text(encoding="utf-8").split())
+
+    summary_target.unlink(missing_ok=True)
+    for name in names:
+        _replace(staging / name, target / name)
+    for name in set(previous) - set(names) - others - reserved:
+        if "/" not in name and name not in ("", ".", ".."):
+            _remove(target / name)
+    manifests.mkdir(exist_ok=True)
+    partial = manifest.with_suffix(".txt.partial")
+    partial.write_text("".join(f"{name}\n" for name in names), encoding="utf-8")
+    os.replace(partial, manifest)
+    if summary_source.exists():
+        summaries.mkdir(exist_ok=True)
+        os.replace(summary_source, summary_target)
+    return names
+
+
+def _describe(error: BaseException) -> str:
+    """One line for a notebook failure (papermill's error names the cell)."""
+    ename = getattr(error, "ename", None)
+    if ename is not None:
+        evalue = str(getattr(error, "evalue", "")).strip().splitlines()
+        cell = getattr(error, "exec_count", None)
+        where = f" in cell [{cell}]" if cell is not None else ""
+        return f"{ename}{where}: {evalue[0] if evalue else ''}".rstrip(": ")
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def run_notebook(
+    path,
+    target,
+    executed,
+    parameters=None,
+    *,
+    progress=False,
+    kernel_name=KERNEL_NAME,
+    stdout=None,
+) -> NotebookRun:
+    """Execute one notebook into ``target`` atomically; never raises for a failed notebook.
+
+    Parameters
+    ----------
+    path : Path
+        The notebook.
+    target : Path
+        Folder its ``output_dir`` files are moved into when it finished.
+    executed : Path
+        Path of the executed copy (moved into place when it finished; a failed run's copy
+        goes to ``executed.parent / "failed"``).
+    parameters : dict, optional
+        Papermill parameters, ``output_dir`` excluded (the runner sets it).
+    progress : bool
+        Show papermill's progress bar.
+    """
+    papermill = _require_extra()
+    path, target, executed = Path(path), Path(target), Path(executed)
+    record = NotebookRun(name=path.name, target=target)
+    target.mkdir(parents=True, exist_ok=True)
+    executed.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_partials(target, path.stem)
+    staging = Path(
+        tempfile.mkdtemp(prefix=f"{PARTIAL_PREFIX}{path.stem}-{os.getpid()}-", dir=target)
+    )
+    executed_partial = executed.with_name(f"{PARTIAL_PREFIX}{os.getpid()}-{executed.name}")
+    params = dict(parameters or {})
+    params["output_dir"] = str(staging.resolve())
+    start = time.perf_counter()
+    try:
+        try:
+            with kernel_environment():
+                papermill.execute_notebook(
+                    str(path),
+                    str(executed_partial),
+                    parameters=params,
+                    kernel_name=kernel_name,
+                    cwd=str(path.parent.resolve()),
+                    progress_bar=progress,
+                    config=_kernel_config(),
+                )
+        except Exception as error:  # a failing notebook must not stop the others
+            record.error = _describe(error)
+            if executed_partial.exists():
+                failed = executed.parent / "failed" / executed.name
+                failed.parent.mkdir(exist_ok=True)
+                os.replace(executed_partial, failed)
+                record.executed = failed
+            return record
+        record.files = install_outputs(staging, target, path.stem)
+        os.replace(executed_partial, executed)
+        (executed.parent / "failed" / executed.name).unlink(missing_ok=True)
+        record.executed = executed
+        return record
+    finally:
+        record.seconds = time.perf_counter() - start
+        shutil.rmtree(staging, ignore_errors=True)
+        executed_partial.unlink(missing_ok=True)
+
+
+def _print(*args, stream=None):
+    print(*args, file=stream or sys.stdout, flush=True)
+
+
+def plan_outputs(
+    path, *, ci=False, parameters=None, output_dir=None, executed_dir=None, runs_dir="build/runs"
+) -> tuple[Path, Path]:
+    """Where one notebook's files and executed copy go: ``(target folder, executed path)``.
+
+    >>> plan_outputs(Path("notebooks/01_one_point.ipynb"))
+    (PosixPath('figures'), PosixPath('build/notebooks/01_one_point.ipynb'))
+    >>> plan_outputs(Path("01_one_point.ipynb"), parameters={"mode": "sampled"})[0]
+    PosixPath('build/runs/01_one_point-mode-sampled')
+    >>> plan_outputs(Path("01_one_point.ipynb"), ci=True, output_dir="out")
+    (PosixPath('out'), PosixPath('out/01_one_point.ipynb'))
+    """
+    path = Path(path)
+    varied = ci or bool(parameters)
+    if output_dir is not None:
+        target = Path(output_dir)
+    elif varied:
+        parts = ["ci" if ci else "", parameter_slug(parameters) if parameters else ""]
+        target = Path(runs_dir) / f"{path.stem}-{'_'.join(filter(None, parts))}"
+    else:
+        target = Path(DEFAULT_OUTPUT_DIR)
+    if executed_dir is not None:
+        executed = Path(executed_dir) / path.name
+    elif varied:
+        executed = target / path.name
+    else:
+        executed = Path(DEFAULT_EXECUTED_DIR) / path.name
+    return target, executed
+
+
+def run_notebooks(
+    notebook_dir,
+    names=None,
+    *,
+    ci=False,
+    ci_file=None,
+    parameters=None,
+    output_dir=None,
+    executed_dir=None,
+    runs_dir="build/runs",
+    progress=None,
+    stream=None,
+) -> list[NotebookRun]:
+    """Run notebooks one after the other; go on past failures; return one record each.
+
+    Where outputs go:
+
+    * default parameters: figures into ``output_dir`` (default ``figures/``), executed
+      copies into ``executed_dir`` (default ``build/notebooks/``);
+    * with ``ci`` or ``parameters`` and no ``output_dir``: everything of one notebook's
+      run (figures, summary, executed copy) into ``<runs_dir>/<stem>-<slug>/``, so that
+      a variation never overwrites the default figures.
+
+    Parameters are checked against each notebook's ``parameters`` cell: a key that no
+    selected notebook declares is an error; a notebook only receives the keys it declares.
+    """
+    notebooks = find_notebooks(notebook_dir, names)
+    parameters = dict(parameters or {})
+    if "output_dir" in parameters:
+        raise RunnerError("-p output_dir: use --output-dir")
+    ci_parameters = {}
+    if ci:
+        ci_file = (
+            Path(ci_file) if ci_file else Path(notebook_dir).resolve().parent / "data" / "ci.yaml"
+        )
+        ci_parameters = load_ci_parameters(ci_file)
+    declared = {path: inspect_parameters(path) for path in notebooks}
+    for path, known in declared.items():
+        if "output_dir" not in known:
+            raise RunnerError(f"{path.name} declares no 'output_dir' parameter")
+        unknown = sorted(set(ci_parameters.get(path.stem, {})) - set(known))
+        if unknown:
+            raise RunnerError(
+                f"{ci_file}: {path.stem} has no parameter {unknown} (known: {sorted(known)})"
+            )
+    for key in parameters:
+        if not any(key in known for known in declared.values()):
+            names_ = ", ".join(path.stem for path in notebooks)
+            raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
+    if progress is None:
+        progress = sys.stderr.isatty()
+
+    records = []
+    for index, path in enumerate(notebooks, 1):
+        known = declared[path]
+        params = dict(ci_parameters.get(path.stem, {}))
+        params.update({k: v for k, v in parameters.items() if k in known})
+        ignored = sorted(set(parameters) - set(known))
+        target, executed = plan_outputs(
+            path,
+            ci=ci,
+            parameters=parameters,
+            output_dir=output_dir,
+            executed_dir=executed_dir,
+            runs_dir=runs_dir,
+        )
+        shown = ", ".join(f"{k}={v!r}" for k, v in params.items()) or "defaults"
+        _print(f"[{index}/{len(notebooks)}] {path.name} ({shown}) -> {target}/", stream=stream)
+        if ignored:
+            _print(f"    (it has no parameter {', '.join(ignored)})", stream=stream)
+        record = run_notebook(path, target, executed, params, progress=progress)
+        records.append(record)
+        if record.ok:
+            _print(
+                f"    done in {record.seconds:.1f} s: {len(record.files)} files; "
+                f"executed copy {executed}",
+                stream=stream,
+            )
+        else:
+            _print(f"    FAILED after {record.seconds:.1f} s: {record.error}", stream=stream)
+            if record.executed:
+                _print(f"    executed copy with the traceback: {record.executed}", stream=stream)
+    failed = [record for record in records if not record.ok]
+    total = sum(record.seconds for record in records)
+    if failed:
+        _print(f"{len(failed)} of {len(records)} notebooks failed ({total:.1f} s):", stream=stream)
+        for record in failed:
+            _print(f"  {record.name}: {record.error}", stream=stream)
+    else:
+        _print(f"all {len(records)} notebooks ran ({total:.1f} s)", stream=stream)
+    return records
