@@ -197,7 +197,10 @@ def parameter_slug(parameters: dict) -> str:
 def inspect_parameters(path) -> dict[str, object]:
     """The parameters that a notebook declares in its cell tagged ``parameters``."""
     papermill = _require_extra()
-    return dict(papermill.inspect_notebook(str(path)))
+    try:
+        return dict(papermill.inspect_notebook(str(path)))
+    except Exception as error:  # unreadable JSON, no kernelspec, no language ...
+        raise RunnerError(f"cannot read the parameters of {path}: {_describe(error)}") from error
 
 
 @contextlib.contextmanager

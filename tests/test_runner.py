@@ -1,0 +1,264 @@
+"""The notebook runner (`vslib notebooks`): atomic outputs, failures, parameters, kernels.
+
+The end-to-end tests run tiny synthetic notebooks (one kernel start each), not the
+project's notebooks: those are in tests/test_notebooks.py.
+"""
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import pytest
+
+from vslib import cli, runner
+
+nbformat = pytest.importorskip("nbformat")
+pytest.importorskip("papermill")
+
+#: Written by every synthetic notebook: a figure shown inline and saved, a folder, a summary.
+WRITES = """
+import json, pathlib
+import matplotlib
+import matplotlib.pyplot as plt
+out = pathlib.Path(output_dir)
+fig, ax = plt.subplots()
+ax.plot([0, 1], [0, 1])
+fig.savefig(out / f"{stem}.png")
+(out / f"{stem}_run").mkdir()
+(out / f"{stem}_run" / "arrays.txt").write_text("new")
+(out / "summary.json").write_text(json.dumps({"label": label, "count": count,
+                                                "backend": matplotlib.get_backend()}))
+"""
+
+
+def write_notebook(path, body, *, stem):
+    cells = [
+        nbformat.v4.new_code_cell(
+            f"output_dir = '.'\nstem = {stem!r}\nlabel = 'default'\ncount = 0",
+            metadata={"tags": ["parameters"]},
+        ),
+        nbformat.v4.new_code_cell(WRITES),
+        *(nbformat.v4.new_code_cell(source) for source in body),
+    ]
+    notebook = nbformat.v4.new_notebook(cells=cells)
+    notebook.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3",
+        "language": "python",
+    }
+    nbformat.write(notebook, path)
+
+
+def populate_old_outputs(target):
+    """What an earlier, finished run of ``b_fails`` left: its figure, folder, summary."""
+    (target / "summaries").mkdir(parents=True)
+    (target / "b_fails.png").write_text("old figure")
+    (target / "b_fails_run").mkdir()
+    (target / "b_fails_run" / "arrays.txt").write_text("old")
+    (target / "summaries" / "b_fails.json").write_text('{"old": true}')
+
+
+def tree(folder):
+    """Every file below ``folder`` with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One `vslib notebooks` run over a good and a failing notebook, through cli.main."""
+    root = tmp_path_factory.mktemp("runner")
+    notebooks = root / "notebooks"
+    notebooks.mkdir()
+    write_notebook(notebooks / "a_ok.ipynb", ["print('a ran')"], stem="a_ok")
+    write_notebook(
+        notebooks / "b_fails.ipynb",
+        ["raise RuntimeError('planted failure after writing the files')"],
+        stem="b_fails",
+    )
+    target = root / "figures"
+    populate_old_outputs(target)
+    before = tree(target)
+    argv = [
+        "notebooks",
+        "--notebook-dir",
+        str(notebooks),
+        "--output-dir",
+        str(target),
+        "--executed-dir",
+        str(root / "executed"),
+        "--no-progress",
+        "-p",
+        "label=from the command line",
+        "-p",
+        "count=3",
+    ]
+    saved = os.environ.get("MPLBACKEND")
+    os.environ["MPLBACKEND"] = "Agg"  # as in CI: must not reach the kernels
+    stdout = io.StringIO()
+    try:
+        with redirect_stdout(stdout):
+            code = cli.main(argv)
+    finally:
+        os.environ.pop("MPLBACKEND") if saved is None else os.environ.update(MPLBACKEND=saved)
+    return {
+        "root": root,
+        "target": target,
+        "before": before,
+        "code": code,
+        "out": stdout.getvalue(),
+    }
+
+
+def test_failed_notebook_leaves_target_untouched(run):
+    target = run["target"]
+    after = tree(target)
+    old = {name: data for name, data in after.items() if "b_fails" in name}
+    assert old == run["before"], "the failing notebook changed its files in the target"
+    assert not list(target.glob(".partial-*")), "a staging folder was left behind"
+
+
+def test_failure_is_named_and_the_others_run(run):
+    assert run["code"] == cli.EXIT_FAILED
+    out = run["out"]
+    assert "[1/2] a_ok.ipynb" in out and "[2/2] b_fails.ipynb" in out
+    assert "1 of 2 notebooks failed" in out
+    assert "b_fails.ipynb: RuntimeError" in out and "planted failure" in out
+    failed_copy = run["root"] / "executed" / "failed" / "b_fails.ipynb"
+    assert failed_copy.exists(), "the failed executed copy (with its traceback) is kept"
+    assert not (run["root"] / "executed" / "b_fails.ipynb").exists()
+
+
+def test_finished_notebook_moves_its_files(run):
+    target = run["target"]
+    assert (target / "a_ok.png").stat().st_size > 0
+    assert (target / "a_ok_run" / "arrays.txt").read_text() == "new"
+    assert not (target / "summary.json").exists(), "summary.json goes to summaries/<stem>.json"
+    summary = json.loads((target / "summaries" / "a_ok.json").read_text())
+    assert summary["label"] == "from the command line"
+    assert summary["count"] == 3  # -p values are YAML scalars
+    manifest = (target / ".manifests" / "a_ok.txt").read_text().split()
+    assert manifest == ["a_ok.png", "a_ok_run"]
+
+
+def test_kernels_use_the_inline_backend(run):
+    summary = json.loads((run["target"] / "summaries" / "a_ok.json").read_text())
+    assert summary["backend"] == runner.INLINE_BACKEND
+    executed = nbformat.read(run["root"] / "executed" / "a_ok.ipynb", as_version=4)
+    images = [
+        output
+        for cell in executed.cells
+        for output in cell.get("outputs", [])
+        if "image/png" in output.get("data", {})
+    ]
+    assert len(images) == 1, "the figure of the notebook is shown inline"
+    text = json.dumps(executed.cells)
+    assert "without encryption" not in text and "pybullet build time" not in text
+
+
+def test_install_outputs_order_and_stale_files(tmp_path):
+    target, staging = tmp_path / "figures", tmp_path / "figures" / ".partial-nb-1-x"
+    staging.mkdir(parents=True)
+    (staging / "kept.png").write_text("new")
+    (staging / "summary.json").write_text("{}")
+    (target / "kept.png").write_text("old")
+    (target / "dropped.png").write_text("old, no longer written")
+    (target / "other.png").write_text("another notebook's")
+    (target / ".manifests").mkdir()
+    (target / ".manifests" / "nb.txt").write_text("kept.png\ndropped.png\n")
+    (target / ".manifests" / "other.txt").write_text("other.png\n")
+    assert runner.install_outputs(staging, target, "nb") == ["kept.png"]
+    assert (target / "kept.png").read_text() == "new"
+    assert not (target / "dropped.png").exists()
+    assert (target / "other.png").exists()
+    assert (target / "summaries" / "nb.json").read_text() == "{}"
+    assert list(staging.iterdir()) == []
+
+
+def test_killed_run_leaves_no_partial_file(tmp_path):
+    """SIGKILL mid-notebook: nothing reaches the target; the next run clears the staging."""
+    notebooks = tmp_path / "notebooks"
+    notebooks.mkdir()
+    write_notebook(notebooks / "slow.ipynb", ["import time; time.sleep(60)"], stem="slow")
+    target = tmp_path / "out"
+    command = [sys.executable, "-m", "vslib", "notebooks", "--notebook-dir", str(notebooks)]
+    command += ["--output-dir", str(target), "--executed-dir", str(tmp_path / "x")]
+    process = subprocess.Popen(
+        command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not list(target.glob(".partial-slow-*/slow.png")):
+            assert process.poll() is None, "the runner ended before the notebook wrote"
+            assert time.monotonic() < deadline, "the notebook never wrote its figure"
+            time.sleep(0.2)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    assert not (target / "slow.png").exists() and not (target / "summaries").exists()
+    runner._remove_stale_partials(target, "slow")
+    assert not list(target.glob(".partial-*"))
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("mode=sampled", ("mode", "sampled")),
+        ("duration=2", ("duration", 2)),
+        ("duration=1.0e+1", ("duration", 10.0)),
+        ("full=true", ("full", True)),
+        ("duration=null", ("duration", None)),
+        ("label='01'", ("label", "01")),
+        ("label=a=b", ("label", "a=b")),
+    ],
+)
+def test_parse_parameter(text, expected):
+    assert runner.parse_parameter(text) == expected
+
+
+@pytest.mark.parametrize("text", ["mode", "=1", "1x=2", "seeds=[1, 2]", "m={a: 1}", "x=[1"])
+def test_parse_parameter_refuses(text):
+    with pytest.raises(runner.RunnerError, match="-p"):
+        runner.parse_parameter(text)
+
+
+def test_parameters_route_to_their_own_folder():
+    path = Path("notebooks/01_one_point.ipynb")
+    assert runner.plan_outputs(path) == (
+        Path("figures"),
+        Path("build/notebooks/01_one_point.ipynb"),
+    )
+    target, executed = runner.plan_outputs(path, parameters={"mode": "sampled", "seed": 3})
+    assert target == Path("build/runs/01_one_point-mode-sampled_seed-3")
+    assert executed == target / "01_one_point.ipynb"
+    target, _ = runner.plan_outputs(path, ci=True)
+    assert target == Path("build/runs/01_one_point-ci")
+    assert len(runner.parameter_slug({"config": "../data/" + "x" * 200 + ".yaml"})) <= 60
+
+
+def test_bad_input_exits_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["notebooks"]) == cli.EXIT_BAD_INPUT
+    assert "notebook folder 'notebooks' does not exist" in capsys.readouterr().err
+    (tmp_path / "notebooks").mkdir()
+    write_notebook(tmp_path / "notebooks" / "01_a.ipynb", [], stem="a")
+    write_notebook(tmp_path / "notebooks" / "02_b.ipynb", [], stem="b")
+    assert cli.main(["notebooks", "03"]) == cli.EXIT_BAD_INPUT
+    assert "'03' is not a notebook" in capsys.readouterr().err
+    assert cli.main(["notebooks", "0"]) == cli.EXIT_BAD_INPUT
+    assert "'0' is ambiguous" in capsys.readouterr().err
+    assert cli.main(["notebooks", "-p", "mod=1"]) == cli.EXIT_BAD_INPUT
+    assert "no parameter 'mod'" in capsys.readouterr().err
+    assert cli.main(["notebooks", "--ci"]) == cli.EXIT_BAD_INPUT
+    assert "ci.yaml" in capsys.readouterr().err
+
+
+def test_missing_extra_names_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "papermill", None)
+    with pytest.raises(runner.RunnerError, match=r"'notebooks' extra"):
+        runner._require_extra()
