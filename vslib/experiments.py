@@ -2,99 +2,220 @@
 
 `vslib.config` reads and checks the YAML files in ``data/experiments``; this module turns
 one into the objects of the library: the arm, the true camera, the feature model, the
-controller with the paper's gains and the initial estimate.
+controller with the paper's gains and the initial estimate. `build_system` takes either
+kind of file; `build_point_system` and `build_line_system` refuse the other kind.
+
+What needs a built model is checked here, with errors that name the file and the key:
+
+* the gains fit the feature: ``K1`` the robot, ``B`` and ``K3`` one feature's error (or
+  all of them), ``Gamma`` the feature's own parameter count (so a line's ``Gamma`` is
+  sized for the parameterization actually used), each finite and positive (definite);
+* the features lie in front of the camera and inside the image (shrunk by
+  ``image_margin``; for a line, a chord of at least ``min_chord_px``) at the initial
+  joints and at the desired joints (the desired image is the projection there);
+* the initial estimate gives a positive depth at the start, and the truth and the
+  estimate agree on the sign of the fixed parameter.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from contextlib import contextmanager
+
 import numpy as np
 
 from .camera import Camera, intrinsic_matrix
-from .config import load_config
+from .config import ExperimentConfig, load_config, validate_config
 from .control import LineController, PointController
-from .estimation import make_policy
+from .errors import ConfigError, GainError, VslibError
+from .estimation import feature_gain, make_policy
 from .gains import as_gain
 from .lines import LineFeature
 from .points import PointFeature
-from .robots import PaperArm, Puma560
+from .robots import ROBOT_MODELS
 from .systems import LineServoSystem, PointServoSystem
 
 __all__ = [
     "ROBOT_MODELS",
     "make_robot",
     "make_camera",
+    "build_system",
     "build_point_system",
     "build_line_system",
 ]
 
-#: Robot constructors by the names used in the configuration files.
-ROBOT_MODELS = {"paper_arm": PaperArm, "puma560": Puma560}
-
 
 def make_robot(name):
-    """The robot model called ``name`` in a configuration."""
+    """The robot model called ``name`` in a configuration (`vslib.robots.ROBOT_MODELS`)."""
     try:
         return ROBOT_MODELS[name]()
     except KeyError:
-        raise ValueError(f"unknown robot {name!r} (known: {sorted(ROBOT_MODELS)})") from None
+        raise ConfigError(
+            f"robot: unknown robot {name!r} (known: {sorted(ROBOT_MODELS)})"
+        ) from None
 
 
-def make_camera(camera_config):
-    """The true `Camera` of a configuration's ``camera.true`` section."""
-    intrinsics = camera_config["intrinsics"]
-    T_ec = np.eye(4)
-    T_ec[:3, :3] = camera_config["T_ec"]["rotation"]
-    T_ec[:3, 3] = camera_config["T_ec"]["translation"]
+def make_camera(camera):
+    """The true `Camera` of a configuration's ``camera.true`` section (`TrueCamera`)."""
+    intrinsics = camera.intrinsics
     return Camera(
-        intrinsics["au"],
-        intrinsics["av"],
-        intrinsics["u0"],
-        intrinsics["v0"],
-        T_ec,
-        width=camera_config["width"],
-        height=camera_config["height"],
-        skew=intrinsics.get("skew", 0.0),
+        intrinsics.au,
+        intrinsics.av,
+        intrinsics.u0,
+        intrinsics.v0,
+        camera.T_ec.matrix(),
+        width=camera.width,
+        height=camera.height,
+        skew=intrinsics.skew,
     )
 
 
 def _estimated_intrinsics(estimate):
     """``K_hat`` of a configuration's ``camera.initial_estimate`` section."""
-    intrinsics = estimate["intrinsics"]
+    intrinsics = estimate.intrinsics
     return intrinsic_matrix(
-        intrinsics["au"],
-        intrinsics["av"],
-        intrinsics["u0"],
-        intrinsics["v0"],
-        intrinsics.get("skew", 0.0),
+        intrinsics.au, intrinsics.av, intrinsics.u0, intrinsics.v0, intrinsics.skew
     )
+
+
+def _config(config, kind):
+    """A validated `ExperimentConfig` of feature ``kind`` from a path, mapping or config."""
+    if isinstance(config, Mapping):
+        config = validate_config(config)
+    elif not isinstance(config, ExperimentConfig):
+        config = load_config(config)
+    if kind is not None and config.kind != kind:
+        builder = "build_point_system" if kind == "points" else "build_line_system"
+        other = "build_line_system" if kind == "points" else "build_point_system"
+        raise ConfigError(
+            f"{config.source}: features: {builder} needs features.{kind}, but this is a"
+            f" {config.kind} experiment (features.{config.kind}): use {other} or build_system"
+        )
+    return config
+
+
+@contextmanager
+def _naming(config, key, what=""):
+    """Re-raise a model error (same type) with the file and the key in its message."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except VslibError as exc:
+        raise type(exc)(f"{config.source}: {key}: {what}{exc}") from exc
+
+
+def _checked_gains(config, feature, note=""):
+    """The gains as written, after checking them against the feature's sizes."""
+    gains = config.gains
+    checks = (
+        ("K1", lambda value, name: as_gain(value, feature.n, name)),
+        ("B", lambda value, name: as_gain(value, feature.error_size, name)),
+        ("K3", lambda value, name: feature_gain(value, feature, name)),
+        ("Gamma", lambda value, name: as_gain(value, feature.n_params, name)),
+    )
+    for name, check in checks:
+        try:
+            check(getattr(gains, name), f"gains.{name}")
+        except GainError as exc:
+            extra = note if name == "Gamma" else ""
+            raise ConfigError(f"{config.source}: {exc}{extra}") from None
+    return gains.K1, gains.B, gains.K3, gains.Gamma
 
 
 def _run_settings(config, policy=None):
     """Start state, frame policy and timing shared by every servo system."""
-    joints, frames = config["joints"], config["frames"]
+    joints, frames = config.joints, config.frames
     return {
-        "q0": joints["initial"].copy(),
-        "qd0": joints["initial_velocity"].copy(),
+        "q0": np.array(joints.initial),
+        "qd0": np.array(joints.initial_velocity),
         "policy": make_policy(
-            policy or frames["policy"],
-            frames["k"],
-            spacing=frames["spacing"],
-            threshold=frames["threshold"],
-            when_full=frames["when_full"],
+            policy or frames.policy,
+            frames.k,
+            spacing=frames.spacing,
+            threshold=frames.threshold,
+            when_full=frames.when_full,
         ),
-        "sampling_period": config["sampling_period"],
-        "image_margin": config["image_margin"],
-        "name": config["experiment"],
-        "substeps": config["sampled"]["substeps"],
+        "sampling_period": config.sampling_period,
+        "image_margin": config.image_margin,
+        "name": config.experiment,
+        "substeps": config.sampled.substeps,
+        "duration": config.duration,
+        "sampled_duration": config.sampled.duration,
     }
 
 
-def build_point_system(config, policy=None, gain_scale=1.0):
-    """A `PointServoSystem` from a configuration (a path or a validated dict).
+def _check_view(config, system, q, key, when):
+    """The features are in front of the camera and inside the image at joints ``q``."""
+    camera = system.camera
+    with np.errstate(all="ignore"):
+        image, depth = system.measure(q)
+    lines = config.kind == "lines"
+    what = "the line's point" if lines else "feature point"
+    for index, value in enumerate(np.atleast_1d(depth)):
+        if not value > 0:
+            label = what if lines else f"{what} {index + 1}"
+            raise ConfigError(
+                f"{config.source}: {key}: {label} is behind the camera {when} (depth {value:.3g} m)"
+            )
+    clearance = system.image_clearance(image) if np.all(np.isfinite(image)) else -np.inf
+    if not clearance >= 0:
+        size = f"the {camera.width} x {camera.height} image (margin {config.image_margin:g} px)"
+        if lines:
+            chord = clearance + system.min_chord_px
+            message = (
+                f"the image line has a chord of {max(chord, 0.0):.1f} px inside {size} {when},"
+                f" less than min_chord_px = {system.min_chord_px:g}"
+            )
+        else:
+            inside = [camera.in_image(y, config.image_margin) for y in image]
+            index = inside.index(False)
+            u, v = image[index]
+            message = (
+                f"feature point {index + 1} projects to ({u:.1f}, {v:.1f}) px {when}, outside"
+                f" {size}"
+            )
+        raise ConfigError(f"{config.source}: {key}: {message}")
+
+
+def _check_start(config, system):
+    _check_view(config, system, system.q0, "joints.initial", "at the initial joints")
+    _check_view(
+        config,
+        system,
+        np.array(config.joints.desired),
+        "joints.desired",
+        "at the desired joints (the goal)",
+    )
+    depth_hat = np.atleast_1d(system.feature.depth(system.q0, system.theta_hat0))
+    if not np.all(depth_hat > 0):
+        raise ConfigError(
+            f"{config.source}: camera.initial_estimate: the initial estimate gives a"
+            f" non-positive depth ({np.min(depth_hat):.3g}) at the initial joints: the"
+            " controller cannot start"
+        )
+
+
+def build_system(config, **options):
+    """A point or line servo system, whichever the configuration describes.
 
     Parameters
     ----------
-    config : str, Path or dict
+    config : str, Path, mapping or ExperimentConfig
+    **options
+        Passed to `build_point_system` or `build_line_system`.
+    """
+    config = _config(config, None)
+    builder = build_point_system if config.kind == "points" else build_line_system
+    return builder(config, **options)
+
+
+def build_point_system(config, policy=None, gain_scale=1.0):
+    """A `PointServoSystem` from a configuration with ``features.points``.
+
+    Parameters
+    ----------
+    config : str, Path, mapping or ExperimentConfig
         An experiment file of ``data/experiments`` or the output of `load_config`.
     policy : str, optional
         Override the frame-selection policy (``"time"`` or ``"motion"``).
@@ -104,23 +225,31 @@ def build_point_system(config, policy=None, gain_scale=1.0):
     Returns
     -------
     PointServoSystem
+
+    Raises
+    ------
+    ConfigError
+        For a line experiment, gains that do not fit, features out of view (see the
+        module docstring); model errors (`SingularEstimateError`, ...) name the key too.
     """
-    if not isinstance(config, dict):
-        config = load_config(config)
-    arm = make_robot(config["robot"])
-    camera = make_camera(config["camera"]["true"])
-    points = config["features"]["points"]["true"]
-    feature = PointFeature(arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz))
-    theta = feature.true_parameters(camera.M, points)
-    estimate = config["camera"]["initial_estimate"]
-    K_hat = _estimated_intrinsics(estimate)
-    theta_hat0 = feature.initial_estimate(
-        K_hat, estimate["T_ce"], config["features"]["points"]["initial_estimate"]
-    )
-    joints = config["joints"]
-    yd = np.array([camera.project(arm.fkine(joints["desired"]), x)[0] for x in points])
-    gains = config["gains"]
-    controller = PointController(feature, yd, gains["K1"], gains["B"], gains["K3"], gains["Gamma"])
+    config = _config(config, "points")
+    arm = make_robot(config.robot)
+    camera = make_camera(config.camera.true)
+    points = np.array(config.features.points.true)
+    with _naming(config, "camera.true.T_ec"):
+        feature = PointFeature(arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz))
+        theta = feature.true_parameters(camera.M, points)
+    estimate = config.camera.initial_estimate
+    with _naming(config, "camera.initial_estimate"):
+        theta_hat0 = feature.initial_estimate(
+            _estimated_intrinsics(estimate),
+            estimate.T_ce,
+            np.array(config.features.points.initial_estimate),
+        )
+    desired = config.joints.desired
+    with _naming(config, "joints.desired", "the desired image: "):
+        yd = np.array([camera.project(arm.fkine(desired), x)[0] for x in points])
+    controller = PointController(feature, yd, *_checked_gains(config, feature))
     system = PointServoSystem(
         arm=arm,
         camera=camera,
@@ -130,6 +259,7 @@ def build_point_system(config, policy=None, gain_scale=1.0):
         theta_hat0=theta_hat0,
         **_run_settings(config, policy),
     )
+    _check_start(config, system)
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system
 
 
@@ -137,7 +267,7 @@ def build_point_system(config, policy=None, gain_scale=1.0):
 def build_line_system(
     config, policy=None, gain_scale=1.0, parameterization=None, flip_measurement_sign=False
 ):
-    """A `vslib.lines.LineServoSystem` from a configuration with ``features.lines``.
+    """A `vslib.systems.LineServoSystem` from a configuration with ``features.lines``.
 
     The sign rule of `vslib.lines`: the true line's direction is oriented so that the
     measured ``n(q0) = b / |b|`` agrees with the model, ``n(q0) . b_hat(q0, theta_hat0) > 0``;
@@ -145,14 +275,14 @@ def build_line_system(
 
     Parameters
     ----------
-    config : str, Path or dict
+    config : str, Path, mapping or ExperimentConfig
     policy : str, optional
         Override the frame-selection policy.
     gain_scale : float, optional
         Multiply all four gains by this.
     parameterization : {"paper", "minimal"}, optional
         Override the configuration's parameterization (``Gamma`` must then be a scalar or
-        a vector written for the new size).
+        a vector or matrix written for the new size).
     flip_measurement_sign : bool, optional
         Measure ``-n`` (and ``-nd``) instead: the sign rule violated on purpose, to show
         what happens. ``theta`` stays the truth of the rule's convention, so ``V`` and the
@@ -160,39 +290,44 @@ def build_line_system(
 
     Raises
     ------
+    ConfigError
+        As `build_point_system`.
     SingularEstimateError
         If the truth oriented by the rule has a fixed parameter of the sign opposite to
-        the estimate's (no estimate with the fixed value can reach it).
+        the estimate's (no estimate with the fixed value can reach it); the message names
+        ``features.lines.true``.
     """
-    if not isinstance(config, dict):
-        config = load_config(config)
-    lines = config["features"]["lines"]
-    parameterization = parameterization or lines["parameterization"]
-    arm = make_robot(config["robot"])
-    camera = make_camera(config["camera"]["true"])
-    feature = LineFeature(arm, parameterization, fixed=lines["fixed_parameter"])
-    estimate = config["camera"]["initial_estimate"]
-    K_hat = _estimated_intrinsics(estimate)
-    line_hat = lines["initial_estimate"]
-    theta_hat0 = feature.initial_estimate(
-        K_hat, estimate["T_ce"], line_hat["point"], line_hat["direction"]
-    )
-    joints = config["joints"]
-    point = lines["true"]["point"].copy()
-    direction = lines["true"]["direction"] / np.linalg.norm(lines["true"]["direction"])
-    b_hat0 = feature.b(joints["initial"], theta_hat0)
-    if camera.project_line(arm.fkine(joints["initial"]), point, direction) @ b_hat0 < 0:
-        direction = -direction  # rule 1: the measurement agrees with the model at the start
-    theta = feature.true_parameters(camera.M, point, direction)
-    nd = camera.project_line(arm.fkine(joints["desired"]), point, direction)
+    config = _config(config, "lines")
+    lines = config.features.lines
+    parameterization = parameterization or lines.parameterization
+    arm = make_robot(config.robot)
+    camera = make_camera(config.camera.true)
+    with _naming(config, "features.lines.fixed_parameter"):
+        feature = LineFeature(arm, parameterization, fixed=lines.fixed_parameter)
+    estimate = config.camera.initial_estimate
+    line_hat = lines.initial_estimate
+    with _naming(config, "features.lines.initial_estimate"):
+        theta_hat0 = feature.initial_estimate(
+            _estimated_intrinsics(estimate),
+            estimate.T_ce,
+            np.array(line_hat.point),
+            np.array(line_hat.direction),
+        )
+    joints = config.joints
+    point = np.array(lines.true.point)
+    direction = lines.true.direction / np.linalg.norm(lines.true.direction)
+    with _naming(config, "joints.initial", "the true line at the initial joints: "):
+        b_hat0 = feature.b(joints.initial, theta_hat0)
+        if camera.project_line(arm.fkine(joints.initial), point, direction) @ b_hat0 < 0:
+            direction = -direction  # rule 1: the measurement agrees with the model at the start
+    with _naming(config, "features.lines.true"):
+        theta = feature.true_parameters(camera.M, point, direction)
+    with _naming(config, "joints.desired", "the desired image line: "):
+        nd = camera.project_line(arm.fkine(joints.desired), point, direction)
     if flip_measurement_sign:
         direction, nd = -direction, -nd
-    gains = config["gains"]
-    Gamma = gains["Gamma"]
-    if Gamma.shape[0] != feature.n_params:
-        raw = np.asarray(config["gains_raw"]["Gamma"], dtype=float)
-        Gamma = as_gain(raw, feature.n_params, "Gamma")
-    controller = LineController(feature, nd, gains["K1"], gains["B"], gains["K3"], Gamma)
+    note = f" ({feature.n_params} parameters of the {parameterization!r} line parameterization)"
+    controller = LineController(feature, nd, *_checked_gains(config, feature, note))
     system = LineServoSystem(
         arm=arm,
         camera=camera,
@@ -202,6 +337,7 @@ def build_line_system(
         theta=theta,
         theta_hat0=theta_hat0,
         **_run_settings(config, policy),
-        min_chord_px=lines["min_chord_px"],
+        min_chord_px=lines.min_chord_px,
     )
+    _check_start(config, system)
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system

@@ -114,31 +114,28 @@ class SensingOptions:
 
     @classmethod
     def from_config(cls, sensing, **overrides):
-        """Options from a validated ``sensing`` section (`vslib.config`), with overrides.
+        """Options from a validated ``sensing`` section (`vslib.config.SensingConfig`),
+        with overrides.
 
         ``overrides`` are attribute values of this class, e.g. ``camera_latency_frames=0``.
         """
-        pairs = sensing["gear_ratios"]
+        pairs = sensing.gear_ratios
         ratios = None if pairs is None else np.array([m / j for m, j in pairs], dtype=float)
-        encoder = sensing["encoder"]
-        limits = sensing["torque_limits"]
-        velocity = sensing["velocity"]
+        encoder = sensing.encoder
+        limits = sensing.torque_limits
+        velocity = sensing.velocity
         values = {
-            "features": sensing["features"],
+            "features": sensing.features,
             "encoder_resolution": (
-                encoder_resolution(encoder["pulses_per_turn"], ratios)
-                if encoder["enabled"]
-                else None
+                encoder_resolution(encoder.pulses_per_turn, ratios) if encoder.enabled else None
             ),
-            "velocity": velocity["method"],
-            "velocity_filter_time_constant": velocity["filter_time_constant"],
-            "pixel_noise_std": sensing["pixel_noise_std"],
-            "camera_latency_frames": sensing["camera_latency_frames"],
+            "velocity": velocity.method,
+            "velocity_filter_time_constant": velocity.filter_time_constant,
+            "pixel_noise_std": sensing.pixel_noise_std,
+            "camera_latency_frames": sensing.camera_latency_frames,
             "torque_limits": (
-                torque_limits_from_power(
-                    limits["motor_power_W"], ratios, limits["no_load_speed_rpm"]
-                )
-                if limits["enabled"]
+                torque_limits_from_power(limits.motor_power_W, ratios, limits.no_load_speed_rpm)
+                if limits.enabled
                 else None
             ),
         }
