@@ -51,8 +51,8 @@ def main():
     config = load_config(CONFIG)
     system = build_point_system(config)
     ctrl = system.controller
-    frames = FrameSet(system.feature, ctrl.K3, config["frames"]["k"])
-    frame_q, frame_y = random_frames(system, config["frames"]["k"], np.random.default_rng(0))
+    frames = FrameSet(system.feature, ctrl.K3, config.frames.k)
+    frame_q, frame_y = random_frames(system, config.frames.k, np.random.default_rng(0))
     for j, (q, y) in enumerate(zip(frame_q, frame_y, strict=True)):
         frames.add(0.05 * j, q, y)
     q, qd = system.q0, np.array([0.1, -0.2, 0.3])
@@ -66,11 +66,11 @@ def main():
     print(f"  unchecked (simulator path): {unchecked:7.1f} us")
     print(f"  checked (public step):      {checked:7.1f} us")
 
-    duration = config["duration"]
+    duration = config.duration
     runs = {
         "continuous (literal gains)": (system, "continuous"),
-        f"sampled (gains x {config['sampled']['gain_scale']:g})": (
-            system.with_gains(config["sampled"]["gain_scale"]),
+        f"sampled (gains x {config.sampled.gain_scale:g})": (
+            system.with_gains(config.sampled.gain_scale),
             "sampled",
         ),
     }
@@ -99,11 +99,11 @@ def _closed_loop_table(system, config, title):
     """Realtime factor of the pybullet loop, 2 s, for ideal, configured and model sensing."""
     from vslib.plant_pybullet import SensingOptions, simulate_pybullet
 
-    period = config["sampling_period"]
+    period = config.sampling_period
     duration = 2.0
     runs = {
         "ideal sensing, rendered image": SensingOptions.ideal(features="rendered"),
-        "sensing of the config": SensingOptions.from_config(config["sensing"]),
+        "sensing of the config": SensingOptions.from_config(config.sensing),
         "ideal sensing, model features": SensingOptions.ideal(features="model"),
     }
     print(f"{title} at the {1e3 * period:g} ms sampling period, {duration:g} s simulated:")
@@ -123,7 +123,7 @@ def pybullet_section(config):
     except ImportError as error:  # the pybullet extra is not installed
         print(f"pybullet plant: skipped ({error})")
         return
-    system = build_point_system(config).with_gains(config["sampled"]["gain_scale"])
+    system = build_point_system(config).with_gains(config.sampled.gain_scale)
     camera = system.camera
     image, render = _rendered_frame(system)
     detect = per_call_us(lambda: blob_centroid(image, "r"), repeat=5, number=200) / 1e3
@@ -156,7 +156,7 @@ def line_section():
     from vslib.experiments import build_line_system
 
     config = load_config(LINE_CONFIG)
-    k = config["frames"]["k"]
+    k = config.frames.k
     for parameterization in ("paper", "minimal"):
         system = build_line_system(config, parameterization=parameterization)
         unchecked, checked = _line_step_us(system, k)
@@ -167,13 +167,13 @@ def line_section():
         print(f"  unchecked (simulator path): {unchecked:7.1f} us")
         print(f"  checked (public step):      {checked:7.1f} us")
     system = build_line_system(config)
-    duration = config["duration"]
+    duration = config.duration
     print(f"experiment C, {duration:g} s simulated:")
     for label, sys_, mode in (
         ("continuous (gains of line.yaml)", system, "continuous"),
         (
-            f"sampled (gains x {config['sampled']['gain_scale']:g})",
-            system.with_gains(config["sampled"]["gain_scale"]),
+            f"sampled (gains x {config.sampled.gain_scale:g})",
+            system.with_gains(config.sampled.gain_scale),
             "sampled",
         ),
     ):
@@ -197,7 +197,7 @@ def pybullet_line_section():
     from vslib.experiments import build_line_system
 
     config = load_config(LINE_CONFIG)
-    system = build_line_system(config).with_gains(config["sampled"]["gain_scale"])
+    system = build_line_system(config).with_gains(config.sampled.gain_scale)
     camera = system.camera
     image, render = _rendered_frame(system)
     full = per_call_us(lambda: detect_line(image, "b"), repeat=5, number=50) / 1e3

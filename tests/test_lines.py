@@ -248,7 +248,7 @@ def test_sign_rule(system, rng):
     n0, _ = system.measure(system.q0)
     assert n0[0] @ feature.b(system.q0, system.theta_hat0) > 0
     assert n0[0] @ feature.b(system.q0, system.theta) > 0  # n = b / |b| for the truth
-    desired = load_config(CONFIG)["joints"]["desired"]
+    desired = np.array(load_config(CONFIG).joints.desired)
     np.testing.assert_allclose(system.controller.nd, system.measure(desired)[0][0])
     np.testing.assert_allclose(system.controller.nd, feature.normal(desired, system.theta))
     # a Hough-like measurement gives n up to sign; orient_sequence recovers b / |b|
@@ -292,13 +292,13 @@ def test_sign_mismatch_is_refused(system, arm):
     with pytest.raises(SingularEstimateError, match="disagree on the sign"):
         feature.true_parameters(system.camera.M, xP, -u)
     # a steep line straight ahead: the rule orients it against the estimate's fixed sign
-    config = load_config(CONFIG)
-    config["features"]["lines"]["true"] = {
-        "point": np.array([0.75, 0.0, 0.17]),
-        "direction": np.array([0.2, 0.5, 0.85]),
-    }
-    config["joints"]["initial"] = np.array([0.05, 0.46, -0.42])
-    config["joints"]["desired"] = np.array([0.0, 0.5, -0.5])
+    config = load_config(CONFIG).replace(
+        {
+            "features.lines.true": {"point": [0.75, 0.0, 0.17], "direction": [0.2, 0.5, 0.85]},
+            "joints.initial": [0.05, 0.46, -0.42],
+            "joints.desired": [0.0, 0.5, -0.5],
+        }
+    )
     with pytest.raises(SingularEstimateError, match="disagree on the sign"):
         build_line_system(config)
 

@@ -42,7 +42,7 @@ def system(cfg):
 
 @pytest.fixture(scope="module")
 def sampled_system(cfg, system):
-    return system.with_gains(cfg["sampled"]["gain_scale"])
+    return system.with_gains(cfg.sampled.gain_scale)
 
 
 @pytest.fixture(scope="module")
@@ -284,8 +284,8 @@ def test_torque_limits_clip_the_applied_torque(sampled_system):
 
 
 def test_sensing_config_defaults_and_errors(cfg):
-    sensing = cfg["sensing"]
-    assert sensing["camera_latency_frames"] == 1
+    sensing = cfg.sensing
+    assert sensing.camera_latency_frames == 1
     options = SensingOptions.from_config(sensing)
     np.testing.assert_allclose(
         options.encoder_resolution, encoder_resolution(2000, [480 / 49, 12.0, 384 / 49])
@@ -293,9 +293,9 @@ def test_sensing_config_defaults_and_errors(cfg):
     assert options.velocity == "difference" and options.features == "rendered"
     raw = yaml_raw()
     del raw["sensing"]
-    defaults = validate_config(raw)["sensing"]
-    assert defaults["encoder"] == sensing["encoder"]
-    np.testing.assert_array_equal(defaults["gear_ratios"], sensing["gear_ratios"])
+    defaults = validate_config(raw).sensing
+    assert defaults.encoder == sensing.encoder
+    np.testing.assert_array_equal(defaults.gear_ratios, sensing.gear_ratios)
     raw = yaml_raw()
     raw["sensing"] = {"velocity": {"method": "guess"}}
     with pytest.raises(ConfigError, match=r"sensing\.velocity\.method"):
@@ -357,7 +357,7 @@ def line_cfg():
 def line_system(line_cfg):
     from vslib.experiments import build_line_system
 
-    return build_line_system(line_cfg).with_gains(line_cfg["sampled"]["gain_scale"])
+    return build_line_system(line_cfg).with_gains(line_cfg.sampled.gain_scale)
 
 
 @pytest.fixture(scope="module")
@@ -369,7 +369,7 @@ def line_scene(line_system):
 def _line_poses(system, line_cfg, count=8, seed=3):
     """q0, the desired joints and random joints near them (the line stays in view)."""
     rng = np.random.default_rng(seed)
-    desired = np.asarray(line_cfg["joints"]["desired"], dtype=float)
+    desired = np.array(line_cfg.joints.desired)
     poses = [system.q0, desired]
     poses += [system.q0 + rng.uniform(-0.03, 0.03, 3) for _ in range(count - 2)]
     return poses
@@ -413,7 +413,7 @@ def test_line_sign_rule_along_a_motion_corrects_inconsistent_orientations(
     from vslib.vision import LineTracker
 
     camera, arm = line_system.camera, line_system.arm
-    desired = np.asarray(line_cfg["joints"]["desired"], dtype=float)
+    desired = np.array(line_cfg.joints.desired)
     tracker = LineTracker()
     raw, truths = [], []
     for s in np.linspace(0.0, 1.0, 12):
