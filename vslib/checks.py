@@ -16,6 +16,7 @@ from .imagelines import line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
 from .lyapunov import FrameTerms
+from .systems import LineServoSystem
 
 __all__ = [
     "numerical_rank",
@@ -173,13 +174,45 @@ def _run_record(system, result, worst_error, tolerance_px, rtol):
     }
 
 
+def _empty_record(system, result, extra_keys):
+    """The summary of a run with no finite sample: the status and message, no numbers."""
+    record = {
+        key: None
+        for key in (
+            "final_error_px time_to_1px_s V_initial V_final V_max_rise_rel "
+            "V_max_rise_rel_decrease vdot_identity_max_rel_error identifiability_rank "
+            "n_frames".split()
+        )
+    }
+    record.update({key: None for key in extra_keys})
+    record.update(
+        {
+            "experiment": system.name,
+            "mode": result.mode,
+            "duration_s": 0.0,
+            "n_params": int(system.feature.n_params),
+            "wall_time_s": float(result.wall_time_s),
+            "status": result.status,
+            "simulator_status": result.status,
+            "message": result.message,
+        }
+    )
+    return record
+
+
 def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
-    """The ``summary.json`` record of a point-feature run (keys of issue #2).
+    """The ``summary.json`` record of a run: points here, a line by `summarize_line`.
 
     ``final_error_px`` is the largest final image error over the points; ``status`` is
     ``"converged"`` when the run completed with it below ``tolerance_px`` (see
     `_run_record`). Adds ``min_rank_A`` (Property 3) and ``min_rank_dXdq`` (Prop. 1).
+    Numbers that a run too short to have them cannot give (a run stopped at its first
+    sample) are None (``null`` in JSON).
     """
+    if isinstance(system, LineServoSystem):
+        return summarize_line(system, result, tolerance_px, rtol)
+    if result.t.size == 0:
+        return _empty_record(system, result, ("min_rank_A", "min_rank_dXdq"))
     rank_a, rank_x = ranks_along(system, result)
     record = _run_record(system, result, result.image_error.max(axis=1), tolerance_px, rtol)
     record["min_rank_A"] = int(rank_a.min())
@@ -331,6 +364,11 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     ``n_params_paper, rank_paper, n_params_minimal, rank_minimal``.
     """
 
+    if result.t.size == 0:
+        keys = ("final_normal_error", "final_offset_error_px", "final_angle_error_deg")
+        record = _empty_record(system, result, keys)
+        record["parameterization"] = system.feature.parameterization
+        return record
     camera = system.camera
     errors = line_errors(result.y, result.yd, camera.width, camera.height)
     _, rank_l, rank_77 = line_ranks_along(system, result)

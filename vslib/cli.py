@@ -3,26 +3,121 @@
 Each subcommand is one ``add_<name>(subparsers)`` function that declares its arguments
 and sets ``func``, the function that runs it and returns the exit code:
 
+* ``vslib check CONFIG...``: validate experiment files and print what each would run;
+* ``vslib run CONFIG [--mode continuous|sampled|pybullet] [--duration S] [--out DIR]``:
+  run one experiment and write ``summary.json``, ``arrays.npz`` and its figures into
+  ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
 * ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR]``: run the
   notebooks of a checkout through papermill (``make figures``).
 
-Exit codes: 0 success, 1 a notebook failed, 2 bad input (a `VslibError` raised before
-anything ran).
+Exit codes: 0 success (``run``: the run completed, converged or not); 1 a notebook
+failed; 2 bad input (a `VslibError` raised before anything ran: a bad file, key, mode or
+duration); 3 ``run``: the run stopped before its duration with a status of
+`vslib.simulate.STOP_STATUSES` (left the image, non-finite state, ...).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import threading
+import time
 
-from vslib import runner
-from vslib.errors import VslibError
+from . import runner
+from .config import load_config
+from .experiments import build_system
+from .errors import VslibError
+from .outputs import RUN_MODES, describe_run, run_experiment
 
 __all__ = ["main", "build_parser"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_STOPPED = 3
+#: A run longer than this (wall seconds) prints that it is still running.
+PROGRESS_AFTER_S = 3.0
+
+
+def add_check(subparsers) -> None:
+    """``vslib check``: validate experiment files."""
+    parser = subparsers.add_parser(
+        "check",
+        help="validate experiment files and print what they would run",
+        description="Validate each file (exit 2 at the first problem, naming the file and "
+        "the key) and print the experiment each would run.",
+    )
+    parser.add_argument("configs", nargs="+", metavar="CONFIG", help="experiment YAML files")
+    parser.set_defaults(func=check)
+
+
+def check(args) -> int:
+    """Run ``vslib check``; see `add_check`."""
+    failed = 0
+    for path in args.configs:
+        try:
+            config = load_config(path)
+            system = build_system(config)
+        except VslibError as error:
+            print(f"{path}: error: {error}", file=sys.stderr)
+            failed += 1
+            continue
+        print(f"{path}: ok")
+        for line in describe_run(config, system):
+            print(f"  {line}")
+    return EXIT_BAD_INPUT if failed else EXIT_OK
+
+
+def add_run(subparsers) -> None:
+    """``vslib run``: one experiment, its summary, arrays and figures."""
+    parser = subparsers.add_parser(
+        "run",
+        help="run one experiment and write its summary, arrays and figures",
+        description="Run one experiment. Exit 0 when the run completed (converged or "
+        "not: see summary.json's status), 2 for bad input, 3 when the run stopped early.",
+    )
+    parser.add_argument("config", metavar="CONFIG", help="an experiment YAML file")
+    parser.add_argument(
+        "--mode", choices=RUN_MODES, default="continuous", help="the plant (default continuous)"
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="simulated seconds (default the file's)"
+    )
+    parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the pybullet pixel noise")
+    parser.set_defaults(func=run)
+
+
+def _still_running(label):
+    """Print the elapsed time to stderr every few seconds while a run goes on."""
+    start = time.monotonic()
+    done = threading.Event()
+
+    def beat():
+        while not done.wait(PROGRESS_AFTER_S):
+            print(f"{label}: running, {time.monotonic() - start:.0f} s", file=sys.stderr)
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    return done
+
+
+def run(args) -> int:
+    """Run ``vslib run``; see `add_run`."""
+    done = _still_running(f"vslib run {args.config} ({args.mode})")
+    try:
+        outcome = run_experiment(args.config, args.mode, args.duration, args.out, args.seed)
+    finally:
+        done.set()
+    summary = outcome.summary
+    keys = ("experiment", "mode", "status", "final_error_px", "time_to_1px_s", "duration_s")
+    for key in keys:
+        value = summary.get(key)
+        print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    print(f"message: {summary['message']}")
+    if outcome.out_dir is not None:
+        print(f"written: {outcome.out_dir}")
+    return EXIT_STOPPED if outcome.stopped else EXIT_OK
 
 
 def add_notebooks(subparsers) -> None:
@@ -96,6 +191,8 @@ def notebooks(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vslib", description=__doc__.splitlines()[0])
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_check(subparsers)
+    add_run(subparsers)
     add_notebooks(subparsers)
     return parser
 

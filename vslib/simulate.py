@@ -234,7 +234,7 @@ def check_start(system):
         )
 
 
-def _duration(system, mode, duration):
+def resolve_duration(system, mode, duration):
     if duration is None:
         duration = system.duration
         if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
@@ -289,7 +289,7 @@ def simulate(system, mode="continuous", duration=None, log_dt=None, rtol=1e-7, a
     """
     if mode not in MODES:
         raise SimulationInputError(f"mode: must be one of {', '.join(MODES)}; got {mode!r}")
-    duration = _duration(system, mode, duration)
+    duration = resolve_duration(system, mode, duration)
     check_start(system)
     start = time.perf_counter()
     if mode == "continuous":

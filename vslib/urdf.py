@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -259,33 +260,31 @@ def load_torque_controlled(pb, path, client):
 
 def import_pybullet():
     """The ``pybullet`` module (the ``pybullet`` extra), imported without its
-    "pybullet build time" banner, which it prints from C to the process's standard output
-    (so a notebook or a terminal would show it).
+    "pybullet build time" banner, which it prints from C to file descriptor 2, the
+    process's standard error (so a notebook or a terminal would show it).
 
     Raises
     ------
     ImportError
         With the install hint, when pybullet is not installed.
     """
-    import sys
-
     if "pybullet" in sys.modules:
         return sys.modules["pybullet"]
     try:
-        sys.stdout.flush()
-        saved = os.dup(1)
-    except (OSError, ValueError):  # no real standard output (an embedded interpreter)
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real standard error (an embedded interpreter)
         saved = None
     try:
         if saved is not None:
             with open(os.devnull, "wb") as null:
-                os.dup2(null.fileno(), 1)
+                os.dup2(null.fileno(), 2)
         try:
             import pybullet
         except ImportError as error:
             raise ImportError("pybullet is not installed: pip install 'vslib[pybullet]'") from error
     finally:
         if saved is not None:
-            os.dup2(saved, 1)
+            os.dup2(saved, 2)
             os.close(saved)
     return pybullet

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import ndimage
 
 from .errors import VslibError
 from .imagelines import image_line_segment
@@ -111,8 +112,6 @@ def blob_centroid(rgb, colour, margin=40, min_area=12, stride=4):
         raise FeatureLostError(
             f"the blob of colour {colour!r} touches the image border: it is partly out of view"
         )
-    from scipy import ndimage
-
     labels, count = ndimage.label(mask)
     if count > 1:
         sizes = np.bincount(labels.ravel())[1:]

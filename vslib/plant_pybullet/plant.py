@@ -18,7 +18,7 @@ from ..imagelines import chord_length, image_line_segment, line_errors, orient_n
 from ..simulate import (
     SensorReading,
     SimulationResult,
-    _duration,
+    resolve_duration,
     assemble_result,
     check_start,
     run_sampled,
@@ -321,7 +321,7 @@ def simulate_pybullet(
     PybulletResult
         ``mode`` is ``"pybullet"``.
     """
-    duration = _duration(system, "pybullet", duration)
+    duration = resolve_duration(system, "pybullet", duration)
     sensing = SensingOptions.ideal(features="rendered") if sensing is None else sensing
     own_scene = scene is None
     if own_scene:

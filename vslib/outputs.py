@@ -1,0 +1,153 @@
+"""Run outputs that never look finished when they are not: one experiment run, from a
+configuration file to a folder of ``summary.json``, ``arrays.npz`` and its figures.
+
+`atomic_directory` writes into a temporary folder beside the target and moves it into
+place only when everything was written; a run that fails or is killed leaves the
+previous folder (or none) as it was, never a truncated figure or a summary beside a mix
+of old and new files. `run_experiment` is what ``vslib run`` does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+from .checks import summarize
+from .config import check_run_length, load_config
+from .errors import SimulationInputError
+from .experiments import build_system
+from .figures import plot_image_error, plot_lyapunov, plot_normal_error, save_figure
+from .plant_pybullet import SensingOptions, simulate_pybullet
+from .simulate import MODES, STOP_STATUSES, simulate
+from .systems import LineServoSystem
+
+__all__ = ["RUN_MODES", "RunOutcome", "atomic_directory", "describe_run", "run_experiment"]
+
+#: Modes of ``vslib run``: the exact plant, continuous or sampled, and the pybullet plant.
+RUN_MODES = (*MODES, "pybullet")
+
+
+@contextlib.contextmanager
+def atomic_directory(target):
+    """A temporary folder beside ``target`` that replaces ``target`` on a clean exit.
+
+    On an exception the temporary folder is removed and ``target`` is left as it was.
+    The swap is two renames on one file system; the old folder is removed last.
+    """
+    target = Path(target).resolve()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    try:
+        yield partial
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+        os.replace(target, old / target.name)
+    os.replace(partial, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+@dataclass
+class RunOutcome:
+    """What `run_experiment` did: the summary, the output folder and whether the run
+    stopped before its duration (a status of `vslib.simulate.STOP_STATUSES`)."""
+
+    summary: dict
+    out_dir: Path
+    stopped: bool
+
+
+def _figures(system, result, directory):
+    """The run's figures: image error (or the line's errors) and the Lyapunov terms."""
+    if result.t.size < 2:
+        return []
+    if isinstance(system, LineServoSystem):
+        fig = plot_normal_error(result.t, result.y, result.yd)
+        names = [("image_error", fig)]
+    else:
+        names = [("image_error", plot_image_error(result.t, result.y, result.yd))]
+    names.append(
+        ("lyapunov", plot_lyapunov(result.t, result.V, result.Vdot, result.Vdot_predicted))
+    )
+    written = []
+    for name, fig in names:
+        written.extend(save_figure(fig, name, directory))
+        matplotlib.pyplot.close(fig)
+    return written
+
+
+def describe_run(config, system):
+    """Lines that say what a configuration would run (``vslib check``)."""
+    feature = system.feature
+    kind = "line" if isinstance(system, LineServoSystem) else f"{feature.n_points} point(s)"
+    sampled = config.sampled
+    return [
+        f"experiment {config.experiment}: {kind} on {config.robot} ({system.arm.n} joints)",
+        f"{feature.n_params} estimated parameters, frames: k = {system.policy.k}, "
+        f"policy {system.policy.name}",
+        f"continuous: {config.duration:g} s with the file's gains",
+        f"sampled and pybullet: {sampled.duration:g} s, gains x {sampled.gain_scale:g}, "
+        f"period {config.sampling_period:g} s, {sampled.substeps} RK4 substeps",
+    ]
+
+
+def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=0):
+    """Load, build, simulate and summarize one experiment; write its outputs atomically.
+
+    Parameters
+    ----------
+    config : str or Path or ExperimentConfig
+        An experiment file of ``data/experiments`` (or a loaded configuration).
+    mode : {"continuous", "sampled", "pybullet"}
+        The plant. Sampled and pybullet runs use the gains times ``sampled.gain_scale``
+        and ``sampled.duration`` (the literal gains are unstable under the hold, see
+        `vslib.checks.damping_loop_poles`); pybullet uses the ``sensing`` section.
+    duration : float, optional
+        Simulated time (s); default the configuration's for the mode.
+    out_dir : str or Path, optional
+        Where ``summary.json``, ``arrays.npz`` and the figures go; nothing is written
+        when None.
+    seed : int
+        Seed of the pybullet plant's pixel noise.
+
+    Returns
+    -------
+    RunOutcome
+
+    Raises
+    ------
+    VslibError
+        For bad input (the configuration, the mode, the duration), before anything runs.
+    """
+    if mode not in RUN_MODES:
+        raise SimulationInputError(f"mode: must be one of {', '.join(RUN_MODES)}; got {mode!r}")
+    if not hasattr(config, "gains"):
+        config = load_config(config)
+    system = build_system(config)
+    if mode != "continuous":
+        system = system.with_gains(config.sampled.gain_scale)
+    if duration is not None:
+        check_run_length(duration, config.sampling_period, key="--duration")
+    if mode == "pybullet":
+        result = simulate_pybullet(
+            system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
+        )
+    else:
+        result = simulate(system, mode=mode, duration=duration)
+    summary = summarize(system, result)
+    summary["config"] = str(getattr(config, "source", "")) or None
+    if out_dir is not None:
+        with atomic_directory(out_dir) as partial:
+            result.save(partial, summary=summary)
+            _figures(system, result, partial)
+    return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)
