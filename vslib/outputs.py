@@ -10,6 +10,7 @@ of old and new files. `run_experiment` is what ``vslib run`` does.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import tempfile
@@ -20,14 +21,23 @@ import matplotlib
 
 from .checks import summarize
 from .config import check_run_length, load_config
-from .errors import SimulationInputError
+from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_system
 from .figures import plot_image_error, plot_lyapunov, plot_normal_error, save_figure
 from .plant_pybullet import SensingOptions, simulate_pybullet
 from .simulate import MODES, STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
-__all__ = ["RUN_MODES", "RunOutcome", "atomic_directory", "describe_run", "run_experiment"]
+__all__ = [
+    "RUN_MODES",
+    "RunOutcome",
+    "RunStoppedError",
+    "atomic_directory",
+    "check_notebook_parameters",
+    "describe_run",
+    "require_completed",
+    "run_experiment",
+]
 
 #: Modes of ``vslib run``: the exact plant, continuous or sampled, and the pybullet plant.
 RUN_MODES = (*MODES, "pybullet")
@@ -151,3 +161,69 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
             result.save(partial, summary=summary)
             _figures(system, result, partial)
     return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)
+
+
+class RunStoppedError(VslibError, RuntimeError):
+    """A run stopped before its duration where a notebook (or a caller) expected it to
+    complete; the message carries the status and the simulator's message."""
+
+
+def check_notebook_parameters(*, mode, duration, modes, **durations):
+    """Validate a notebook's papermill parameters with the configuration's errors.
+
+    Parameters
+    ----------
+    mode : str
+        Must be one of ``modes``.
+    duration : float or None
+        None: the configuration's; else a positive, finite number of seconds (0 and
+        negative durations are refused: 0 is not "unset").
+    modes : sequence of str
+        The modes this notebook runs.
+    **durations
+        Other duration parameters of the notebook (``line_duration=...``), checked the same.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter: ``notebook parameter mode: must be one of ...``.
+
+    Examples
+    --------
+    >>> check_notebook_parameters(mode="sampled", duration=None, modes=("continuous", "sampled"))
+    >>> check_notebook_parameters(mode="bogus", duration=None, modes=("continuous",))
+    Traceback (most recent call last):
+    ...
+    vslib.errors.ConfigError: notebook parameter mode: must be one of continuous; got 'bogus'
+    """
+    if mode not in modes:
+        raise ConfigError(
+            f"notebook parameter mode: must be one of {', '.join(modes)}; got {mode!r}"
+        )
+    for name, value in {"duration": duration, **durations}.items():
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(
+                f"notebook parameter {name}: expected seconds (a number) or None, "
+                f"got {type(value).__name__}"
+            )
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(
+                f"notebook parameter {name}: must be positive (None means the "
+                f"configuration's duration), got {value}"
+            )
+
+
+def require_completed(result, expect_stop=False, what="the run"):
+    """Raise `RunStoppedError` when ``result`` stopped before its duration, unless
+    ``expect_stop`` (a notebook parameter) says that a stop is expected.
+
+    Returns the result's status (``"completed"`` or the stop status).
+    """
+    if result.status in STOP_STATUSES and not expect_stop:
+        raise RunStoppedError(
+            f"{what} stopped with status {result.status!r}: {result.message} "
+            "(set the notebook parameter expect_stop=True if that is what you want to see)"
+        )
+    return result.status
