@@ -229,7 +229,9 @@ def _describe(problem):
     if kind not in _MESSAGES:
         return key, problem["msg"]
     value = problem.get("input")
-    words = {name: str(item) for name, item in ctx.items()}
+    words = {
+        name: f"{item:g}" if isinstance(item, float) else str(item) for name, item in ctx.items()
+    }
     words["got"] = f"{_type(value)} {_show(value)}"
     if kind in ("float_type", "int_type"):
         words["got"] += _hint(value)
@@ -1014,8 +1016,9 @@ def load_config(path):
 
 
 def _parse_yaml(text, source):
-    loader = _ConfigLoader(text)
+    loader = None
     try:
+        loader = _ConfigLoader(text)  # the reader refuses control characters here
         node = loader.get_single_node()
         if node is None:
             raise ConfigError(f"{source}: the file is empty")
@@ -1024,10 +1027,15 @@ def _parse_yaml(text, source):
     except yaml.YAMLError as error:
         raise ConfigError(f"{source}: not valid YAML: {_yaml_message(error)}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _yaml_message(error):
+    if isinstance(error, yaml.reader.ReaderError):
+        char = error.character
+        shown = f"#x{char:04x}" if isinstance(char, int) else repr(char)
+        return f"character {shown} at offset {error.position} is not allowed in YAML"
     mark = getattr(error, "problem_mark", None)
     problem = getattr(error, "problem", None) or str(error)
     context = getattr(error, "context", None)
