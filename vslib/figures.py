@@ -20,8 +20,11 @@ Our additions: `plot_lyapunov` (V of Eq. (48), its derivative (52) and the ident
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -30,6 +33,8 @@ from matplotlib.ticker import MaxNLocator
 from .imagelines import image_line_segment
 
 __all__ = [
+    "SavedFigure",
+    "paper_style",
     "save_figure",
     "plot_initial_desired",
     "plot_image_error",
@@ -44,12 +49,33 @@ __all__ = [
     "plot_line_trajectory",
 ]
 
+#: Column width (inches) that `save_figure` scales figures to inside `paper_style`.
+_PAPER_WIDTH = contextvars.ContextVar("paper_width", default=None)
+#: Journal column widths in inches (IEEE: 3.5 in single column, 7.16 in double).
+COLUMN_WIDTHS = {1: 3.5, 2: 7.16}
+
 #: Colours of successive image points (matplotlib's default cycle).
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
 
+class SavedFigure(NamedTuple):
+    """The files `save_figure` wrote; shown by name only (a notebook's output line)."""
+
+    pdf: Path
+    png: Path
+
+    def __repr__(self):
+        return f"saved {self.pdf.name}, {self.png.name}"
+
+    def _repr_pretty_(self, printer, cycle):
+        printer.text(repr(self))
+
+
 def save_figure(fig, name, output_dir="figures"):
     """Save ``fig`` as ``name.pdf`` and ``name.png`` (150 dpi) into ``output_dir``.
+
+    Inside `paper_style` the figure is first scaled to the journal column width, its
+    aspect ratio kept.
 
     Parameters
     ----------
@@ -61,15 +87,19 @@ def save_figure(fig, name, output_dir="figures"):
 
     Returns
     -------
-    tuple of Path
-        ``(pdf_path, png_path)``.
+    SavedFigure
+        ``(pdf_path, png_path)``, a named tuple.
     """
     directory = Path(output_dir)
     directory.mkdir(parents=True, exist_ok=True)
     pdf_path, png_path = directory / f"{name}.pdf", directory / f"{name}.png"
+    width = _PAPER_WIDTH.get()
+    if width is not None:
+        old_width, old_height = fig.get_size_inches()
+        fig.set_size_inches(width, old_height * width / old_width)
     fig.savefig(pdf_path, bbox_inches="tight")
     fig.savefig(png_path, dpi=150, bbox_inches="tight")
-    return pdf_path, png_path
+    return SavedFigure(pdf_path, png_path)
 
 
 def _points(y):
@@ -524,3 +554,50 @@ def plot_line_trajectory(n, nd, width, height, count=8):
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title("Image line along the run", pad=28)
     return fig
+
+
+@contextlib.contextmanager
+def paper_style(columns=1):
+    """Figures for a manuscript: journal column width and TrueType fonts in the PDFs.
+
+    Inside the ``with`` block, figures use 8 pt text and thin lines, `save_figure`
+    scales each figure to the width of ``columns`` journal columns (3.5 in or 7.16 in,
+    the aspect ratio kept), and PDFs embed their fonts as TrueType (``pdf.fonttype``
+    42) instead of Type 3, as publishers ask. Outside it the screen defaults apply.
+
+    Parameters
+    ----------
+    columns : {1, 2}
+        Single- or double-column width.
+
+    Examples
+    --------
+    >>> with paper_style(columns=1):
+    ...     fig = plot_image_error(t, y, yd)  # doctest: +SKIP
+    ...     save_figure(fig, "fig06a_image_error", "paper")  # doctest: +SKIP
+    """
+    if columns not in COLUMN_WIDTHS:
+        raise ValueError(f"columns must be 1 or 2, not {columns!r}")
+    width = COLUMN_WIDTHS[columns]
+    rc = {
+        "figure.figsize": (width, width * (0.75 if columns == 1 else 0.4)),
+        "font.size": 8,
+        "axes.titlesize": 8,
+        "axes.labelsize": 8,
+        "xtick.labelsize": 7,
+        "ytick.labelsize": 7,
+        "legend.fontsize": 7,
+        "lines.linewidth": 1.0,
+        "lines.markersize": 4,
+        "axes.linewidth": 0.6,
+        "grid.linewidth": 0.4,
+        "pdf.fonttype": 42,
+        "ps.fonttype": 42,
+        "savefig.dpi": 300,
+    }
+    token = _PAPER_WIDTH.set(width)
+    try:
+        with plt.rc_context(rc):
+            yield width
+    finally:
+        _PAPER_WIDTH.reset(token)
