@@ -205,7 +205,7 @@ def test_rank_against_number_of_frames(system, rng):
 def test_paper_fixed_parameter_leaves_trivial_solution(arm, rng):
     """A term-(23) product and its partner (x_a u_b, x_b u_a) cancel: b_hat = 0 on every
     frame with the 'fixed' parameter at 1. So does a term-(25) product P_ij u_k with the
-    term-(23) product of the same column. The paper's (28), x_1 u_1, is not even a product
+    term-(23) product of the same column. The paper's (26), x_1 u_1, is not even a product
     of b."""
     feature = LineFeature(arm, "paper")
     names = feature.product_names()

@@ -43,7 +43,7 @@ Fixing a parameter removes the scale only if its regressor column is not in the 
 the others; otherwise ``b_hat = 0`` (zero error on every frame, Eq. (65)) remains
 reachable with the fixed parameter at ``+-1``: the trivial solution. Every term-(23)
 product fails (its partner ``N_il x_b u_a`` cancels it), and so does every term-(25)
-product (a term-(23) product cancels it). The paper's ``p_l`` of Eq. (28),
+product (a term-(23) product cancels it). The paper's ``p_l`` of Eq. (26),
 ``xP_x f(M) u_x``, is worse: ``x_1 u_1`` does not enter ``b`` at all. The term-(24)
 products ``N_ij u_k`` alone have their own column ``(sk(xi) R)_jk``; we fix one of them
 (default ``N31*u2``, large for a camera looking along the end-effector x axis and a line
@@ -399,7 +399,7 @@ class LineFeature:
         return self.theta_matrix(theta) @ lifted
 
     def normal(self, q, theta):
-        """``b / |b|`` predicted by ``theta`` at ``q`` (Eq. (31)); raises if ``b = 0``."""
+        """``b / |b|`` predicted by ``theta`` at ``q`` (Eq. (28)); raises if ``b = 0``."""
         b = self.b(q, theta)
         size = float(np.linalg.norm(b))
         if size == 0.0:

@@ -223,12 +223,14 @@ class PointFeature:
         Raises
         ------
         SingularEstimateError
-            If ``pz = M34`` is zero (the normalization is undefined) or its sign differs
+            If ``pz = M34`` is zero, or zero to 1e-12 of the largest product (the
+            normalization is undefined), or its sign differs
             from ``fixed_sign``.
         """
         phi = self.products(M, x)
         pz = phi[-1]
-        if pz == 0 or not np.isfinite(pz):
+        scale = float(np.max(np.abs(phi)))
+        if not np.isfinite(pz) or abs(pz) <= 1e-12 * scale:
             raise SingularEstimateError(
                 f"M34 = pz = {pz}: the end-effector origin lies in the camera's focal plane, "
                 "so the normalization of Eq. (9) is undefined"
@@ -392,7 +394,7 @@ class PointFeature:
         """``d(R x + xi)/dq`` (3, n) of each point, Prop. 1 / Eq. (13): ``(3, n)`` or ``(S, 3, n)``.
 
         Computed from ``dR/dq`` and ``dxi/dq``; the paper's printed form of (13) has the
-        wrong sign and order (see EQUATIONS.md), ours is checked against finite
+        wrong sign and order (see docs/equations.md), ours is checked against finite
         differences in the tests.
         """
         points = self._points(x)

@@ -162,7 +162,7 @@ class LineServoSystem(ServoSystem):
     def measure(self, q):
         """True image-line normal ``(1, 3)`` and depth ``cz`` of ``line_point`` (m, ``(1,)``).
 
-        ``n = b / |b|`` (Eq. (20), (31)) with the oriented ``line_direction``: continuous
+        ``n = b / |b|`` (Eqs. (20), (28)) with the oriented ``line_direction``: continuous
         in ``q`` as long as the line does not pass through the camera centre, which is
         rule 2 of the sign rule. The depth-like value is the camera-frame depth of the
         line's reference point: the simulator stops when it is not positive.
