@@ -319,9 +319,11 @@ def test_identifiability_rank_is_32_not_38(system, rng):
 # --- errors --------------------------------------------------------------------------
 
 
-def test_zero_pz_raises(system):
+@pytest.mark.parametrize("pz", [0.0, 1e-15, -1e-15])
+def test_zero_pz_raises(system, pz):
+    """pz = 0 and pz at round-off of the other products (theta would be ~1e18) alike."""
     M = system.camera.M.copy()
-    M[2, 3] = 0.0
+    M[2, 3] = pz
     with pytest.raises(SingularEstimateError, match="M34"):
         system.feature.true_parameters(M, system.points)
 
