@@ -7,7 +7,7 @@ and sets ``func``, the function that runs it and returns the exit code:
 * ``vslib run CONFIG [--mode continuous|sampled|pybullet] [--duration S] [--out DIR]``:
   run one experiment and write ``summary.json``, ``arrays.npz`` and its figures into
   ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
-* ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR]``: run the
+* ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR] [-j N]``: run the
   notebooks of a checkout through papermill (``make figures``).
 
 Exit codes: 0 success (``run``: the run completed, converged or not); 1 a notebook
@@ -163,6 +163,14 @@ def add_notebooks(subparsers) -> None:
         metavar="DIR",
         help="where executed copies go (default: build/notebooks/, or the run's folder)",
     )
+    parser.add_argument(
+        "-j",
+        "--jobs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N notebooks at once (each in its own kernel; no progress bars); default 1",
+    )
     progress = parser.add_mutually_exclusive_group()
     progress.add_argument(
         "--progress", action="store_true", default=None, help="show papermill's progress bar"
@@ -184,6 +192,7 @@ def notebooks(args) -> int:
         output_dir=args.output_dir,
         executed_dir=args.executed_dir,
         progress=args.progress,
+        jobs=args.jobs,
     )
     return EXIT_OK if all(record.ok for record in records) else EXIT_FAILED
 

@@ -36,7 +36,9 @@ import re
 import shutil
 import sys
 import tempfile
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -203,22 +205,40 @@ def inspect_parameters(path) -> dict[str, object]:
         raise RunnerError(f"cannot read the parameters of {path}: {_describe(error)}") from error
 
 
-@contextlib.contextmanager
-def kernel_environment():
-    """Environment inherited by the kernels: the inline matplotlib backend.
+class _KernelEnvironment:
+    """``MPLBACKEND`` of the kernels, set while any notebook runs (thread-safe: with
+    ``jobs > 1`` several notebooks start kernels at once)."""
 
-    ``MPLBACKEND=Agg`` (exported for CI and the tests) would otherwise reach the kernels,
-    and the executed copies would show no figure.
-    """
-    saved = os.environ.get("MPLBACKEND")
-    os.environ["MPLBACKEND"] = INLINE_BACKEND
-    try:
-        yield
-    finally:
-        if saved is None:
-            os.environ.pop("MPLBACKEND", None)
-        else:
-            os.environ["MPLBACKEND"] = saved
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._users = 0
+        self._saved = None
+
+    @contextlib.contextmanager
+    def __call__(self):
+        with self._lock:
+            if self._users == 0:
+                self._saved = os.environ.get("MPLBACKEND")
+                os.environ["MPLBACKEND"] = INLINE_BACKEND
+            self._users += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._users -= 1
+                if self._users == 0:
+                    if self._saved is None:
+                        os.environ.pop("MPLBACKEND", None)
+                    else:
+                        os.environ["MPLBACKEND"] = self._saved
+
+
+#: Context manager: the environment inherited by the kernels, the inline matplotlib
+#: backend. ``MPLBACKEND=Agg`` (CI, the tests) would otherwise reach the kernels, and the
+#: executed copies would show no figure.
+kernel_environment = _KernelEnvironment()
+#: Serializes the moves into a target folder shared by notebooks that run in parallel.
+_INSTALL_LOCK = threading.Lock()
 
 
 def _kernel_config():
@@ -373,7 +393,8 @@ def run_notebook(
                 os.replace(executed_partial, failed)
                 record.executed = failed
             return record
-        record.files = install_outputs(staging, target, path.stem)
+        with _INSTALL_LOCK:
+            record.files = install_outputs(staging, target, path.stem)
         os.replace(executed_partial, executed)
         (executed.parent / "failed" / executed.name).unlink(missing_ok=True)
         record.executed = executed
@@ -429,6 +450,7 @@ def run_notebooks(
     executed_dir=None,
     runs_dir="build/runs",
     progress=None,
+    jobs=1,
     stream=None,
 ) -> list[NotebookRun]:
     """Run notebooks one after the other; go on past failures; return one record each.
@@ -443,6 +465,8 @@ def run_notebooks(
 
     Parameters are checked against each notebook's ``parameters`` cell: a key that no
     selected notebook declares is an error; a notebook only receives the keys it declares.
+    With ``jobs > 1`` that many notebooks run at once (each in its own kernel), without
+    progress bars.
     """
     notebooks = find_notebooks(notebook_dir, names)
     parameters = dict(parameters or {})
@@ -467,11 +491,13 @@ def run_notebooks(
         if not any(key in known for known in declared.values()):
             names_ = ", ".join(path.stem for path in notebooks)
             raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
+    if int(jobs) < 1:
+        raise RunnerError(f"--jobs must be at least 1, not {jobs}")
     if progress is None:
-        progress = sys.stderr.isatty()
+        progress = sys.stderr.isatty() and jobs == 1
+    progress = bool(progress) and jobs == 1
 
-    records = []
-    for index, path in enumerate(notebooks, 1):
+    def one(index, path):
         known = declared[path]
         params = dict(ci_parameters.get(path.stem, {}))
         params.update({k: v for k, v in parameters.items() if k in known})
@@ -489,17 +515,27 @@ def run_notebooks(
         if ignored:
             _print(f"    (it has no parameter {', '.join(ignored)})", stream=stream)
         record = run_notebook(path, target, executed, params, progress=progress)
-        records.append(record)
         if record.ok:
             _print(
-                f"    done in {record.seconds:.1f} s: {len(record.files)} files; "
+                f"    {path.name} done in {record.seconds:.1f} s: {len(record.files)} files; "
                 f"executed copy {executed}",
                 stream=stream,
             )
         else:
-            _print(f"    FAILED after {record.seconds:.1f} s: {record.error}", stream=stream)
+            _print(
+                f"    {path.name} FAILED after {record.seconds:.1f} s: {record.error}",
+                stream=stream,
+            )
             if record.executed:
                 _print(f"    executed copy with the traceback: {record.executed}", stream=stream)
+        return record
+
+    if jobs == 1:
+        records = [one(index, path) for index, path in enumerate(notebooks, 1)]
+    else:
+        with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
+            futures = [pool.submit(one, i, path) for i, path in enumerate(notebooks, 1)]
+            records = [future.result() for future in futures]
     failed = [record for record in records if not record.ok]
     total = sum(record.seconds for record in records)
     if failed:
