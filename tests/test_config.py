@@ -1,221 +1,287 @@
-"""Tests of vslib.config: the shipped experiment file and every schema error."""
+"""Tests of vslib.config: the shipped files, the typed frozen sections, changed copies,
+the error messages, the bounds and the YAML reader. (The mutations of every kind are in
+tests/test_bad_input.py.)"""
 
+from __future__ import annotations
+
+import ast
 import copy
+import pickle
 import re
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from pydantic import ValidationError
 
+import vslib.config
 from vslib.config import (
     ESTIMATE_ROTATION_TOL,
-    ROBOT_DOF,
-    ROBOTS,
+    MAX_STEPS,
     ROTATION_TOL,
+    SENSING_DEFAULTS,
+    ExperimentConfig,
     check_rotation,
-    gain_matrix,
+    check_run_length,
     load_config,
-    n_point_parameters,
     validate_config,
 )
 from vslib.errors import ConfigError
+from vslib.estimation import FRAME_POLICIES
+from vslib.experiments import build_line_system, build_system
+from vslib.lines import LINE_PARAMETERIZATIONS
+from vslib.robots import ROBOT_DOF, ROBOT_MODELS
 
-ONE_POINT = Path(__file__).resolve().parents[1] / "data" / "experiments" / "one_point.yaml"
+DATA = Path(__file__).resolve().parents[1] / "data" / "experiments"
+ONE_POINT = DATA / "one_point.yaml"
+LINE = DATA / "line.yaml"
+PAPER_T_HAT = [[-0.3, 0.0, 0.95, 0.0], [0.0, -1.0, 0.0, 0.0], [0.95, 0.0, 0.3, 1.0], [0, 0, 0, 1]]
 
-PAPER_T_HAT = [
-    [-0.3, 0.0, 0.95, 0.0],
-    [0.0, -1.0, 0.0, 0.0],
-    [0.95, 0.0, 0.3, 1.0],
-    [0.0, 0.0, 0.0, 1.0],
-]
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config(ONE_POINT)
 
 
 @pytest.fixture
 def raw():
-    """The shipped one_point.yaml as parsed by plain yaml.safe_load (keys `true` -> True)."""
-    with open(ONE_POINT, encoding="utf-8") as stream:
-        return yaml.safe_load(stream)
+    """one_point.yaml as plain yaml.safe_load reads it (the key `true:` becomes True)."""
+    return yaml.safe_load(ONE_POINT.read_text(encoding="utf-8"))
 
 
-def _raw_config():
-    with open(ONE_POINT, encoding="utf-8") as stream:
-        return yaml.safe_load(stream)
+def _expect(raw, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        validate_config(raw, source="one_point.yaml")
 
 
-def _section(config, dotted):
-    """The mapping at ``dotted`` in a raw config (keys `true` as parsed by safe_load)."""
-    node = config
-    for key in dotted.split("."):
-        node = node[True if key == "true" and True in node else key]
-    return node
+# --- the shipped files --------------------------------------------------------------
 
 
-# --- the shipped file -------------------------------------------------------------
+@pytest.mark.parametrize("name", ["one_point", "three_points", "line", "six_dof"])
+def test_every_shipped_file_loads_and_builds(name):
+    config = load_config(DATA / f"{name}.yaml")
+    assert isinstance(config, ExperimentConfig)
+    assert config.source.endswith(f"{name}.yaml")
+    system = build_system(config)
+    assert system.arm.n == config.dof == ROBOT_DOF[config.robot]
+    assert system.feature.n_params == system.controller.law.Gamma.shape[0]
 
 
-def test_one_point_loads_with_shapes():
-    config = load_config(ONE_POINT)
-    assert config["experiment"] == "one_point"
-    assert config["robot"] == "paper_arm"
-    gains = config["gains"]
-    assert gains["K1"].shape == (3, 3)
-    assert gains["B"].shape == (2, 2)
-    assert gains["K3"].shape == (2, 2)
-    assert gains["Gamma"].shape == (38, 38)
-    np.testing.assert_array_equal(gains["K1"], 40 * np.eye(3))
-    np.testing.assert_array_equal(gains["B"], 1e-5 * np.eye(2))
-    np.testing.assert_array_equal(gains["K3"], 0.001 * np.eye(2))
-    np.testing.assert_array_equal(gains["Gamma"], 5000 * np.eye(38))
-    assert config["gains_raw"] == {"K1": 40.0, "B": 1e-5, "K3": 0.001, "Gamma": 5000.0}
-
-    camera = config["camera"]
-    assert camera["true"]["intrinsics"] == {
-        "au": 2182.0,
-        "av": 2186.0,
-        "u0": 340.0,
-        "v0": 199.0,
-        "skew": 0.0,
-    }
-    assert (camera["true"]["width"], camera["true"]["height"]) == (640, 480)
-    assert camera["true"]["T_ec"]["rotation"].shape == (3, 3)
-    assert camera["true"]["T_ec"]["translation"].shape == (3,)
-    np.testing.assert_array_equal(camera["initial_estimate"]["T_ce"], PAPER_T_HAT)
-
-    points = config["features"]["points"]
-    assert points["true"].shape == (1, 3)
-    np.testing.assert_array_equal(points["initial_estimate"], [[1.0, -0.1, 0.2]])
-    for key in ("initial", "desired", "initial_velocity"):
-        assert config["joints"][key].shape == (3,)
-        assert config["joints"][key].dtype == np.float64
-
-    assert config["sampling_period"] == 0.015
-    assert config["frames"]["k"] == 19
-    assert config["sampled"] == {"gain_scale": 5.0e-4, "substeps": 4, "duration": 8.0}
+def test_one_point_values_as_written(config):
+    assert (config.experiment, config.robot, config.kind) == ("one_point", "paper_arm", "points")
+    # gains stay as written: scalars here (the builders size them)
+    gains = config.gains
+    assert (gains.K1, gains.B, gains.K3, gains.Gamma) == (40.0, 1e-5, 0.001, 5000.0)
+    assert all(isinstance(value, float) for value in (gains.K1, gains.B, gains.K3, gains.Gamma))
+    true = config.camera.true
+    assert (true.intrinsics.au, true.intrinsics.av, true.intrinsics.u0) == (2182.0, 2186.0, 340.0)
+    assert true.intrinsics.skew == 0.0
+    assert (true.width, true.height) == (640, 480) and isinstance(true.width, int)
+    assert true.T_ec.rotation.shape == (3, 3) and true.T_ec.translation.shape == (3,)
+    np.testing.assert_array_equal(config.camera.initial_estimate.T_ce, PAPER_T_HAT)
+    points = config.features.points
+    assert points.true.shape == (1, 3) and points.n_points == 1
+    np.testing.assert_array_equal(points.initial_estimate, [[1.0, -0.1, 0.2]])
+    for name in ("initial", "desired", "initial_velocity"):
+        array = getattr(config.joints, name)
+        assert array.shape == (3,) and array.dtype == np.float64
+    assert config.sampling_period == 0.015 and config.frames.k == 19
+    assert (config.sampled.gain_scale, config.sampled.substeps, config.sampled.duration) == (
+        5.0e-4,
+        4,
+        8.0,
+    )
+    assert config.feature is points
 
 
-def test_paper_t_hat_defect_is_reported():
-    defect = load_config(ONE_POINT)["camera"]["initial_estimate"]["rotation_defect"]
-    assert defect == pytest.approx(1 - (0.3**2 + 0.95**2))
-    assert defect == pytest.approx(0.0075)
+def test_paper_t_hat_defect_is_reported(config):
+    defect = config.camera.initial_estimate.rotation_defect
+    assert defect == pytest.approx(1 - (0.3**2 + 0.95**2)) == pytest.approx(0.0075)
     assert ROTATION_TOL < defect < ESTIMATE_ROTATION_TOL
 
 
-def test_true_keys_read_as_strings():
-    # PyYAML reads the key `true:` as the boolean True; load_config must not.
-    config = load_config(ONE_POINT)
-    assert "true" in config["camera"]
-    assert "true" in config["features"]["points"]
+def test_safe_load_keys_true_are_read_as_strings(raw):
+    assert True in raw["camera"]  # what PyYAML does with the key `true:`
+    config = validate_config(raw)
+    assert config.camera.true.width == 640 and config.features.points.true.shape == (1, 3)
 
 
 def test_defaults_are_filled(raw):
-    for key in ("description", "sampled", "image_margin"):
+    for key in ("description", "sampled", "image_margin", "sensing"):
         del raw[key]
     del raw["joints"]["initial_velocity"]
-    del _section(raw, "camera.true.intrinsics")["u0"]  # put back below: it is required
-    _section(raw, "camera.true.intrinsics")["u0"] = 340.0
     raw["frames"] = {"k": 7, "policy": "motion"}
     config = validate_config(raw)
-    assert config["description"] == ""
-    assert config["sampled"] == {"gain_scale": 1.0, "substeps": 4, "duration": config["duration"]}
-    assert config["image_margin"] == 0.0
-    np.testing.assert_array_equal(config["joints"]["initial_velocity"], np.zeros(3))
-    assert config["camera"]["true"]["intrinsics"]["skew"] == 0.0
-    assert config["frames"] == {
-        "k": 7,
-        "policy": "motion",
-        "spacing": 0.05,
-        "threshold": 0.01,
-        "when_full": "keep",
-    }
+    assert config.description == "" and config.image_margin == 0.0
+    assert (config.sampled.gain_scale, config.sampled.substeps) == (1.0, 4)
+    assert config.sampled.duration == config.duration
+    np.testing.assert_array_equal(config.joints.initial_velocity, np.zeros(3))
+    frames = config.frames
+    assert (frames.k, frames.policy, frames.spacing, frames.threshold, frames.when_full) == (
+        7,
+        "motion",
+        0.05,
+        0.01,
+        "keep",
+    )
+    sensing = config.sensing
+    assert sensing.features == SENSING_DEFAULTS["features"]
+    np.testing.assert_array_equal(sensing.gear_ratios, SENSING_DEFAULTS["gear_ratios"])
+    assert sensing.encoder.enabled and sensing.torque_limits.enabled
+    assert sensing.camera_latency_frames == 1
 
 
-def test_validated_config_validates_again(raw):
-    config = validate_config(raw)
-    config["gains"]["K1"] = np.diag([40.0, 30.0, 20.0])
-    again = validate_config(copy.deepcopy(config))
-    np.testing.assert_array_equal(again["gains"]["K1"], np.diag([40.0, 30.0, 20.0]))
-    assert again["camera"]["initial_estimate"]["rotation_defect"] == pytest.approx(0.0075)
+def test_sensing_defaults_of_another_robot_are_disabled():
+    config = load_config(DATA / "six_dof.yaml")
+    raw = config.to_dict()
+    del raw["sensing"]
+    defaults = validate_config(raw).sensing
+    assert defaults.gear_ratios is None
+    assert not defaults.encoder.enabled and not defaults.torque_limits.enabled
+    with pytest.raises(ConfigError, match=r"sensing\.gear_ratios: missing required key"):
+        config.replace(sensing={"gear_ratios": None, "encoder": {"enabled": True}})
+
+
+# --- frozen objects and changed copies -----------------------------------------------
+
+
+def test_sections_and_arrays_are_frozen(config):
+    with pytest.raises(ValidationError):
+        config.duration = 1.0
+    with pytest.raises(ValidationError):
+        config.gains.K1 = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        config.joints.initial[0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        config.camera.initial_estimate.T_ce[0, 0] = 1.0
+
+
+def test_replace_validates_again(config):
+    changed = config.replace(**{"gains.K1": [40.0, 30.0, 20.0], "duration": 4.0})
+    np.testing.assert_array_equal(changed.gains.K1, [40.0, 30.0, 20.0])
+    assert changed.duration == 4.0 and config.duration == 5.0  # the original is unchanged
+    assert changed.gains.B == config.gains.B and changed.source == config.source
+    # a mapping merges into its section
+    merged = config.replace(gains={"Gamma": 1.0e3})
+    assert (merged.gains.Gamma, merged.gains.K1) == (1.0e3, 40.0)
+    # model_copy(update=...) validates too
+    assert config.model_copy(update={"frames.k": 5}).frames.k == 5
+    with pytest.raises(ConfigError, match=r"one_point\.yaml: frames\.k: must be >= 1, got 0"):
+        config.model_copy(update={"frames": {"k": 0}})
+    with pytest.raises(ConfigError, match=r"gains\.K1: must be positive, got -1"):
+        config.replace(**{"gains.K1": -1.0})
+    with pytest.raises(ConfigError, match=r"gains\.gamma: unknown key 'gamma'"):
+        config.replace(**{"gains.gamma": 1.0})
+    with pytest.raises(ConfigError, match=r"duration: not a section"):
+        config.replace(**{"duration.x": 1.0})
+    # a cross-key rule is checked again: the joints must fit the robot
+    with pytest.raises(ConfigError, match=r"joints\.desired: wrong shape .*paper_arm has 3"):
+        config.replace(**{"joints.desired": [0.0, 0.5]})
+
+
+def test_equal_copies_pickles_and_dicts(config):
+    again = load_config(ONE_POINT)
+    assert again == config and again is not config
+    assert config.replace(duration=4.0) != config
+    assert pickle.loads(pickle.dumps(config)) == config
+    assert copy.deepcopy(config) == config
+    assert validate_config(config.to_dict()) == config
+    assert load_config(config) is config
 
 
 def test_result_does_not_alias_input(raw):
+    joints = raw["joints"]["initial"]
     config = validate_config(raw)
-    config["joints"]["initial"][0] = 99.0
-    assert raw["joints"]["initial"][0] == 0.05
+    joints[0] = 99.0
+    assert config.joints.initial[0] == 0.05
 
 
-def test_robot_tables_agree():
-    assert set(ROBOT_DOF) >= ROBOTS
+def test_facts_come_from_the_model_modules(config):
+    assert set(ROBOT_MODELS) == set(ROBOT_DOF)
+    assert ROBOT_MODELS["paper_arm"]().n == ROBOT_DOF["paper_arm"]
+    with pytest.raises(ConfigError, match=r"frames\.policy: must be one of 'time' or 'motion'"):
+        config.replace(**{"frames.policy": "random"})
+    assert FRAME_POLICIES == ("time", "motion") and "minimal" in LINE_PARAMETERIZATIONS
 
 
-def test_n_point_parameters():
-    assert n_point_parameters(1) == 38
-    assert n_point_parameters(3) == 92
-    with pytest.raises(ConfigError):
-        n_point_parameters(0)
+def test_config_imports_only_model_level_modules():
+    tree = ast.parse(Path(vslib.config.__file__).read_text(encoding="utf-8"))
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            imported.add((node.module or "").split(".")[0])
+        elif isinstance(node, ast.Import):
+            imported.update(alias.name for alias in node.names if alias.name.startswith("vslib"))
+    assert not imported & {"simulate", "experiments", "checks", "figures", "systems"}
 
 
-def test_gamma_size_follows_number_of_points(raw):
-    points = _section(raw, "features.points")
-    points[True] = [[0.7, 0.0, 0.1], [0.7, 0.05, 0.1], [0.7, 0.0, 0.15]]
-    points["initial_estimate"] = [[1.0, -0.1, 0.2], [1.0, -0.15, 0.25], [1.0, -0.15, 0.15]]
-    assert validate_config(raw)["gains"]["Gamma"].shape == (92, 92)
+# --- gains: as written, sized by the builders ----------------------------------------
 
 
-# --- gain_matrix and check_rotation directly ----------------------------------------
+def test_gamma_is_checked_against_the_parameter_count(raw):
+    raw["features"]["points"][True] = [[0.7, 0.0, 0.1], [0.7, 0.05, 0.1], [0.7, 0.0, 0.15]]
+    raw["features"]["points"]["initial_estimate"] = [[1.0, -0.1, 0.2]] * 3
+    raw["gains"]["Gamma"] = [5000.0] * 92
+    assert validate_config(raw).gains.Gamma.shape == (92,)
+    raw["gains"]["Gamma"] = [5000.0] * 38
+    _expect(
+        raw, re.escape("gains.Gamma: wrong shape (got (38,), expected scalar, (92,) or (92, 92))")
+    )
 
 
-def test_gain_matrix_forms():
-    np.testing.assert_array_equal(gain_matrix(2, 3, "g"), 2 * np.eye(3))
-    np.testing.assert_array_equal(gain_matrix([1, 2], 2, "g"), np.diag([1.0, 2.0]))
-    spd = [[2.0, 1.0], [1.0, 2.0]]
-    np.testing.assert_array_equal(gain_matrix(spd, 2, "g"), spd)
+def test_line_gamma_is_sized_for_the_parameterization_used():
+    config = load_config(LINE)
+    for parameterization, size in (("paper", 107), ("minimal", 53)):
+        system = build_line_system(config, parameterization=parameterization)
+        assert system.controller.law.Gamma.shape == (size, size)
+        np.testing.assert_array_equal(system.controller.law.Gamma, 1.0e7 * np.eye(size))
+    vector = config.replace(**{"gains.Gamma": [1.0e7] * 107})
+    with pytest.raises(ConfigError, match=r"line\.yaml: gains\.Gamma: wrong shape .*'minimal'"):
+        build_line_system(vector, parameterization="minimal")
+
+
+def test_gain_forms(config):
+    matrix = [[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 1.0]]
+    changed = config.replace(**{"gains.K1": matrix, "gains.B": [1e-5, 2e-5]})
+    system = build_system(changed)
+    np.testing.assert_array_equal(system.controller.K1, matrix)
+    np.testing.assert_array_equal(system.controller.B, np.diag([1e-5, 2e-5]))
 
 
 @pytest.mark.parametrize(
     ("value", "message"),
     [
-        (0, "K1: must be positive, got 0"),
-        (float("nan"), "K1: must be finite"),
-        ([1.0, float("inf"), 1.0], "K1: must be finite"),
-        ([[1.0, 0.0], [0.0, 1.0]], re.escape("wrong shape (got (2, 2), expected scalar, (3,)")),
-        ([1.0, 2.0], re.escape("wrong shape (got (2,)")),
-        (True, "K1: must be a number"),
-        ("1e-5", "YAML 1.1"),
+        (0, "gains.K1: must be positive, got 0"),
+        (float("nan"), "gains.K1: must be finite"),
+        ([1.0, float("inf"), 1.0], "gains.K1: must be finite"),
+        ([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "smallest eigenvalue -1"),
+        ([[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], r"max\|G - G\^T\| = 0.1"),
+        (True, "gains.K1: must be a number or a list of numbers, got bool True"),
+        ("1e-5", r"write 1\.0e-5"),
+        ([[1.0, 0.0, 0.0]], r"wrong shape \(got \(1, 3\)\)"),
     ],
 )
-def test_gain_matrix_errors(value, message):
+def test_gain_errors(config, value, message):
     with pytest.raises(ConfigError, match=message):
-        gain_matrix(value, 3, "K1")
+        config.replace(**{"gains.K1": value})
 
 
-def test_check_rotation_errors():
-    assert check_rotation(np.eye(3), "R", ROTATION_TOL) == 0.0
-    with pytest.raises(ConfigError, match=r"R: not a rotation: det R = -1 <= 0"):
-        check_rotation(np.diag([1.0, 1.0, -1.0]), "R", ROTATION_TOL)
-    with pytest.raises(ConfigError, match=re.escape("R: wrong shape (got (2, 2)")):
-        check_rotation(np.eye(2), "R", ROTATION_TOL)
+# --- messages ----------------------------------------------------------------------
 
 
-# --- one test per schema error ----------------------------------------------------
+def test_message_format(raw):
+    raw["gains"]["K1"] = -1
+    _expect(raw, r"^one_point\.yaml: gains\.K1: must be positive, got -1$")
 
 
-def _expect_error(raw, message):
-    with pytest.raises(ConfigError, match=message):
-        validate_config(raw, source="one_point.yaml")
-
-
-def test_unknown_top_level_key(raw):
-    raw["gain"] = {"K1": 40}
-    _expect_error(raw, r"^one_point\.yaml: gain: unknown key 'gain' \(allowed: experiment, ")
-
-
-def test_unknown_nested_key(raw):
-    _section(raw, "camera.true.intrinsics")["focal"] = 0.008
-    _expect_error(
+def test_unknown_keys_name_the_allowed_ones(raw):
+    raw["camera"][True]["intrinsics"]["focal"] = 0.008
+    _expect(
         raw,
         r"^one_point\.yaml: camera\.true\.intrinsics\.focal: unknown key 'focal'"
-        r" \(allowed: au, av, u0, v0, skew\)",
+        r" \(allowed: au, av, u0, v0, skew\)$",
     )
 
 
@@ -227,156 +293,160 @@ def test_unknown_key_in_file(tmp_path):
         load_config(path)
 
 
-def test_duplicate_key_in_file(tmp_path):
+def test_several_problems_are_counted(raw):
+    del raw["sampling_period"]
+    raw["frames"]["k"] = 0
+    _expect(raw, r"sampling_period: missing required key \(and 1 more: frames\.k\)")
+
+
+def test_no_large_value_in_a_message(config):
+    with pytest.raises(ConfigError) as info:
+        config.replace(**{"gains.Gamma": [5000.0] * 10_000})
+    assert len(str(info.value)) < 300
+    with pytest.raises(ConfigError) as info:
+        config.replace(**{"features.points.true": "x" * 100_000})
+    assert len(str(info.value)) < 300
+
+
+@pytest.mark.parametrize(
+    ("text", "hint"),
+    [("1.0e5", "write 1.0e+5"), ("1e-5", "write 1.0e-5"), ("15e-3", "write 15.0e-3")],
+)
+def test_yaml_number_hints(tmp_path, text, hint):
+    source = ONE_POINT.read_text(encoding="utf-8").replace("  K3: 0.001 ", f"  K3: {text} ")
+    path = tmp_path / "hint.yaml"
+    path.write_text(source, encoding="utf-8")
+    with pytest.raises(
+        ConfigError,
+        match=rf"gains\.K3: .*YAML 1\.1 reads {re.escape(text)} as text.*{re.escape(hint)}",
+    ):
+        load_config(path)
+    # and the spelling of the hint is a number
+    fixed = hint.removeprefix("write ")
+    path.write_text(source.replace(f"  K3: {text} ", f"  K3: {fixed} "), encoding="utf-8")
+    assert load_config(path).gains.K3 == float(fixed)
+
+
+# --- bounds --------------------------------------------------------------------------
+
+
+def test_run_length_is_bounded(config):
+    too_long = (MAX_STEPS + 1) * config.sampling_period
+    with pytest.raises(ConfigError, match=r"^.*one_point\.yaml: duration: .* at most 100000"):
+        config.replace(duration=too_long, sampled={"duration": 1.0})
+    check_run_length(10.0, 0.015)
+    with pytest.raises(ConfigError, match=r"--duration: must be a positive number, got 0"):
+        check_run_length(0, 0.015, key="--duration")
+    with pytest.raises(ConfigError, match=r"--duration: .* at most 100000"):
+        check_run_length(1.0e5, 0.015, key="--duration")
+
+
+def test_absurd_torque_limits_are_refused(config):
+    with pytest.raises(ConfigError, match=r"sensing\.torque_limits\.no_load_speed_rpm"):
+        config.replace(**{"sensing.torque_limits.no_load_speed_rpm": 1.0e-12})
+    with pytest.raises(ConfigError, match=r"sensing\.torque_limits: these motors give"):
+        config.replace(
+            **{
+                "sensing.torque_limits.no_load_speed_rpm": 1.0,
+                "sensing.torque_limits.motor_power_W": [1.0e5] * 3,
+            }
+        )
+
+
+def test_margin_larger_than_the_image_is_refused_for_lines_too():
+    for path in (ONE_POINT, LINE):
+        with pytest.raises(ConfigError, match=r"image_margin: .* leaves no image"):
+            load_config(path).replace(image_margin=250.0)
+
+
+def test_check_rotation():
+    assert check_rotation(np.eye(3), "R", ROTATION_TOL) == 0.0
+    with pytest.raises(ConfigError, match=r"R: not a rotation: det R = -1 <= 0"):
+        check_rotation(np.diag([1.0, 1.0, -1.0]), "R", ROTATION_TOL)
+    with pytest.raises(ConfigError, match=r"R: must be a finite 3x3 array"):
+        check_rotation(np.eye(2), "R", ROTATION_TOL)
+
+
+# --- the YAML reader -----------------------------------------------------------------
+
+
+def _write(tmp_path, text, name="case.yaml"):
+    path = tmp_path / name
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_duplicate_key_names_the_line(tmp_path):
     lines = ONE_POINT.read_text(encoding="utf-8").splitlines()
     index = next(i for i, line in enumerate(lines) if line.startswith("duration:"))
     lines.insert(index + 1, "duration: 1.0")
-    path = tmp_path / "twice.yaml"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    path = _write(tmp_path, "\n".join(lines) + "\n", "twice.yaml")
     with pytest.raises(
         ConfigError,
-        match=rf"(?s)twice\.yaml: not valid YAML: .*duplicate key 'duration'.*line {index + 2}",
+        match=rf"twice\.yaml: not valid YAML: line {index + 2}, .*"
+        r"duplicate key 'duration'",
     ):
         load_config(path)
 
 
-def test_missing_required_top_level_key(raw):
-    del raw["sampling_period"]
-    _expect_error(raw, r"^one_point\.yaml: sampling_period: missing required key$")
+def test_billion_laughs_is_refused_quickly(tmp_path):
+    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
+    text = "\n".join(lines) + "\n" + ONE_POINT.read_text(encoding="utf-8")
+    path = _write(tmp_path, text)
+    assert path.stat().st_size < 6000
+    started = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"aliases expand to more than 100000 values"):
+        load_config(path)
+    assert time.perf_counter() - started < 0.5
 
 
-def test_missing_required_nested_key(raw):
-    del _section(raw, "camera.initial_estimate")["T_ce"]
-    _expect_error(raw, r"camera\.initial_estimate\.T_ce: missing required key")
+def test_recursion_and_deep_nesting_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="an alias refers to a value that contains it"):
+        load_config(_write(tmp_path, "a: &a [1, *a]\n"))
+    started = time.perf_counter()
+    with pytest.raises(ConfigError, match="nested more than 32 levels deep"):
+        load_config(_write(tmp_path, "a: " + "[" * 100_000 + "]" * 100_000 + "\n"))
+    assert time.perf_counter() - started < 5.0
 
 
-def test_spacing_required_for_time_policy(raw):
-    del raw["frames"]["spacing"]
-    _expect_error(raw, r"frames\.spacing: missing required key \(required when policy is 'time'\)")
-
-
-def test_wrong_point_shape(raw):
-    _section(raw, "features.points")[True] = [[0.726, -0.018]]
-    _expect_error(raw, re.escape("features.points.true: wrong shape (got (1, 2), expected (S, 3))"))
-
-
-def test_point_estimate_shape_must_match(raw):
-    _section(raw, "features.points")["initial_estimate"] = [[1.0, -0.1, 0.2], [1.0, 0.0, 0.2]]
-    _expect_error(
-        raw,
-        re.escape("features.points.initial_estimate: wrong shape (got (2, 3), expected (1, 3)"),
+def test_merge_key_override_is_accepted(tmp_path):
+    text = ONE_POINT.read_text(encoding="utf-8")
+    truth = "    intrinsics: {au: 2182.0, av: 2186.0, u0: 340.0, v0: 199.0}"
+    estimate = "    intrinsics: {au: 2000.0, av: 2000.0, u0: 300.0, v0: 300.0}"
+    text = text.replace(truth, truth.replace("intrinsics:", "intrinsics: &k"))
+    merged = load_config(
+        _write(tmp_path, text.replace(estimate, "    intrinsics: {<<: *k, au: 5.0}"))
     )
+    intrinsics = merged.camera.initial_estimate.intrinsics
+    assert (intrinsics.au, intrinsics.av, intrinsics.u0) == (5.0, 2186.0, 340.0)
+    twice = text.replace(estimate, "    intrinsics: {<<: *k, au: 5.0, au: 6.0}")
+    with pytest.raises(ConfigError, match="duplicate key 'au'"):
+        load_config(_write(tmp_path, twice))
 
 
-def test_non_number_in_array(raw):
-    _section(raw, "features.points")[True] = [[0.726, "a", 0.162]]
-    _expect_error(raw, re.escape("features.points.true[0][1]: must be a number, got str 'a'"))
-
-
-def test_joints_length_mismatch(raw):
-    raw["joints"]["desired"] = [0.0, 0.5]
-    _expect_error(
-        raw,
-        re.escape("joints.desired: wrong shape (got (2,), expected (3,): paper_arm has 3 joints)"),
+@pytest.mark.parametrize(
+    "tag", ["!!python/object/apply:os.system ['true']", "!!python/name:os.system", "!custom x"]
+)
+def test_tags_are_refused(tmp_path, tag):
+    text = ONE_POINT.read_text(encoding="utf-8").replace(
+        "experiment: one_point", f"experiment: {tag}"
     )
+    with pytest.raises(ConfigError, match=r"case\.yaml: not valid YAML: line \d+.*is not allowed"):
+        load_config(_write(tmp_path, text))
 
 
-def test_non_positive_scalar_gain(raw):
-    raw["gains"]["K1"] = -1
-    _expect_error(raw, r"^one_point\.yaml: gains\.K1: must be positive, got -1$")
-
-
-def test_non_positive_vector_gain_entry(raw):
-    raw["gains"]["K1"] = [40, 0, 40]
-    _expect_error(raw, re.escape("gains.K1: must be positive, got 0 at index 1"))
-
-
-def test_non_spd_matrix_gain(raw):
-    raw["gains"]["B"] = [[1.0, 2.0], [2.0, 1.0]]  # symmetric, eigenvalues 3 and -1
-    _expect_error(raw, r"gains\.B: must be symmetric positive definite, smallest eigenvalue -1")
-
-
-def test_non_symmetric_matrix_gain(raw):
-    raw["gains"]["K3"] = [[1.0, 0.1], [0.0, 1.0]]
-    _expect_error(raw, r"gains\.K3: must be symmetric positive definite")
-
-
-def test_wrong_gain_shape(raw):
-    raw["gains"]["Gamma"] = [5000.0] * 39
-    _expect_error(
-        raw, re.escape("gains.Gamma: wrong shape (got (39,), expected scalar, (38,) or (38, 38))")
-    )
-
-
-def test_non_orthonormal_true_rotation(raw):
-    _section(raw, "camera.true.T_ec")["rotation"] = [[0, 0, 1], [0, -1, 0], [1, 0, 0.001]]
-    _expect_error(raw, r"camera\.true\.T_ec\.rotation: not a rotation: max\|R\^T R - I\|")
-
-
-def test_reflection_as_true_rotation(raw):
-    _section(raw, "camera.true.T_ec")["rotation"] = [[0, 0, 1], [0, 1, 0], [1, 0, 0]]
-    _expect_error(raw, r"camera\.true\.T_ec\.rotation: not a rotation: det R")
-
-
-def test_estimate_rotation_beyond_tolerance(raw):
-    transform = copy.deepcopy(PAPER_T_HAT)
-    transform[1][1] = -0.9  # column 2 has squared norm 0.81: defect 0.19 > 0.05
-    _section(raw, "camera.initial_estimate")["T_ce"] = transform
-    _expect_error(
-        raw,
-        re.escape(
-            "camera.initial_estimate.T_ce[:3, :3]: not a rotation: max|R^T R - I| = 0.19"
-            " > tolerance 0.05"
-        ),
-    )
-
-
-def test_estimate_last_row_wrong(raw):
-    transform = copy.deepcopy(PAPER_T_HAT)
-    transform[3] = [0.0, 0.0, 1.0, 1.0]
-    _section(raw, "camera.initial_estimate")["T_ce"] = transform
-    _expect_error(raw, re.escape("camera.initial_estimate.T_ce: last row must be [0, 0, 0, 1]"))
-
-
-def test_bad_policy_name(raw):
-    raw["frames"]["policy"] = "random"
-    _expect_error(raw, r"frames\.policy: must be one of 'time', 'motion', got 'random'")
-
-
-def test_bad_when_full(raw):
-    raw["frames"]["when_full"] = "drop"
-    _expect_error(raw, r"frames\.when_full: must be one of 'keep', 'replace_oldest'")
-
-
-@pytest.mark.parametrize("period", [0, -0.015])
-def test_non_positive_sampling_period(raw, period):
-    raw["sampling_period"] = period
-    _expect_error(raw, rf"^one_point\.yaml: sampling_period: must be positive, got {period}$")
-
-
-def test_unknown_robot(raw):
-    raw["robot"] = "kuka_lwr"
-    _expect_error(raw, r"robot: must be one of 'paper_arm', 'puma560', got 'kuka_lwr'")
-
-
-def test_non_positive_intrinsics_and_sizes(raw):
-    _section(raw, "camera.true.intrinsics")["au"] = 0.0
-    _expect_error(raw, r"camera\.true\.intrinsics\.au: must be positive")
-    raw = _raw_config()
-    _section(raw, "camera.true")["width"] = 640.5
-    _expect_error(raw, r"camera\.true\.width: must be an integer, got float 640\.5")
-
-
-def test_negative_image_margin(raw):
-    raw["image_margin"] = -1.0
-    _expect_error(raw, r"image_margin: must be >= 0, got -1\.0")
-
-
-def test_string_number_gets_yaml_hint(raw):
-    raw["sampling_period"] = "15e-3"
-    _expect_error(raw, r"sampling_period: must be a number, got str '15e-3' \(YAML 1\.1")
-
-
-def test_section_must_be_mapping(raw):
-    raw["sampled"] = None
-    _expect_error(raw, r"sampled: must be a mapping, got NoneType")
+def test_encoding_and_file_errors_name_the_file(tmp_path):
+    text = "# Expérience A\n" + ONE_POINT.read_text(encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"latin\.yaml: not UTF-8 text: byte 0xe9 at offset"):
+        load_config(_write(tmp_path, text.encode("latin-1"), "latin.yaml"))
+    assert load_config(_write(tmp_path, b"\xef\xbb\xbf" + text.encode(), "bom.yaml")).frames.k == 19
+    with pytest.raises(ConfigError, match=r"missing\.yaml: cannot read the file"):
+        load_config(tmp_path / "missing.yaml")
+    with pytest.raises(ConfigError, match=r"empty\.yaml: the file is empty"):
+        load_config(_write(tmp_path, "", "empty.yaml"))
+    with pytest.raises(ConfigError, match=r"nul\.yaml: not valid YAML: character #x0000"):
+        load_config(_write(tmp_path, "a: 1\nb\0: 2\n", "nul.yaml"))
