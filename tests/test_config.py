@@ -450,3 +450,11 @@ def test_encoding_and_file_errors_name_the_file(tmp_path):
         load_config(_write(tmp_path, "", "empty.yaml"))
     with pytest.raises(ConfigError, match=r"nul\.yaml: not valid YAML: character #x0000"):
         load_config(_write(tmp_path, "a: 1\nb\0: 2\n", "nul.yaml"))
+
+
+def test_the_bounds_table_of_the_docstring_is_the_code():
+    table = vslib.config.__doc__.split("The values:")[1].split("The YAML reader")[0]
+    rows = re.findall(r"(MAX_[A-Z_]+|NO_LOAD_SPEED_RPM)\s+(\([^)]*\)|[0-9_.e+]+)", table)
+    assert len(rows) == 22
+    for name, value in rows:
+        assert getattr(vslib.config, name) == ast.literal_eval(value), name

@@ -72,8 +72,24 @@ Bounds (our choices, generous: they only keep a run finite and catch typos)
 A run may take at most MAX_STEPS sampling periods (``duration / sampling_period`` and
 ``sampled.duration / sampling_period``); the continuous mode logs every third of a
 period, at most MAX_LOG_POINTS points (`check_run_length`, also for a duration given
-later). The other bounds are listed above; gains are only required to be finite and
-positive (definite): how a run with absurd gains ends is the simulator's to report.
+later). Gains are only required to be finite and positive (definite): how a run with
+absurd gains ends is the simulator's to report. The values:
+
+==================  ===============  ==================  ===============================
+name                value            name                value
+==================  ===============  ==================  ===============================
+MAX_STEPS           100_000          MAX_LOG_POINTS      300_000
+MAX_SUBSTEPS        100              MAX_SAMPLING_PERIOD 10.0 s
+MAX_POINTS          25               MAX_FRAMES          1_000
+MAX_LATENCY_FRAMES  100              MAX_IMAGE_SIZE      10_000 px
+MAX_PIXELS          1.0e7 px         MAX_LENGTH          1.0e3 m
+MAX_JOINT_ANGLE     1.0e3 rad        MAX_JOINT_SPEED     1.0e6 rad/s
+MAX_GEAR            1.0e6            MAX_PULSES          100_000_000
+MAX_MOTOR_POWER     1.0e6 W          NO_LOAD_SPEED_RPM   (1.0, 1.0e6) rpm
+MAX_TORQUE_LIMIT    1.0e5 N m        MAX_PIXEL_NOISE     1.0e3 px
+MAX_TIME_CONSTANT   1.0e3 s          MAX_FILE_BYTES      1_000_000
+MAX_YAML_NODES      100_000          MAX_YAML_DEPTH      32
+==================  ===============  ==================  ===============================
 
 The YAML reader
 ---------------
