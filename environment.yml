@@ -11,9 +11,11 @@ dependencies:
   - matplotlib=3.11.2
   - control=0.10.2
   - pyyaml=6.0.4
+  - pydantic=2.14.4
+  - threadpoolctl=3.8.0
   - papermill=2.7.0
   - ipykernel=7.4.0
   - nbformat=5.11.1
   - pip
   - pip:
-      - -e .[test,pybullet]
+      - -e .[test,notebooks,pybullet]
