@@ -1,0 +1,231 @@
+"""The ``vslib`` command: ``check`` and ``run``, their exit codes, and outputs that never
+look finished when they are not (`vslib.outputs.atomic_directory`).
+
+Exit codes (`vslib.cli`): 0 the run completed (converged or not), 2 bad input, 3 the run
+stopped. Everything runs in-process through `vslib.cli.main` except ``python -m vslib``.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vslib import cli
+from vslib.outputs import atomic_directory
+from vslib.simulate import STOP_STATUSES
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = sorted((REPO_ROOT / "data" / "experiments").glob("*.yaml"))
+ONE_POINT = REPO_ROOT / "data" / "experiments" / "one_point.yaml"
+
+
+def strict_json(path):
+    """Parse ``path`` as strict JSON: NaN and infinities are refused."""
+
+    def refuse(constant):
+        raise ValueError(f"{path} is not strict JSON: {constant}")
+
+    return json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=refuse)
+
+
+def mutated(tmp_path, old, new, name="mutated.yaml"):
+    """A copy of one_point.yaml with the line that starts with ``old`` replaced."""
+    lines = ONE_POINT.read_text(encoding="utf-8").splitlines(keepends=True)
+    hits = [i for i, line in enumerate(lines) if line.startswith(old)]
+    assert len(hits) == 1, f"{old!r} starts {len(hits)} lines of {ONE_POINT.name}"
+    lines[hits[0]] = new + "\n"
+    path = tmp_path / name
+    path.write_text("".join(lines), encoding="utf-8")
+    return path
+
+
+def _write(path, data):
+    """Write ``data`` (bytes) to ``path``; return the path."""
+    path.write_bytes(data)
+    return path
+
+
+def snapshot(directory):
+    """Relative path -> bytes of every file under ``directory``."""
+    directory = Path(directory)
+    return {
+        str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*") if p.is_file()
+    }
+
+
+def leftovers(parent):
+    """Hidden staging folders (``.NAME.partial-*``, ``.NAME.old-*``) under ``parent``."""
+    return sorted(p.name for p in Path(parent).iterdir() if p.name.startswith("."))
+
+
+def test_experiment_files_exist():
+    assert len(EXPERIMENTS) == 4, [p.name for p in EXPERIMENTS]
+
+
+def test_check_accepts_the_experiment_files(capsys):
+    code = cli.main(["check", *map(str, EXPERIMENTS)])
+    out, err = capsys.readouterr()
+    assert code == cli.EXIT_OK, err
+    assert err == ""
+    for path in EXPERIMENTS:
+        assert f"{path}: ok" in out
+        # the experiment line names the file's experiment and what it runs on
+        line = next(x for x in out.splitlines() if x.strip().startswith(f"experiment {path.stem}:"))
+        assert "joints" in line
+
+
+def test_check_names_the_dotted_key_of_a_bad_file(tmp_path, capsys):
+    bad = mutated(tmp_path, "  K1: ", "  K1: 40\n  K9: 1")
+    code = cli.main(["check", str(ONE_POINT), str(bad)])
+    out, err = capsys.readouterr()
+    assert code == cli.EXIT_BAD_INPUT
+    assert f"{ONE_POINT}: ok" in out  # the good file is still checked and reported
+    assert f"{bad}: ok" not in out
+    assert "gains.K9" in err and str(bad) in err
+
+
+def test_check_names_the_key_of_a_wrong_type(tmp_path, capsys):
+    bad = mutated(tmp_path, "  K1: ", "  K1: forty")
+    assert cli.main(["check", str(bad)]) == cli.EXIT_BAD_INPUT
+    assert "gains.K1" in capsys.readouterr().err
+
+
+def test_run_writes_a_finished_folder(tmp_path, capsys):
+    out_dir = tmp_path / "out"
+    code = cli.main(
+        ["run", str(ONE_POINT), "--mode", "sampled", "--duration", "0.3", "--out", str(out_dir)]
+    )
+    out, err = capsys.readouterr()
+    assert code == cli.EXIT_OK, err
+    summary = strict_json(out_dir / "summary.json")
+    assert summary["status"] not in STOP_STATUSES
+    assert f"status: {summary['status']}" in out
+    assert summary["mode"] == "sampled"
+    assert summary["experiment"] == "one_point"
+    assert summary["duration_s"] == pytest.approx(0.3)
+    with np.load(out_dir / "arrays.npz") as arrays:
+        assert arrays["t"][-1] == pytest.approx(0.3)
+        assert arrays["q"].shape[0] == arrays["t"].size
+        assert np.isfinite(arrays["y"]).all()
+    for name in ("image_error.png", "lyapunov.png"):
+        assert (out_dir / name).stat().st_size > 0, name
+    assert leftovers(tmp_path) == [], "a staging folder was left behind"
+
+
+def test_run_that_stops_exits_3_with_its_status(tmp_path, capsys):
+    config = mutated(tmp_path, "  K1: ", "  K1: 1.0e+12")
+    out_dir = tmp_path / "out"
+    code = cli.main(
+        ["run", str(config), "--mode", "sampled", "--duration", "0.3", "--out", str(out_dir)]
+    )
+    out, _ = capsys.readouterr()
+    assert code == cli.EXIT_STOPPED
+    summary = strict_json(out_dir / "summary.json")
+    assert summary["status"] == "non_finite"
+    assert "status: non_finite" in out
+    assert summary["duration_s"] < 0.3
+    assert (out_dir / "arrays.npz").exists()
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("make_args", "expected"),
+    [
+        pytest.param(
+            lambda tmp: ["run", str(ONE_POINT), "--duration", "0"], "--duration", id="duration-0"
+        ),
+        pytest.param(
+            lambda tmp: ["run", str(ONE_POINT), "--duration", "-1"], "--duration", id="negative"
+        ),
+        pytest.param(
+            lambda tmp: ["run", str(mutated(tmp, "  K1: ", "  K1: 40\n  K9: 1"))],
+            "gains.K9",
+            id="unknown-key",
+        ),
+        pytest.param(
+            lambda tmp: ["run", str(tmp / "missing.yaml")], "missing.yaml", id="missing-file"
+        ),
+        pytest.param(
+            lambda tmp: ["run", str(_write(tmp / "binary.yaml", b"\x89PNG\r\n\x1a\n\x00\x01"))],
+            "UTF-8",
+            id="not-text",
+        ),
+        pytest.param(
+            lambda tmp: ["run", str(_write(tmp / "broken.yaml", b"gains: [1, 2\n"))],
+            "YAML",
+            id="not-yaml",
+        ),
+    ],
+)
+def test_bad_input_exits_2_and_leaves_the_folder(tmp_path, capsys, make_args, expected):
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "summary.json").write_text('{"status": "converged"}', encoding="utf-8")
+    before = snapshot(out_dir)
+    code = cli.main([*make_args(tmp_path), "--out", str(out_dir)])
+    out, err = capsys.readouterr()
+    assert code == cli.EXIT_BAD_INPUT
+    assert expected in err
+    assert err.startswith("vslib run: error:")
+    assert "Traceback" not in err and out == ""
+    assert snapshot(out_dir) == before
+    assert leftovers(tmp_path) == []
+
+
+def test_unknown_mode_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["run", str(ONE_POINT), "--mode", "bogus"])
+    assert stop.value.code == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "bogus" in err and "sampled" in err
+
+
+def test_python_m_vslib_help():
+    done = subprocess.run(
+        [sys.executable, "-m", "vslib", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    for command in ("check", "run", "notebooks"):
+        assert command in done.stdout
+
+
+def test_atomic_directory_keeps_the_old_folder_on_failure(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "summary.json").write_text("old", encoding="utf-8")
+    (target / "old_only.txt").write_text("old", encoding="utf-8")
+    before = snapshot(target)
+    with pytest.raises(RuntimeError, match="killed halfway"):
+        with atomic_directory(target) as partial:
+            assert partial.parent == target.parent and partial != target
+            (partial / "summary.json").write_text("new", encoding="utf-8")
+            raise RuntimeError("killed halfway")
+    assert snapshot(target) == before
+    assert leftovers(tmp_path) == []
+
+
+def test_atomic_directory_replaces_the_whole_folder_on_success(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "old_only.txt").write_text("old", encoding="utf-8")
+    with atomic_directory(target) as partial:
+        (partial / "summary.json").write_text("new", encoding="utf-8")
+        assert not (target / "summary.json").exists()  # nothing shows before the end
+    assert snapshot(target) == {"summary.json": b"new"}  # no mix of old and new files
+    assert leftovers(tmp_path) == []
+
+
+def test_atomic_directory_creates_a_missing_target(tmp_path):
+    target = tmp_path / "a" / "b"
+    with atomic_directory(target) as partial:
+        (partial / "x").write_text("1", encoding="utf-8")
+    assert snapshot(target) == {"x": b"1"}
+    assert leftovers(target.parent) == []
