@@ -52,9 +52,11 @@ figures: venv
 	$(BIN)/vslib notebooks $(NOTEBOOKS_ARGS)
 
 # Static HTML site of the executed notebooks in build/site/ (index.html); runs the
-# notebooks first when build/notebooks/ lacks some of them.
+# notebooks first when build/notebooks/ lacks some of them. Then, where Chromium is
+# installed, opens every page headless and saves screenshots to build/site/screenshots/.
 book: venv
 	$(BIN)/python book/build.py --run-missing
+	$(BIN)/python book/check.py build/site --if-available
 
 $(LAB_STAMP): $(STAMP) constraints-lab.txt
 	$(BIN)/python -m pip install -c constraints.txt -c constraints-lab.txt -e '.[$(EXTRAS),lab]'

@@ -4,22 +4,25 @@ The parameters for the smoke runs live in ``data/ci.yaml``: a mapping from noteb
 stem (``01_one_point``) to the papermill parameters that shrink its full-size defaults.
 An entry may carry ``expected_status`` (a string or a list) for a notebook whose
 ``summary.json`` legitimately reports a status other than ``"converged"``.
+
+The runs go through the runner of ``vslib notebooks`` (tests/notebook_runs.py: once per
+session, shared with the book's browser test), so they also check what the runner
+promises: the summary moved to ``summaries/<stem>.json``, every figure inline.
 """
 
 import json
-import sys
 from pathlib import Path
 
 import nbformat
 import pytest
 import yaml
+from notebook_runs import ci_runs, output_base, wanted_stems
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 CI_PARAMS_PATH = REPO_ROOT / "data" / "ci.yaml"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 NOTEBOOK_IDS = [path.stem for path in NOTEBOOKS]
-KERNEL_NAME = "python3"
 
 by_notebook = pytest.mark.parametrize("notebook_path", NOTEBOOKS, ids=NOTEBOOK_IDS)
 
@@ -32,16 +35,11 @@ def load_ci_params() -> dict:
     return entries
 
 
-@pytest.fixture(scope="session")
-def python3_kernel() -> str:
-    """Make sure papermill finds a ``python3`` kernel running this interpreter's venv."""
-    from jupyter_client.kernelspec import find_kernel_specs
-
-    if KERNEL_NAME not in find_kernel_specs():
-        from ipykernel.kernelspec import install
-
-        install(user=False, prefix=sys.prefix)
-    return KERNEL_NAME
+@pytest.fixture(scope="module")
+def runs(request, tmp_path_factory):
+    """The CI-size runs of the selected notebooks (two at a time), made once."""
+    base = output_base(tmp_path_factory)
+    return base, ci_runs(base, wanted_stems(request.session))
 
 
 @by_notebook
@@ -108,28 +106,22 @@ REQUIRED_KEYS = {
 }
 
 
+def executed_outputs(path: Path) -> list[dict]:
+    notebook = nbformat.read(path, as_version=4)
+    return [output for cell in notebook.cells for output in cell.get("outputs", [])]
+
+
 @pytest.mark.notebook
 @by_notebook
-def test_notebook_runs(notebook_path: Path, tmp_path: Path, python3_kernel: str) -> None:
-    import papermill
-
-    entries = load_ci_params()
-    assert notebook_path.stem in entries, f"no entry for {notebook_path.stem} in data/ci.yaml"
-    parameters = dict(entries[notebook_path.stem] or {})
+def test_notebook_runs(notebook_path: Path, runs) -> None:
+    base, records = runs
+    record = records[notebook_path.stem]
+    assert record.ok, f"{notebook_path.name} failed: {record.error} (see {record.executed})"
+    parameters = dict(load_ci_params()[notebook_path.stem] or {})
     expected = parameters.pop("expected_status", [])
     allowed = {"converged", *([expected] if isinstance(expected, str) else expected)}
-    parameters["output_dir"] = str(tmp_path)
 
-    papermill.execute_notebook(
-        str(notebook_path),
-        str(tmp_path / "out.ipynb"),
-        parameters=parameters,
-        kernel_name=python3_kernel,
-        cwd=str(NOTEBOOK_DIR),
-        progress_bar=False,
-    )
-
-    summary_path = tmp_path / "summary.json"
+    summary_path = base / "figures" / "summaries" / f"{notebook_path.stem}.json"
     assert summary_path.exists(), "the notebook did not write summary.json into output_dir"
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
     assert summary.get("status") in allowed, (
@@ -137,3 +129,21 @@ def test_notebook_runs(notebook_path: Path, tmp_path: Path, python3_kernel: str)
     )
     missing = [key for key in REQUIRED_KEYS.get(notebook_path.stem, ()) if key not in summary]
     assert not missing, f"summary.json lacks the keys {missing}"
+
+
+@pytest.mark.notebook
+@by_notebook
+def test_executed_notebook_shows_its_figures(notebook_path: Path, runs) -> None:
+    """Each saved figure is also shown inline (MPLBACKEND=Agg must not reach the kernel)."""
+    base, records = runs
+    record = records[notebook_path.stem]
+    if not record.ok:
+        pytest.skip(f"{notebook_path.name} failed (test_notebook_runs says why)")
+    saved = [name for name in record.files if name.endswith(".png")]
+    outputs = executed_outputs(record.executed)
+    inline = [output for output in outputs if "image/png" in output.get("data", {})]
+    assert inline, "no figure is shown inline in the executed notebook"
+    assert len(inline) >= len(saved), f"{len(saved)} figures saved but {len(inline)} shown inline"
+    text = json.dumps(outputs)
+    for noise in ("without encryption", "pybullet build time", ".partial-"):
+        assert noise not in text, f"{noise!r} reaches the reader in the executed notebook"

@@ -29,6 +29,7 @@ papermill, nbclient, ipykernel and nbformat come with the ``notebooks`` extra
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hashlib
 import os
@@ -38,6 +39,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -405,6 +407,23 @@ def run_notebook(
         executed_partial.unlink(missing_ok=True)
 
 
+def _in_worker_thread(function, *args):
+    """Run ``function`` in a pool thread, then close the event loop that jupyter_core
+    opened for that thread (else it leaks its sockets: a ResourceWarning at exit)."""
+    try:
+        return function(*args)
+    finally:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                loop = asyncio.get_event_loop()
+            except RuntimeError:
+                loop = None
+        if loop is not None and not loop.is_running() and not loop.is_closed():
+            loop.close()
+        asyncio.set_event_loop(None)
+
+
 def _print(*args, stream=None):
     print(*args, file=stream or sys.stdout, flush=True)
 
@@ -534,7 +553,9 @@ def run_notebooks(
         records = [one(index, path) for index, path in enumerate(notebooks, 1)]
     else:
         with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
-            futures = [pool.submit(one, i, path) for i, path in enumerate(notebooks, 1)]
+            futures = [
+                pool.submit(_in_worker_thread, one, i, path) for i, path in enumerate(notebooks, 1)
+            ]
             records = [future.result() for future in futures]
     failed = [record for record in records if not record.ok]
     total = sum(record.seconds for record in records)

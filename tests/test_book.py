@@ -1,0 +1,108 @@
+"""The book (``make book``) in a real browser: headless Chromium, driven by playwright.
+
+The site is built once per module from the CI-size runs of the notebooks (shared with
+tests/test_notebooks.py) and every page is opened from ``file://``, as a reader would:
+each ``<img>`` loaded, the equations were typeset by MathJax (no raw TeX left in the
+prose), no JavaScript error was logged, nothing was fetched from another host.
+Screenshots go to ``<site>/screenshots/``.
+
+Runs where Chromium is installed (``apt-get install chromium``; .ci/run does it) and is
+skipped elsewhere, except in CI (``CI=true``), where a missing Chromium fails.
+"""
+
+import importlib.util
+import os
+import re
+import sys
+
+import pytest
+from notebook_runs import REPO_ROOT, ci_runs, output_base
+
+pytestmark = [pytest.mark.browser, pytest.mark.notebook]
+
+IN_CI = os.environ.get("CI") == "true"
+
+
+def load_book_module(name):
+    spec = importlib.util.spec_from_file_location(f"book_{name}", REPO_ROOT / "book" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look themselves up there
+    spec.loader.exec_module(module)
+    return module
+
+
+build = load_book_module("build")
+check = load_book_module("check")
+
+
+def require_browser():
+    """The system's Chromium, or skip (fail in CI) with the reason."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        chromium, reason = None, "playwright is not installed (the test extra)"
+    else:
+        chromium, reason = check.find_chromium(), "no Chromium (apt-get install chromium)"
+    if chromium is None:
+        if IN_CI:
+            pytest.fail(f"CI must run the browser test: {reason}")
+        pytest.skip(reason)
+    return chromium
+
+
+@pytest.fixture(scope="module")
+def site(request, tmp_path_factory):
+    chromium = require_browser()
+    base = output_base(tmp_path_factory)
+    order = build.readme_order(REPO_ROOT / "README.md", REPO_ROOT / "notebooks")
+    runs = ci_runs(base, order)
+    failed = {stem: record.error for stem, record in runs.items() if not record.ok}
+    if failed:
+        pytest.fail(f"notebooks failed, no book: {failed}")
+    pages = build.build_site(
+        base / "notebooks", base / "site", order, readme=REPO_ROOT / "README.md"
+    )
+    reports = check.check_site(base / "site", chromium=chromium)
+    return {"order": order, "pages": pages, "reports": {r.name: r for r in reports}}
+
+
+def test_index_lists_the_notebooks_in_readme_order(site):
+    index = (site["pages"][0]).read_text(encoding="utf-8")
+    links = re.findall(r'href="([\w-]+)\.html"', index)
+    assert links == site["order"]
+    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    positions = [readme.index(f"{stem}.ipynb") for stem in site["order"]]
+    assert positions == sorted(positions)
+    assert set(site["reports"]) == {"index.html", *(f"{s}.html" for s in site["order"])}
+
+
+def test_every_image_loaded(site):
+    broken = {name: r.broken_images for name, r in site["reports"].items() if r.broken_images}
+    assert not broken, f"images that did not load: {broken}"
+    for stem in site["order"]:
+        assert site["reports"][f"{stem}.html"].images > 0, f"{stem}: no figure on the page"
+
+
+def test_equations_typeset(site):
+    for name, report in site["reports"].items():
+        assert report.equations > 0, f"{name}: no equation typeset (did MathJax load?)"
+        assert report.equation_errors == 0, f"{name}: {report.equation_errors} TeX errors"
+    raw = {name: r.raw_tex for name, r in site["reports"].items() if r.raw_tex}
+    assert not raw, f"raw TeX left in the text: {raw}"
+
+
+def test_no_javascript_error_and_nothing_from_other_hosts(site):
+    errors = {name: r.js_errors for name, r in site["reports"].items() if r.js_errors}
+    assert not errors, f"JavaScript errors: {errors}"
+    external = {n: r.external_requests for n, r in site["reports"].items() if r.external_requests}
+    assert not external, f"the site fetched from other hosts: {external}"
+    for page in site["pages"]:
+        html = page.read_text(encoding="utf-8")
+        assert not re.search(r"<(script|link)[^>]+(src|href)=[\"']?(https?:)?//", html), page
+
+
+def test_screenshots_saved(site):
+    for name, report in site["reports"].items():
+        assert report.screenshots, f"{name}: no screenshot"
+        for path in report.screenshots:
+            assert path.stat().st_size > 10_000, f"{path} looks empty"
