@@ -1,3 +1,6 @@
+# Small parameters for the CI smoke runs of the notebooks (tests/test_notebooks.py,
+# `vslib notebooks --ci`): notebook stem -> papermill parameters. `expected_status` is for
+# the tests only (the status a shortened run legitimately reports); it is not passed on.
 01_one_point:
   duration: 0.6
   mode: "continuous"
