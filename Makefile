@@ -7,6 +7,8 @@ LAB_STAMP := $(VENV)/.installed-lab
 PYTEST_ARGS ?=
 # Extra arguments of `vslib notebooks` for `make figures`, e.g. NOTEBOOKS_ARGS="01 -p mode=sampled".
 NOTEBOOKS_ARGS ?=
+# Extra arguments of `jupyter lab` for `make lab`, e.g. LAB_ARGS="--no-browser --port 8890".
+LAB_ARGS ?=
 EXTRAS := test,pybullet,notebooks,book
 
 # The venv has the pybullet extra: its tests must run, not skip (tests/conftest.py).
@@ -67,7 +69,7 @@ $(LAB_STAMP): $(STAMP) constraints-lab.txt
 lab: $(LAB_STAMP)
 	env -u MPLBACKEND $(BIN)/jupyter lab notebooks/ \
 		--KernelManager.transport_encryption=auto \
-		$$(if [ "$$(id -u)" = 0 ]; then echo --allow-root; fi)
+		$$(if [ "$$(id -u)" = 0 ]; then echo --allow-root; fi) $(LAB_ARGS)
 
 bench: venv
 	$(BIN)/python benchmarks/bench_control_step.py
