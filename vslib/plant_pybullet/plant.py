@@ -95,7 +95,9 @@ class PybulletResult(SimulationResult):
 
     @property
     def realtime_factor(self):
-        """Simulated time over wall time."""
+        """Simulated time over wall time (None for a run with no finite sample)."""
+        if self.t.size == 0:
+            return None
         return float(self.t[-1] / self.wall_time_s) if self.wall_time_s > 0 else math.inf
 
 
