@@ -588,6 +588,11 @@ def test_lyapunov_along_at_given_states(lyapunov_system, rng):
     for i, t in enumerate(times):
         z = np.concatenate([q[i], qd[i], theta_hat[i]])
         assert V[i] == pytest.approx(lyapunov(z), rel=1e-12)
+        # the controller's estimated depth (what the simulators stop on) is the feature's
+        _, _, depth_hat = ctrl.step(q[i], qd[i], images[i], theta_hat[i], frames)
+        np.testing.assert_allclose(
+            depth_hat, np.atleast_1d(feature.depth(q[i], theta_hat[i])), rtol=1e-12
+        )
         # (52) against a central difference of V along the closed loop, Richardson-
         # extrapolated, with a step well below the time scale |qd| / |qdd| of the damping
         h = 3e-2 / np.abs(rhs(t, z)[n : 2 * n]).max()
