@@ -110,7 +110,7 @@ class AdaptiveServoController:
             raise ShapeError(
                 f"theta_hat: expected shape ({self.feature.n_params},), got {theta_hat.shape}"
             )
-        if not np.all(np.isfinite(theta_hat)):
+        if not np.isfinite(theta_hat).all():
             raise ShapeError("theta_hat: contains non-finite values")
         return q, qd, measurement, theta_hat
 

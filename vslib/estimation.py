@@ -125,7 +125,7 @@ class FrameSet:
 
     def history_term(self, theta_hat):
         """``sum_j W_j^T K3 e_j(theta_hat)`` of Eq. (46), as ``S theta_hat + s``."""
-        return self.S @ theta_hat + self.s
+        return self.S.dot(theta_hat) + self.s
 
     def error_energy(self, theta_hat):
         """``sum_j e_j^T K3 e_j`` (the second term of Eq. (54)), frame by frame.
@@ -269,7 +269,13 @@ class AdaptiveLaw:
         """``Gamma^-1 vector`` (cheap for diagonal ``Gamma``)."""
         if self._gamma_inv_diag is not None:
             return self._gamma_inv_diag * vector
-        return self.Gamma_inv @ vector
+        return self.Gamma_inv.dot(vector)
+
+    def apply_inverse_batch(self, vectors):
+        """``Gamma^-1 v`` for every row ``v`` of ``vectors`` (T, n_params), as `apply_inverse`."""
+        if self._gamma_inv_diag is not None:
+            return self._gamma_inv_diag * vectors
+        return vectors @ self.Gamma_inv.T
 
     def rate(self, regressor_qd, frames, theta_hat):
         """``dtheta_hat/dt`` from ``Y^T qd`` (already formed) and the frame set."""

@@ -59,7 +59,7 @@ def as_joint_vector(value, n, name="q"):
     array = np.asarray(value, dtype=float)
     if array.shape != (n,):
         raise ShapeError(f"{name}: expected shape ({n},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ShapeError(f"{name}: contains non-finite values {array}")
     return array
 

@@ -79,7 +79,7 @@ import numpy as np
 from .errors import DegenerateLineError, ShapeError, SingularEstimateError
 from .gains import as_gain
 from .linalg import SKEW_BASIS, as_joint_vector, numerical_rank
-from .robots import inverse_pose_derivatives
+from .robots import inverse_pose_columns, inverse_pose_derivatives_batch
 
 __all__ = [
     "LineFeature",
@@ -87,6 +87,7 @@ __all__ = [
     "LINE_PARAMETERIZATIONS",
     "cofactor",
     "lift_line_pose",
+    "lift_line_pose_batch",
 ]
 
 #: Length of the lifted pose vector ``h(q) = [vec(R); vec(sk(xi) R)]``.
@@ -120,20 +121,51 @@ def _sk(vector):
     return (vector @ SKEW_BASIS).reshape(3, 3)
 
 
+def _skew_times_map():
+    """``L`` (9, 27) with ``vec(G) = vec(R) @ L`` for ``G[3 i + j, a] = (sk(e_a) R)_ij``, so that
+    ``vec(sk(x) R) = G x`` (row-major ``vec``)."""
+    out = np.zeros((3, 3, 3, 3, 3))  # [l, j', i, j, a]
+    for a_, i, l_, j in np.ndindex(3, 3, 3, 3):
+        out[l_, j, i, j, a_] = SKEW_BASIS[a_, 3 * i + l_]
+    return out.reshape(9, 27)
+
+
+_SKEW_TIMES = _skew_times_map()
+
+
 def lift_line_pose(arm, q):
     """``h(q) = [vec(R); vec(sk(xi) R)]`` (18,) and ``dh/dq`` (18, n), Eqs. (2), (20).
 
     ``b = Theta h(q)`` for every line; see the module docstring.
+    ``d(sk(xi) R)/dq_k = sk(dxi/dq_k) R + sk(xi) dR/dq_k``.
     """
-    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives(arm, q)
-    skew_xi = _sk(xi)
-    lifted = np.empty(N_LIFT)
-    lifted[:9] = rotation.ravel()
-    lifted[9:] = (skew_xi @ rotation).ravel()
-    d_skew = (d_xi @ SKEW_BASIS).reshape(-1, 3, 3)  # sk(dxi/dq_m), (n, 3, 3)
-    d_lifted = np.empty((N_LIFT, arm.n))
-    d_lifted[:9] = d_rotation.reshape(arm.n, 9).T
-    d_lifted[9:] = (d_skew @ rotation + skew_xi @ d_rotation).reshape(arm.n, 9).T
+    rotation, xi, d_rotation, d_xi = inverse_pose_columns(arm, q)
+    n = d_xi.shape[1]
+    skew_xi = xi.dot(SKEW_BASIS).reshape(3, 3)
+    lifted = np.concatenate((rotation.ravel(), skew_xi.dot(rotation).ravel()))
+    # columns k: vec(sk(dxi_k) R) = G(R) dxi_k, and vec(sk(xi) dR_k) with (j, k) as columns
+    d_skew = rotation.ravel().dot(_SKEW_TIMES).reshape(9, 3).dot(d_xi)
+    d_skew += skew_xi.dot(d_rotation.reshape(3, 3 * n)).reshape(9, n)
+    return lifted, np.concatenate((d_rotation, d_skew))
+
+
+def lift_line_pose_batch(arm, Q):
+    """`lift_line_pose` at every row of ``Q`` (T, n): ``h`` (T, 18) and ``dh/dq`` (T, 18, n).
+
+    From `vslib.robots.inverse_pose_derivatives_batch` (Eqs. (2), (20)); equal to
+    `lift_line_pose` sample by sample (to round-off).
+    """
+    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives_batch(arm, Q)
+    count, n = d_xi.shape[:2]
+    skew_xi = (xi @ SKEW_BASIS).reshape(count, 3, 3)
+    lifted = np.empty((count, N_LIFT))
+    lifted[:, :9] = rotation.reshape(count, 9)
+    lifted[:, 9:] = (skew_xi @ rotation).reshape(count, 9)
+    d_skew = (d_xi @ SKEW_BASIS).reshape(count, n, 3, 3)  # sk(dxi/dq_k)
+    d_lifted = np.empty((count, N_LIFT, n))
+    d_lifted[:, :9] = d_rotation.reshape(count, n, 9).transpose(0, 2, 1)
+    d_product = d_skew @ rotation[:, None] + skew_xi[:, None] @ d_rotation
+    d_lifted[:, 9:] = d_product.reshape(count, n, 9).transpose(0, 2, 1)
     return lifted, d_lifted
 
 
@@ -441,6 +473,27 @@ class LineFeature:
         depth = np.linalg.norm(theta_matrix @ lifted)
         return interaction[None], np.array([depth]), rate[None]
 
+    def closed_loop_terms_batch(self, Q, normals, theta):
+        """`closed_loop_terms` at every sample: ``(L, |b|, c)`` of shapes ``(T, 1, 3, n)``,
+        ``(T, 1)``, ``(T, 1, n)`` (Eqs. (33)-(34)).
+
+        Parameters
+        ----------
+        Q : array_like, shape (T, n)
+        normals : array_like, shape (T, 1, 3)
+            Unit image-line normals of each sample; not checked.
+        theta : array_like, shape (n_params,)
+            One parameter vector for all samples (the truth).
+        """
+        lifted, d_lifted = lift_line_pose_batch(self.arm, Q)
+        normals = np.asarray(normals, dtype=float)
+        theta_matrix = self.theta_matrix(theta)
+        jac = theta_matrix @ d_lifted  # (T, 3, n)
+        rate = normals @ jac  # (T, 1, n)
+        interaction = jac - normals.transpose(0, 2, 1) * rate
+        depth = np.linalg.norm(lifted @ theta_matrix.T, axis=1)
+        return interaction[:, None], depth[:, None], rate
+
     def invariant_set_matrix(self, q, n, nd, theta):
         """The matrix of Eq. (77): ``J^T diag(R^T, R^T) F^T (I - (n/2 + nd/2) n^T)^T`` (n, 3).
 
@@ -469,10 +522,10 @@ class LineFeature:
     def _weights(normals, dn, B):
         """``w = (I - n n^T) B dn + n (dn^T B dn) / 2`` (3 per line): the visual torque of
         Eq. (62) is ``-dh/dq^T Theta_hat^T w``."""
-        b_dn = dn @ B.T  # (S, 3)
-        along = np.einsum("si,si->s", normals, b_dn)
-        quadratic = np.einsum("si,si->s", dn, b_dn)
-        return b_dn - normals * (along - 0.5 * quadratic)[:, None]
+        b_dn = dn.dot(B.T)  # (..., S, 3)
+        along = np.einsum("...i,...i->...", normals, b_dn)
+        quadratic = np.einsum("...i,...i->...", dn, b_dn)
+        return b_dn - normals * (along - 0.5 * quadratic)[..., None]
 
     def control_regressor(self, q, n, dn, B):
         """``Yl`` (n, n_params) of Eq. (64) for the image error ``dn = n - nd``.
@@ -529,6 +582,42 @@ class LineFeature:
         visual = -(weights @ theta_matrix) @ d_lifted
         regressor_qd = -np.outer(weights, d_lifted @ qd).ravel() @ self._E_free
         depth_hat = np.array([math.sqrt(float(np.sum((theta_matrix @ lifted) ** 2)))])
+        return visual, regressor_qd, depth_hat
+
+    def control_terms_batch(self, Q, Qd, normals, nd, Theta_hat, B):
+        """`control_terms` at every sample of a run (Eqs. (62), (66)).
+
+        Parameters
+        ----------
+        Q, Qd : array_like, shape (T, n)
+        normals : array_like, shape (T, 1, 3)
+            Measured unit normals of each sample.
+        nd : array_like, shape (1, 3)
+            The desired normal.
+        Theta_hat : array_like, shape (T, n_params)
+        B : ndarray, shape (3, 3)
+
+        Returns
+        -------
+        tau_visual : ndarray, shape (T, n)
+        regressor_qd : ndarray, shape (T, n_params)
+            ``Yl^T qd`` at each sample.
+        depth_hat : ndarray, shape (T, 1)
+        """
+        lifted, d_lifted = lift_line_pose_batch(self.arm, Q)
+        Qd, Theta_hat = np.asarray(Qd, dtype=float), np.asarray(Theta_hat, dtype=float)
+        normals = np.asarray(normals, dtype=float)
+        count = lifted.shape[0]
+        theta_matrix = (Theta_hat @ self._E_free.T + self.fixed_sign * self._e_fixed).reshape(
+            count, 3, N_LIFT
+        )
+        weights = self._weights(normals, normals - nd, B)  # (T, 1, 3)
+        visual = -((weights @ theta_matrix) @ d_lifted)[:, 0, :]
+        rate = (d_lifted @ Qd[:, :, None])[:, None, :, 0]  # dh/dq qd, (T, 1, 18)
+        per_theta = weights.transpose(0, 2, 1) * rate  # (T, 3, 18)
+        regressor_qd = -(per_theta.reshape(count, 3 * N_LIFT) @ self._E_free)
+        homogeneous = (theta_matrix @ lifted[:, :, None])[:, :, 0]
+        depth_hat = np.sqrt(np.sum(homogeneous**2, axis=1))[:, None]
         return visual, regressor_qd, depth_hat
 
 

@@ -48,12 +48,17 @@ import numpy as np
 from .errors import FeatureBehindCameraError, ShapeError, SingularEstimateError
 from .gains import as_gain
 from .linalg import as_joint_vector
-from .robots import inverse_pose_derivatives
+from .robots import (
+    inverse_pose_columns,
+    inverse_pose_derivatives,
+    inverse_pose_derivatives_batch,
+)
 
-__all__ = ["PointFeature", "n_point_parameters", "lift_pose"]
+__all__ = ["PointFeature", "n_point_parameters", "lift_pose", "lift_pose_batch"]
 
 #: Length of the lifted pose vector ``h(q) = [vec(R); xi; 1]``.
 N_LIFT = 13
+_ONE = np.ones(1)
 
 
 def n_point_parameters(n_points, shared=True):
@@ -69,14 +74,27 @@ def lift_pose(arm, q):
 
     ``cz [y; 1] = Theta h(q)`` for every point; see the module docstring.
     """
-    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives(arm, q)
-    lifted = np.empty(N_LIFT)
-    lifted[:9] = rotation.ravel()
-    lifted[9:12] = xi
-    lifted[12] = 1.0
-    d_lifted = np.zeros((N_LIFT, arm.n))
-    d_lifted[:9] = d_rotation.reshape(arm.n, 9).T
-    d_lifted[9:12] = d_xi.T
+    rotation, xi, d_rotation, d_xi = inverse_pose_columns(arm, q)
+    lifted = np.concatenate((rotation.ravel(), xi, _ONE))
+    d_lifted = np.concatenate((d_rotation, d_xi, np.zeros((1, d_xi.shape[1]))))
+    return lifted, d_lifted
+
+
+def lift_pose_batch(arm, Q):
+    """`lift_pose` at every row of ``Q`` (T, n): ``h`` (T, 13) and ``dh/dq`` (T, 13, n).
+
+    From `vslib.robots.inverse_pose_derivatives_batch` (Eq. (2)); equal to `lift_pose`
+    sample by sample (to round-off).
+    """
+    rotation, xi, d_rotation, d_xi = inverse_pose_derivatives_batch(arm, Q)
+    count, n = d_xi.shape[:2]
+    lifted = np.empty((count, N_LIFT))
+    lifted[:, :9] = rotation.reshape(count, 9)
+    lifted[:, 9:12] = xi
+    lifted[:, 12] = 1.0
+    d_lifted = np.zeros((count, N_LIFT, n))
+    d_lifted[:, :9] = d_rotation.reshape(count, n, 9).transpose(0, 2, 1)
+    d_lifted[:, 9:12] = d_xi.transpose(0, 2, 1)
     return lifted, d_lifted
 
 
@@ -148,8 +166,13 @@ class PointFeature:
         #: Number of features (points here), each with one depth (what simulators size by).
         self.n_features = self.n_points
         self._index = _layout(self.n_points, self.shared)
-        self._index_flat = self._index.reshape(-1)
+        #: ``Theta`` rows ``(S 3, 13)`` and, per point, the 39 distinct entries of ``phi``
+        self._index_rows = self._index.reshape(3 * self.n_points, N_LIFT)
+        self._index_points = self._index.reshape(self.n_points, 3 * N_LIFT)
         self._n_phi = self.n_params + 1
+        self._fixed = np.array([self.fixed_sign])
+        # one point: phi is a permutation of its Theta entries (the control step's scatter)
+        self._gather = np.argsort(self._index_points[0])[:-1] if self.n_points == 1 else None
 
     def __repr__(self):
         shared = "" if self.shared else ", shared=False"
@@ -273,9 +296,9 @@ class PointFeature:
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
             raise ShapeError(f"theta: expected shape ({self.n_params},), got {theta.shape}")
-        if not np.all(np.isfinite(theta)):
+        if not np.isfinite(theta).all():
             raise ShapeError("theta: contains non-finite values")
-        return np.append(theta, self.fixed_sign)
+        return np.concatenate((theta, (self.fixed_sign,)))
 
     def _points(self, x):
         points = np.asarray(x, dtype=float)
@@ -293,7 +316,7 @@ class PointFeature:
                 f"(shape ({self.n_points}, 2) or ({2 * self.n_points},)), got shape {image.shape}"
             )
         image = image.reshape(self.n_points, 2)
-        if not np.all(np.isfinite(image)):
+        if not np.isfinite(image).all():
             raise ShapeError(f"{name}: contains non-finite values {image.ravel()}")
         return image
 
@@ -390,6 +413,26 @@ class PointFeature:
         rate = np.reshape(self.depth_rate(q, theta), (self.n_points, self.n))
         return interaction, depth, rate
 
+    def closed_loop_terms_batch(self, Q, images, theta):
+        """`closed_loop_terms` at every sample: ``(A, depth, a)`` of shapes ``(T, S, 2, n)``,
+        ``(T, S)``, ``(T, S, n)`` (Eqs. (6), (10), (12)).
+
+        Parameters
+        ----------
+        Q : array_like, shape (T, n)
+        images : array_like, shape (T, S, 2)
+            Image points (px) of each sample; not checked.
+        theta : array_like, shape (n_params,)
+            One parameter vector for all samples (the truth, for the Lyapunov rate (52)).
+        """
+        lifted, d_lifted = lift_pose_batch(self.arm, Q)
+        theta_matrices = self.theta_matrices(theta)  # (S, 3, 13)
+        theta_dq = theta_matrices[None] @ d_lifted[:, None]  # (T, S, 3, n)
+        images = np.asarray(images, dtype=float)
+        interaction = theta_dq[:, :, :2, :] - images[..., None] * theta_dq[:, :, 2:3, :]
+        depth = lifted @ theta_matrices[:, 2, :].T  # (T, S)
+        return interaction, depth, theta_dq[:, :, 2, :]
+
     def point_jacobian(self, q, x):
         """``d(R x + xi)/dq`` (3, n) of each point, Prop. 1 / Eq. (13): ``(3, n)`` or ``(S, 3, n)``.
 
@@ -404,24 +447,30 @@ class PointFeature:
 
     # -- regressors (Eqs. (40), (41), (43)) -------------------------------------------
     def _scatter(self, per_point):
-        """Sum ``(..., S, 3, 13)`` Theta-layout gradients into ``phi``; split off the fixed one."""
+        """Sum ``(..., S, 3, 13)`` Theta-layout gradients into ``phi``; split off the fixed one.
+
+        Point by point, in the order of the points (the entries of one point are distinct;
+        points share ``Omega`` and ``chi``).
+        """
         lead = per_point.shape[:-3]
-        flat = per_point.reshape(lead + (-1,))
+        flat = per_point.reshape(lead + (self.n_points, 3 * N_LIFT))
         out = np.zeros(lead + (self._n_phi,))
-        if self.n_points == 1:
-            out[..., self._index_flat] = flat
-        else:
-            np.add.at(out, (..., self._index_flat), flat)
+        out[..., self._index_points[0]] = flat[..., 0, :]
+        for s in range(1, self.n_points):
+            out[..., self._index_points[s]] += flat[..., s, :]
         return out[..., :-1], out[..., -1]
 
     @staticmethod
     def _weights(image, dy, B):
         """``w_s = D(y_s)^T B dy_s + e3 (dy_s^T B dy_s) / 2`` (3 per point): the control
-        torque is ``-sum_s dh/dq^T Theta_s^T w_s``, Eq. (38) and (61)."""
-        b_dy = dy @ B.T  # (S, 2)
-        weights = np.empty((image.shape[0], 3))
-        weights[:, :2] = b_dy
-        weights[:, 2] = np.einsum("si,si->s", 0.5 * dy - image, b_dy)
+        torque is ``-sum_s dh/dq^T Theta_s^T w_s``, Eq. (38) and (61).
+
+        ``image`` and ``dy`` are ``(..., S, 2)``: one sample or ``(T, S, 2)`` for many.
+        """
+        b_dy = dy.dot(B.T)  # (..., S, 2)
+        weights = np.empty(dy.shape[:-1] + (3,))
+        weights[..., :2] = b_dy
+        weights[..., 2] = np.einsum("...i,...i->...", 0.5 * dy - image, b_dy)
         return weights
 
     def _gain(self, B):
@@ -525,9 +574,48 @@ class PointFeature:
         depth_hat : ndarray, shape (S,)
         """
         lifted, d_lifted = lift_pose(self.arm, q)
-        theta_matrices = np.append(theta_hat, self.fixed_sign)[self._index]
-        weights = self._weights(image, image - yd, B)
-        # Theta_hat_s dh/dq stacked: (S, 3, n); the visual torque is -sum_s (.)^T w_s
-        visual = -np.einsum("src,cn,sr->n", theta_matrices, d_lifted, weights)
-        regressor_qd = self._scatter(-weights[:, :, None] * (d_lifted @ qd)[None, None, :])[0]
-        return visual, regressor_qd, theta_matrices[:, 2, :] @ lifted
+        theta_rows = np.concatenate((theta_hat, self._fixed))[self._index_rows]  # (3 S, 13)
+        # minus w_s, stacked (3 S,): the visual torque is (-w . Theta_hat) dh/dq
+        weights = -self._weights(image, image - yd, B).ravel()
+        visual = weights.dot(theta_rows).dot(d_lifted)
+        per_point = np.multiply.outer(weights, d_lifted.dot(qd))
+        if self._gather is not None:
+            regressor_qd = per_point.ravel()[self._gather]
+        else:
+            regressor_qd = self._scatter(per_point.reshape(self.n_points, 3, N_LIFT))[0]
+        return visual, regressor_qd, theta_rows[2::3].dot(lifted)
+
+    def control_terms_batch(self, Q, Qd, images, yd, Theta_hat, B):
+        """`control_terms` at every sample of a run (Eqs. (38)/(61), (46)).
+
+        Parameters
+        ----------
+        Q, Qd : array_like, shape (T, n)
+        images : array_like, shape (T, S, 2)
+            Measured image points (px) of each sample.
+        yd : array_like, shape (S, 2)
+            Desired image points (the same for all samples).
+        Theta_hat : array_like, shape (T, n_params)
+            The estimate at each sample.
+        B : ndarray, shape (2, 2)
+
+        Returns
+        -------
+        tau_visual : ndarray, shape (T, n)
+        regressor_qd : ndarray, shape (T, n_params)
+            ``Yp^T qd`` at each sample.
+        depth_hat : ndarray, shape (T, S)
+        """
+        lifted, d_lifted = lift_pose_batch(self.arm, Q)
+        Qd, Theta_hat = np.asarray(Qd, dtype=float), np.asarray(Theta_hat, dtype=float)
+        images = np.asarray(images, dtype=float)
+        count = lifted.shape[0]
+        phi = np.concatenate((Theta_hat, np.full((count, 1), self.fixed_sign)), axis=1)
+        theta_rows = phi[:, self._index_rows]  # (T, 3 S, 13)
+        weights = -self._weights(images, images - yd, B).reshape(count, 1, -1)
+        visual = ((weights @ theta_rows) @ d_lifted)[:, 0, :]
+        rate = (d_lifted @ Qd[:, :, None])[:, None, :, 0]  # dh/dq qd, (T, 1, 13)
+        per_point = (weights.transpose(0, 2, 1) * rate).reshape(count, self.n_points, 3, N_LIFT)
+        regressor_qd = self._scatter(per_point)[0]
+        depth_hat = (theta_rows[:, 2::3] @ lifted[:, :, None])[:, :, 0]
+        return visual, regressor_qd, depth_hat

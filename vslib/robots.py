@@ -52,7 +52,11 @@ __all__ = [
     "ROBOT_MODELS",
     "ROBOT_DOF",
     "christoffel_coriolis",
+    "inverse_pose_columns",
     "inverse_pose_derivatives",
+    "inverse_pose_derivatives_batch",
+    "kinematics_batch",
+    "over_samples",
 ]
 
 
@@ -152,6 +156,57 @@ class DHArm:
             q, qd = self._check_q(q), self._check_q(qd, "qd")
         return self._dynamics(q, qd)
 
+    # -- batched over samples (post-processing of a run) ----------------------------
+    def _check_batch(self, Q, name="Q"):
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.n:
+            raise ShapeError(f"{name}: expected shape (T, {self.n}), got {Q.shape}")
+        return Q
+
+    def kinematics_batch(self, Q):
+        """``(Te, J)`` of `kinematics` at every row of ``Q``: the DH product over the joints
+        with ``(T, ...)`` arrays, ``Te = T_1 T_2 ... T_n``, ``J = [z_i x (pe - o_i); z_i]``.
+
+        Parameters
+        ----------
+        Q : array_like, shape (T, n)
+            Joint angles of ``T`` samples (not checked for finiteness: a non-finite row
+            gives non-finite results in that row only).
+
+        Returns
+        -------
+        Te : ndarray, shape (T, 4, 4)
+        J : ndarray, shape (T, 6, n)
+            Equal to ``kinematics(Q[t])`` for every ``t`` (to round-off).
+        """
+        Q = self._check_batch(Q)
+        count = Q.shape[0]
+        c, s = np.cos(Q), np.sin(Q)
+        ca, sa = self._cos_alpha, self._sin_alpha
+        links = np.zeros((count, self.n, 4, 4))
+        links[..., 0, 0] = c
+        links[..., 0, 1] = -s * ca
+        links[..., 0, 2] = s * sa
+        links[..., 0, 3] = self.a * c
+        links[..., 1, 0] = s
+        links[..., 1, 1] = c * ca
+        links[..., 1, 2] = -c * sa
+        links[..., 1, 3] = self.a * s
+        links[..., 2, 1] = sa
+        links[..., 2, 2] = ca
+        links[..., 2, 3] = self.d
+        links[..., 3, 3] = 1.0
+        frames = np.empty((count, self.n + 1, 4, 4))
+        frames[:, 0] = np.eye(4)
+        for i in range(self.n):
+            frames[:, i + 1] = frames[:, i] @ links[:, i]
+        axes = frames[:, :-1, :3, 2]  # (T, n, 3)
+        lever = frames[:, -1:, :3, 3] - frames[:, :-1, :3, 3]
+        jac = np.concatenate(
+            [cross_rows(axes, lever).transpose(0, 2, 1), axes.transpose(0, 2, 1)], axis=1
+        )
+        return frames[:, -1], jac
+
 
 class PaperArm(DHArm):
     """The 3-DOF arm of the paper's experiments (Sec. V), with exact closed-form dynamics.
@@ -232,45 +287,107 @@ class PaperArm(DHArm):
         return links
 
     # -- kinematics in closed form (the generic DH code is the test's independent route) --
-    def _kinematics(self, q):
-        """``(Te, J)`` in closed form; equal to the generic `DHArm` result."""
-        c1, s1 = math.cos(q[0]), math.sin(q[0])
-        c2, s2 = math.cos(q[1]), math.sin(q[1])
-        c23, s23 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2])
+    def _pose_entries(self, c1, s1, c2, s2, c23, s23):
+        """Entries of ``Te`` (16, row-major) and ``J`` (18, row-major) in closed form, from
+        the cosines and sines of ``q1``, ``q2`` and ``q2 + q3``: floats for one sample,
+        ``(T,)`` arrays for many (`kinematics_batch`); one formula for both."""
         l2, l3 = self.lengths
         reach = l2 * c2 + l3 * c23  # horizontal distance of the tip from the vertical axis
         height = self.shoulder_height + l2 * s2 + l3 * s23
         reach2 = l2 * c2  # horizontal distance of joint 3
         height2 = self.shoulder_height + l2 * s2
-        te = np.array(
-            [
-                [c1 * c23, -c1 * s23, s1, c1 * reach],
-                [s1 * c23, -s1 * s23, -c1, s1 * reach],
-                [s23, c23, 0.0, height],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-        # joint axes z0 = (0,0,1), z1 = z2 = (s1, -c1, 0); v_i = z_i x (pe - o_i)
         dz = height - self.shoulder_height
         dz3 = height - height2
         dr3 = reach - reach2
-        jac = np.array(
-            [
-                [-s1 * reach, -c1 * dz, -c1 * dz3],
-                [c1 * reach, -s1 * dz, -s1 * dz3],
-                [0.0, reach, dr3],
-                [0.0, s1, s1],
-                [0.0, -c1, -c1],
-                [1.0, 0.0, 0.0],
-            ]
-        )
+        te = (
+            c1 * c23, -c1 * s23, s1, c1 * reach,
+            s1 * c23, -s1 * s23, -c1, s1 * reach,
+            s23, c23, 0.0, height,
+            0.0, 0.0, 0.0, 1.0,
+        )  # fmt: skip
+        # joint axes z0 = (0,0,1), z1 = z2 = (s1, -c1, 0); v_i = z_i x (pe - o_i)
+        jac = (
+            -s1 * reach, -c1 * dz, -c1 * dz3,
+            c1 * reach, -s1 * dz, -s1 * dz3,
+            0.0, reach, dr3,
+            0.0, s1, s1,
+            0.0, -c1, -c1,
+            1.0, 0.0, 0.0,
+        )  # fmt: skip
         return te, jac
 
+    def _kinematics(self, q):
+        """``(Te, J)`` in closed form; equal to the generic `DHArm` result."""
+        q1, q2, q3 = q
+        q23 = q2 + q3
+        te, jac = self._pose_entries(
+            math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2), math.cos(q23), math.sin(q23)
+        )
+        entries = np.array(te + jac)  # one array for both (cheaper than two)
+        return entries[:16].reshape(4, 4), entries[16:].reshape(6, 3)
+
+    def inverse_pose_columns(self, q):
+        """`vslib.robots.inverse_pose_columns` in closed form: ``Te^-1 = [[R, xi], [0, 1]]``
+        (Eq. (2)) and its derivatives, ``(R (3, 3), xi (3,), dR (9, 3), dxi (3, 3))``.
+
+        ``R = Re^T`` has rows ``(c1 c23, s1 c23, s23)``, ``(-c1 s23, -s1 s23, c23)``,
+        ``(s1, -c1, 0)``; ``xi = -R pe = (-(l2 c3 + l3 + h s23), l2 s3 - h c23, 0)`` with
+        ``h`` the shoulder height (``xi`` does not depend on ``q1``); ``dR/dq2 = dR/dq3``.
+        Equal to the generic route from `kinematics` (to round-off; tested). No input checks.
+        """
+        q1, q2, q3 = q
+        q23 = q2 + q3
+        c1, s1 = math.cos(q1), math.sin(q1)
+        c3, s3 = math.cos(q3), math.sin(q3)
+        c23, s23 = math.cos(q23), math.sin(q23)
+        l2, l3 = self.lengths
+        h = self.shoulder_height
+        c1c23, s1c23, c1s23, s1s23 = c1 * c23, s1 * c23, c1 * s23, s1 * s23
+        along = l2 * s3 - h * c23  # xi_2, and dxi_1/dq3
+        across = l2 * c3 + h * s23  # -(xi_1 + l3), and dxi_2/dq3
+        entries = np.array(
+            (
+                c1c23, s1c23, s23, -c1s23, -s1s23, c23, s1, -c1, 0.0,  # R, row-major
+                -(across + l3), along, 0.0,  # xi
+                # dR: entry (row-major) by joint
+                -s1c23, -c1s23, -c1s23,
+                c1c23, -s1s23, -s1s23,
+                0.0, c23, c23,
+                s1s23, -c1c23, -c1c23,
+                -c1s23, -s1c23, -s1c23,
+                0.0, -s23, -s23,
+                c1, 0.0, 0.0,
+                s1, 0.0, 0.0,
+                0.0, 0.0, 0.0,
+                # dxi: entry by joint
+                0.0, -h * c23, along,
+                0.0, h * s23, across,
+                0.0, 0.0, 0.0,
+            )
+        )  # fmt: skip
+        return (
+            entries[:9].reshape(3, 3),
+            entries[9:12],
+            entries[12:39].reshape(9, 3),
+            entries[39:].reshape(3, 3),
+        )
+
+    def kinematics_batch(self, Q):
+        """``(Te (T, 4, 4), J (T, 6, 3))`` at every row of ``Q`` (T, 3), in closed form (the
+        formulas of `kinematics`, evaluated on arrays)."""
+        Q = self._check_batch(Q)
+        q23 = Q[:, 1] + Q[:, 2]
+        te, jac = self._pose_entries(
+            np.cos(Q[:, 0]), np.sin(Q[:, 0]), np.cos(Q[:, 1]), np.sin(Q[:, 1]),
+            np.cos(q23), np.sin(q23),
+        )  # fmt: skip
+        count = Q.shape[0]
+        return _stack_entries(te, count, (4, 4)), _stack_entries(jac, count, (6, 3))
+
     # -- dynamics --------------------------------------------------------------------
-    def _inertia_terms(self, q):
-        c2, s2 = math.cos(q[1]), math.sin(q[1])
-        c3, s3 = math.cos(q[2]), math.sin(q[2])
-        c23, s23 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2])
+    def _inertia_entries(self, c2, s2, c3, s3, c23, s23):
+        """``(H11, H22, H23, dH11/dq2, dH11/dq3, dH22/dq3)`` from the cosines and sines of
+        ``q2``, ``q3`` and ``q2 + q3``: floats for one sample, ``(T,)`` arrays for many."""
         h11 = (
             self.I1
             + self._h11_c2 * c2 * c2
@@ -288,6 +405,24 @@ class PaperArm(DHArm):
         dh22_dq3 = -self._h22_c3 * s3
         return h11, h22, h23, dh11_dq2, dh11_dq3, dh22_dq3
 
+    def _inertia_terms(self, q):
+        q23 = q[1] + q[2]
+        return self._inertia_entries(
+            math.cos(q[1]), math.sin(q[1]), math.cos(q[2]), math.sin(q[2]),
+            math.cos(q23), math.sin(q23),
+        )  # fmt: skip
+
+    def _inertia_terms_batch(self, Q):
+        q23 = Q[:, 1] + Q[:, 2]
+        return self._inertia_entries(
+            np.cos(Q[:, 1]), np.sin(Q[:, 1]), np.cos(Q[:, 2]), np.sin(Q[:, 2]),
+            np.cos(q23), np.sin(q23),
+        )  # fmt: skip
+
+    def _inertia_matrix_entries(self, terms):
+        h11, h22, h23 = terms[:3]
+        return (h11, 0.0, 0.0, 0.0, h22, h23, 0.0, h23, self._h33)
+
     def inertia(self, q):
         """Joint-space inertia matrix ``H(q)``, shape ``(3, 3)``, Eq. (36).
 
@@ -296,8 +431,14 @@ class PaperArm(DHArm):
         two-rod one; ``H12 = H13 = 0`` because the rods' motion in their plane is
         orthogonal to the motion the first joint gives them.
         """
-        h11, h22, h23, *_ = self._inertia_terms(self._check_q(q))
-        return np.array([[h11, 0.0, 0.0], [0.0, h22, h23], [0.0, h23, self._h33]])
+        terms = self._inertia_terms(self._check_q(q))
+        return np.array(self._inertia_matrix_entries(terms)).reshape(3, 3)
+
+    def inertia_batch(self, Q):
+        """``H`` of `inertia` at every row of ``Q`` (T, 3): shape ``(T, 3, 3)``, Eq. (36)."""
+        Q = self._check_batch(Q)
+        terms = self._inertia_terms_batch(Q)
+        return _stack_entries(self._inertia_matrix_entries(terms), Q.shape[0], (3, 3))
 
     def inertia_derivatives(self, q):
         """Partial derivatives ``dH/dq_k``, shape ``(3, 3, 3)`` indexed ``[k, i, j]``."""
@@ -309,16 +450,31 @@ class PaperArm(DHArm):
         dh[2, 1, 2] = dh[2, 2, 1] = 0.5 * dh22_dq3
         return dh
 
+    def inertia_derivatives_batch(self, Q):
+        """``dH/dq`` of `inertia_derivatives` at every row of ``Q`` (T, 3): shape
+        ``(T, 3, 3, 3)`` indexed ``[t, k, i, j] = dH_ij/dq_k``."""
+        Q = self._check_batch(Q)
+        *_, dh11_dq2, dh11_dq3, dh22_dq3 = self._inertia_terms_batch(Q)
+        dh = np.zeros((Q.shape[0], 3, 3, 3))
+        dh[:, 1, 0, 0] = dh11_dq2
+        dh[:, 2, 0, 0] = dh11_dq3
+        dh[:, 2, 1, 1] = dh22_dq3
+        dh[:, 2, 1, 2] = dh[:, 2, 2, 1] = 0.5 * dh22_dq3
+        return dh
+
+    @staticmethod
+    def _coriolis_entries(terms, w1, w2, w3):
+        """``2 C`` (9, row-major) from the ``dH`` terms and ``qd``: floats or arrays."""
+        *_, a2, a3, d3 = terms
+        return (
+            a2 * w2 + a3 * w3, a2 * w1, a3 * w1,
+            -a2 * w1, d3 * w3, d3 * (w2 + w3),
+            -a3 * w1, -d3 * w2, 0.0,
+        )  # fmt: skip
+
     def _coriolis(self, q, qd, terms=None):
-        *_, a2, a3, d3 = terms if terms is not None else self._inertia_terms(q)
-        w1, w2, w3 = qd
-        return 0.5 * np.array(
-            [
-                [a2 * w2 + a3 * w3, a2 * w1, a3 * w1],
-                [-a2 * w1, d3 * w3, d3 * (w2 + w3)],
-                [-a3 * w1, -d3 * w2, 0.0],
-            ]
-        )
+        terms = terms if terms is not None else self._inertia_terms(q)
+        return 0.5 * np.array(self._coriolis_entries(terms, *qd)).reshape(3, 3)
 
     def coriolis(self, q, qd):
         """Coriolis and centrifugal matrix ``C(q, qd)`` from the Christoffel symbols.
@@ -330,14 +486,22 @@ class PaperArm(DHArm):
         """
         return self._coriolis(self._check_q(q), self._check_q(qd, "qd"))
 
-    def _gravity(self, q):
-        c2, c23 = math.cos(q[1]), math.cos(q[1] + q[2])
+    def _gravity_entries(self, c2, c23):
         g3 = self._g23 * c23
-        return np.array([0.0, self._g2 * c2 + g3, g3])
+        return (0.0, self._g2 * c2 + g3, g3)
+
+    def _gravity(self, q):
+        return np.array(self._gravity_entries(math.cos(q[1]), math.cos(q[1] + q[2])))
 
     def gravity(self, q, check=True):
         """Gravity torque ``G(q) = dU/dq``, shape ``(3,)``; ``check`` as in `kinematics`."""
         return self._gravity(self._check_q(q) if check else q)
+
+    def gravity_batch(self, Q):
+        """``G`` of `gravity` at every row of ``Q`` (T, 3): shape ``(T, 3)``."""
+        Q = self._check_batch(Q)
+        entries = self._gravity_entries(np.cos(Q[:, 1]), np.cos(Q[:, 1] + Q[:, 2]))
+        return _stack_entries(entries, Q.shape[0], (3,))
 
     def potential_energy(self, q):
         """Gravitational potential energy ``U(q)`` (J), zero at the base plane."""
@@ -352,17 +516,51 @@ class PaperArm(DHArm):
     def _dynamics(self, q, qd):
         """``(H, C, G)`` at once, without input checks (the simulator's hot path)."""
         terms = self._inertia_terms(q)
-        h11, h22, h23 = terms[:3]
-        inertia = np.array([[h11, 0.0, 0.0], [0.0, h22, h23], [0.0, h23, self._h33]])
+        inertia = np.array(self._inertia_matrix_entries(terms)).reshape(3, 3)
         return inertia, self._coriolis(q, qd, terms), self._gravity(q)
 
-    def _forward_dynamics(self, q, qd, tau):
-        inertia, coriolis, gravity = self._dynamics(q, qd)
-        r1, r2, r3 = tau - coriolis @ qd - gravity
-        # H is block diagonal: diag(h11, 2x2 planar block); solve it by hand (cheaper)
-        h11, h22, h23, h33 = inertia[0, 0], inertia[1, 1], inertia[1, 2], inertia[2, 2]
+    def dynamics_batch(self, Q, Qd):
+        """``(H, C, G)`` of `dynamics` at every row of ``(Q, Qd)`` (T, 3): shapes
+        ``(T, 3, 3)``, ``(T, 3, 3)``, ``(T, 3)``; Eq. (36) with the Christoffel ``C``."""
+        return self._dynamics_batch(self._check_batch(Q), self._check_batch(Qd, "Qd"))[1:]
+
+    def _dynamics_batch(self, Q, Qd):
+        count = Q.shape[0]
+        terms = self._inertia_terms_batch(Q)
+        inertia = _stack_entries(self._inertia_matrix_entries(terms), count, (3, 3))
+        coriolis = 0.5 * _stack_entries(
+            self._coriolis_entries(terms, Qd[:, 0], Qd[:, 1], Qd[:, 2]), count, (3, 3)
+        )
+        gravity = _stack_entries(
+            self._gravity_entries(np.cos(Q[:, 1]), np.cos(Q[:, 1] + Q[:, 2])), count, (3,)
+        )
+        return terms, inertia, coriolis, gravity
+
+    def _solve_entries(self, terms, r1, r2, r3):
+        """``H^-1 r`` by hand: ``H`` is block diagonal, ``diag(h11, 2 x 2 planar block)``."""
+        h11, h22, h23 = terms[:3]
+        h33 = self._h33
         det = h22 * h33 - h23 * h23
-        return np.array([r1 / h11, (h33 * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det])
+        return (r1 / h11, (h33 * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det)
+
+    def _forward_dynamics(self, q, qd, tau):
+        terms = self._inertia_terms(q)
+        coriolis = self._coriolis(q, qd, terms)
+        r1, r2, r3 = (tau - coriolis @ qd - self._gravity(q)).tolist()
+        return np.array(self._solve_entries(terms, r1, r2, r3))
+
+    def forward_dynamics_batch(self, Q, Qd, Tau):
+        """``qdd = H^-1 (tau - C qd - G)`` of `forward_dynamics` at every row of
+        ``(Q, Qd, Tau)`` (T, 3): shape ``(T, 3)``, Eq. (36)."""
+        Q, Qd, Tau = (
+            self._check_batch(Q),
+            self._check_batch(Qd, "Qd"),
+            self._check_batch(Tau, "Tau"),
+        )
+        terms, _, coriolis, gravity = self._dynamics_batch(Q, Qd)
+        residual = Tau - (coriolis @ Qd[:, :, None])[:, :, 0] - gravity
+        entries = self._solve_entries(terms, residual[:, 0], residual[:, 1], residual[:, 2])
+        return _stack_entries(entries, Tau.shape[0], (3,))
 
     def forward_dynamics(self, q, qd, tau, check=True):
         """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``; ``check`` as in `kinematics`."""
@@ -373,12 +571,57 @@ class PaperArm(DHArm):
         return self._forward_dynamics(q, qd, tau)
 
 
-def inverse_pose_derivatives(arm, q):
-    """``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and its partial derivatives in ``q``.
+#: ``vec(-sk(w)) = _NEG_SKEW_COLUMNS @ w`` and ``sk(-x).ravel() = x @ _NEG_SKEW_BASIS``.
+_NEG_SKEW_COLUMNS = -SKEW_BASIS.T
+_NEG_SKEW_BASIS = -SKEW_BASIS
+
+
+def inverse_pose_columns(arm, q):
+    """``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and its partial derivatives as columns.
 
     With the geometric Jacobian columns ``(v_k, omega_k)`` (base frame, at the end-effector
     origin ``pe``): ``dR/dq_k = -R sk(omega_k)`` and ``dxi/dq_k = R (omega_k x pe - v_k)``,
-    because ``R = Re^T`` and ``xi = -Re^T pe``.
+    because ``R = Re^T`` and ``xi = -Re^T pe``. The control step's route: a few small
+    products (``ndarray.dot``, cheaper than ``@`` on arrays this small).
+
+    Parameters
+    ----------
+    arm : DHArm
+    q : ndarray, shape (n,)
+        Joint angles (not checked: this is a hot path; callers check).
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+    xi : ndarray, shape (3,)
+    dR : ndarray, shape (9, n)
+        Column ``k`` is ``dR/dq_k`` flattened row-major.
+    dxi : ndarray, shape (3, n)
+        Column ``k`` is ``dxi/dq_k``.
+
+    An arm with a closed form of its own (`PaperArm.inverse_pose_columns`) gives it.
+    """
+    closed_form = getattr(arm, "inverse_pose_columns", None)
+    if closed_form is not None:
+        return closed_form(q)
+    te, jac = arm.kinematics(q, check=False)
+    rotation = te[:3, :3].T
+    position = te[:3, 3]
+    omega = jac[3:]
+    n = omega.shape[1]
+    xi = -rotation.dot(position)
+    # -R sk(omega_k) for every k: (R [-sk(omega_k)]_{l, j}) with (j, k) as columns
+    d_rotation = rotation.dot(_NEG_SKEW_COLUMNS.dot(omega).reshape(3, 3 * n)).reshape(9, n)
+    # omega_k x pe = sk(-pe) omega_k
+    d_xi = rotation.dot(position.dot(_NEG_SKEW_BASIS).reshape(3, 3).dot(omega) - jac[:3])
+    return rotation, xi, d_rotation, d_xi
+
+
+def inverse_pose_derivatives(arm, q):
+    """``Te^-1 = [[R, xi], [0, 1]]`` (Eq. (2)) and its partial derivatives in ``q``.
+
+    `inverse_pose_columns` with the derivatives stacked per joint:
+    ``dR/dq_k = -R sk(omega_k)``, ``dxi/dq_k = R (omega_k x pe - v_k)``.
 
     Parameters
     ----------
@@ -395,13 +638,65 @@ def inverse_pose_derivatives(arm, q):
     dxi : ndarray, shape (n, 3)
         ``dxi[k] = dxi/dq_k``.
     """
-    te, jac = arm.kinematics(q, check=False)
-    rotation = te[:3, :3].T
-    position = te[:3, 3]
-    xi = -rotation @ position
-    skews = (jac[3:].T @ SKEW_BASIS).reshape(-1, 3, 3)  # sk(omega_k), (n, 3, 3)
-    d_rotation = -(rotation @ skews)
-    d_xi = (skews @ position - jac[:3].T) @ rotation.T
+    rotation, xi, d_rotation, d_xi = inverse_pose_columns(arm, q)
+    n = d_xi.shape[1]
+    return rotation, xi, d_rotation.reshape(3, 3, n).transpose(2, 0, 1), d_xi.T
+
+
+def _stack_entries(entries, count, shape):
+    """``(count, *shape)`` array from row-major entries, each a float or a ``(count,)`` array
+    (the closed-form formulas of `PaperArm`, evaluated on arrays of samples)."""
+    out = np.empty((count, len(entries)))
+    for i, entry in enumerate(entries):
+        out[:, i] = entry
+    return out.reshape((count, *shape))
+
+
+def over_samples(function, *arrays):
+    """``function(*row)`` for the rows of ``arrays`` (each ``(T, ...)``), stacked.
+
+    The fallback of the batched methods (``kinematics_batch``, ``dynamics_batch``, ...) for
+    models that have only the per-sample ones (the pybullet arms' dynamics). A function
+    returning a tuple gives a tuple of stacked arrays.
+    """
+    rows = [function(*row) for row in zip(*arrays, strict=True)]
+    if rows and isinstance(rows[0], tuple):
+        return tuple(np.array(part) for part in zip(*rows, strict=True))
+    return np.array(rows)
+
+
+def kinematics_batch(arm, Q):
+    """``(Te (T, 4, 4), J (T, 6, n))`` at the rows of ``Q``: ``arm.kinematics_batch`` when
+    the arm has it (every `DHArm`), else `over_samples` of ``arm.kinematics``."""
+    batched = getattr(arm, "kinematics_batch", None)
+    if batched is not None:
+        return batched(Q)
+    return over_samples(lambda q: arm.kinematics(q, check=False), np.asarray(Q, dtype=float))
+
+
+def inverse_pose_derivatives_batch(arm, Q):
+    """`inverse_pose_derivatives` at every row of ``Q`` (T, n), Eq. (2).
+
+    ``dR/dq_k = -R sk(omega_k)`` and ``dxi/dq_k = R (omega_k x pe - v_k)`` with the
+    Jacobian columns of ``kinematics_batch``, as in the per-sample function.
+
+    Returns
+    -------
+    R : ndarray, shape (T, 3, 3)
+    xi : ndarray, shape (T, 3)
+    dR : ndarray, shape (T, n, 3, 3)
+    dxi : ndarray, shape (T, n, 3)
+    """
+    te, jac = kinematics_batch(arm, Q)
+    count, n = jac.shape[0], jac.shape[2]
+    rotation = te[:, :3, :3].transpose(0, 2, 1)
+    position = te[:, :3, 3]
+    xi = -(rotation @ position[:, :, None])[:, :, 0]
+    skews = (jac[:, 3:].transpose(0, 2, 1) @ SKEW_BASIS).reshape(count, n, 3, 3)
+    d_rotation = -(rotation[:, None] @ skews)
+    d_xi = ((skews @ position[:, None, :, None])[..., 0] - jac[:, :3].transpose(0, 2, 1)) @ (
+        rotation.transpose(0, 2, 1)
+    )
     return rotation, xi, d_rotation, d_xi
 
 

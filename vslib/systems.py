@@ -15,7 +15,9 @@ import numpy as np
 
 from .camera import Camera
 from .imagelines import chord_length
+from .linalg import cross_rows
 from .protocols import Arm, Controller, FramePolicy
+from .robots import kinematics_batch
 
 __all__ = ["ServoSystem", "PointServoSystem", "LineServoSystem"]
 
@@ -119,6 +121,17 @@ class PointServoSystem(ServoSystem):
         depth = homogeneous[:, 2]
         return homogeneous[:, :2] / depth[:, None], depth
 
+    def measure_batch(self, Q):
+        """`measure` at every row of ``Q`` (T, n): image points ``(T, S, 2)`` and depths
+        ``cz`` (m, ``(T, S)``), the pinhole projection of Eq. (3) at each sample."""
+        te, _ = kinematics_batch(self.arm, Q)
+        rotation = te[:, :3, :3].transpose(0, 2, 1)
+        xi = -(rotation @ te[:, :3, 3:])  # (T, 3, 1)
+        in_ee = self.points @ te[:, :3, :3] + xi.transpose(0, 2, 1)  # R x + xi, (T, S, 3)
+        homogeneous = in_ee @ self.camera.M[:, :3].T + self.camera.M[:, 3]
+        depth = homogeneous[..., 2]
+        return homogeneous[..., :2] / depth[..., None], depth
+
     def image_clearance(self, image):
         """Smallest distance (px) of the image points to the border, less the margin."""
         width, height = self.camera.width, self.camera.height
@@ -174,6 +187,19 @@ class LineServoSystem(ServoSystem):
         along = omega @ (rotation @ self.line_direction)
         b = np.cross(through, along)
         return (b / np.linalg.norm(b))[None, :], np.array([through[2]])
+
+    def measure_batch(self, Q):
+        """`measure` at every row of ``Q`` (T, n): normals ``(T, 1, 3)`` and the depths of
+        ``line_point`` (m, ``(T, 1)``), Eqs. (20), (31) at each sample."""
+        te, _ = kinematics_batch(self.arm, Q)
+        rotation_t = te[:, :3, :3]  # R^T = Re
+        omega, chi = self.camera.M[:, :3], self.camera.M[:, 3]
+        offset = self.line_point - te[:, :3, 3]  # (T, 3)
+        through = (offset[:, None, :] @ rotation_t)[:, 0, :] @ omega.T + chi  # R (xP - pe)
+        along = (self.line_direction @ rotation_t) @ omega.T  # R u, then Omega
+        b = cross_rows(through, along)
+        normals = b / np.linalg.norm(b, axis=1)[:, None]
+        return normals[:, None, :], through[:, 2:3]
 
     def image_clearance(self, normals):
         """Chord (px) of the image line inside the image (less ``image_margin`` at the
