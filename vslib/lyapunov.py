@@ -12,13 +12,30 @@ Eqs. (48)-(54)).
 with the plant's acceleration under the applied torque, so comparing it with (54) checks
 the regressors, the adaptive law and the controller together. ``V`` needs the truth:
 it is a tool for checks, never for control.
+
+Along a run, every term is evaluated for all logged samples at once (`sample_terms`,
+`lyapunov_along`): the models' batched methods (``kinematics_batch``,
+``control_terms_batch``, ...) take ``(T, ...)`` arrays; a model without them (the pybullet
+arms' dynamics) is evaluated sample by sample (`vslib.robots.over_samples`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import partial
+
 import numpy as np
 
-__all__ = ["lyapunov_function", "lyapunov_along", "FrameTerms"]
+from .robots import over_samples
+
+__all__ = [
+    "lyapunov_function",
+    "lyapunov_along",
+    "FrameTerms",
+    "SampleTerms",
+    "sample_terms",
+    "controller_gravity",
+]
 
 
 class FrameTerms:
@@ -39,7 +56,8 @@ class FrameTerms:
         )
 
     def active(self, t):
-        """Mask of the frames stored at time ``t``."""
+        """Mask of the frames stored at time ``t``; ``(T, F)`` for an array of times."""
+        t = np.asarray(t, dtype=float)[..., None]
         return (self.t_added <= t + 1e-12) & (self.t_removed > t + 1e-12)
 
     def errors(self, t, theta_hat):
@@ -57,6 +75,45 @@ class FrameTerms:
         errors, _ = self.errors(t, theta_hat)
         return float(np.einsum("ke,ef,kf->", errors, self.K3, errors))
 
+    def batch(self, t, theta_hat):
+        """`history_term` and `energy` at every sample, grouped by the set of active frames.
+
+        The set changes only when a frame is added or removed, so each distinct set is
+        evaluated once for all its samples: ``e_j = W_j theta_hat + c_j`` frame by frame
+        (not from the sums of `vslib.estimation.FrameSet`, whose expansion cancels large
+        terms near the truth), ``sum_j W_j^T K3 e_j`` (46) and ``sum_j e_j^T K3 e_j`` (54).
+
+        Parameters
+        ----------
+        t : array_like, shape (T,)
+        theta_hat : array_like, shape (T, n_params)
+
+        Returns
+        -------
+        history : ndarray, shape (T, n_params)
+        energy : ndarray, shape (T,)
+        """
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        count, m = theta_hat.shape
+        history = np.zeros((count, m))
+        energy = np.zeros(count)
+        masks = self.active(t)
+        if count == 0 or masks.shape[1] == 0:
+            return history, energy
+        sets, group = np.unique(masks, axis=0, return_inverse=True)
+        group = group.reshape(-1)
+        for g, mask in enumerate(sets):
+            if not mask.any():
+                continue
+            rows = np.flatnonzero(group == g)
+            W = self.W[mask].reshape(-1, m)  # (k e, m)
+            errors = (theta_hat[rows] @ W.T).reshape(rows.size, -1, self.K3.shape[0])
+            errors += self.c[mask]
+            weighted = errors @ self.K3.T  # (K3 e_j) per frame
+            history[rows] = weighted.reshape(rows.size, -1) @ W
+            energy[rows] = np.einsum("tke,tke->t", errors, weighted)
+        return history, energy
+
 
 def lyapunov_function(system, q, qd, theta_hat):
     """``V`` of Eq. (48) (Eq. (68) for lines) at one state, with the true parameters."""
@@ -70,48 +127,148 @@ def lyapunov_function(system, q, qd, theta_hat):
     return 0.5 * (kinetic + visual + delta @ ctrl.law.Gamma @ delta)
 
 
-def lyapunov_along(system, result):
+@dataclass
+class SampleTerms:
+    """The per-sample terms of a run that the post-processing shares, each ``(T, ...)``.
+
+    ``measured`` ``(T, S, e)`` the true features (``e`` = 2 for a point, 3 for a line's
+    normal); ``visual`` ``(T, n)``, ``regressor_qd`` ``(T, m)`` and ``depth_hat``
+    ``(T, S)`` the controller's terms (``control_terms``) at the estimate; ``interaction``
+    ``(T, S, e, n)``, ``depth`` ``(T, S)`` and ``depth_rate`` ``(T, S, n)`` the true
+    closed-loop terms (``closed_loop_terms``: ``A``, ``cz``, ``a`` for points; ``L``,
+    ``|b|``, ``c`` for a line).
+    """
+
+    measured: np.ndarray
+    visual: np.ndarray
+    regressor_qd: np.ndarray
+    depth_hat: np.ndarray
+    interaction: np.ndarray
+    depth: np.ndarray
+    depth_rate: np.ndarray
+
+
+def _batched(model, name, per_sample, *arrays):
+    """``model.<name>_batch(*arrays)`` if the model has it, else ``per_sample`` row by row."""
+    batched = getattr(model, f"{name}_batch", None)
+    if batched is not None:
+        return batched(*arrays)
+    return over_samples(per_sample, *arrays)
+
+
+def sample_terms(system, q, qd, theta_hat, measured=None):
+    """The `SampleTerms` of the states ``(q, qd, theta_hat)`` (each ``(T, ...)``, ``T >= 1``).
+
+    ``measured`` (``(T, S, e)``) defaults to the system's true measurement at ``q``.
+    """
+    feature, ctrl = system.feature, system.controller
+    if measured is None:
+        measured = _batched(system, "measure", system.measure, q)[0]
+    if hasattr(feature, "control_terms_batch"):
+        control = feature.control_terms_batch(q, qd, measured, ctrl.yd, theta_hat, ctrl.B)
+    else:
+        control = over_samples(
+            lambda q_, qd_, y_, theta_: feature.control_terms(q_, qd_, y_, ctrl.yd, theta_, ctrl.B),
+            *(q, qd, measured, theta_hat),
+        )
+    if hasattr(feature, "closed_loop_terms_batch"):
+        closed_loop = feature.closed_loop_terms_batch(q, measured, system.theta)
+    else:
+        closed_loop = over_samples(
+            lambda q_, y_: feature.closed_loop_terms(q_, y_, system.theta), q, measured
+        )
+    visual, regressor_qd, depth_hat = control
+    return SampleTerms(
+        measured, visual, regressor_qd, np.reshape(depth_hat, (len(q), -1)), *closed_loop
+    )
+
+
+def controller_gravity(ctrl, arm, q):
+    """``G(q)`` of the controller (its ``gravity``) at every row of ``q`` (T, n): the arm's
+    ``gravity_batch`` when the controller uses the arm's own model (the default), else its
+    ``gravity`` sample by sample."""
+    gravity = ctrl.gravity
+    batched = getattr(arm, "gravity_batch", None)
+    if (
+        batched is not None
+        and isinstance(gravity, partial)
+        and gravity.func == arm.gravity
+        and not gravity.args
+    ):
+        return batched(q)
+    return over_samples(gravity, q)
+
+
+def _quadratic(left, B, right):
+    """``left_s^T B right_s`` for ``(T, S, e)`` arrays: ``(T, S)``."""
+    return np.einsum("tsj,tsj->ts", left @ B, right)
+
+
+def lyapunov_along(system, result, terms=None):
     """``V`` (48), ``Vdot`` (52) and ``Vdot`` predicted by (54) at every logged sample.
 
     Works for any feature that provides ``closed_loop_terms`` (points: ``A``, ``cz``,
-    ``a``; lines: ``L``, ``|b|``, ``c``, Eqs. (68)-(73)) and ``control_regressor``.
+    ``a``; lines: ``L``, ``|b|``, ``c``, Eqs. (68)-(73)) and ``control_terms`` (``Yp^T qd``),
+    batched over the samples when it has ``*_batch`` methods; the dynamics likewise.
+
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+    result : SimulationResult
+        Its ``t, q, qd, theta_hat, y, tau`` and frame log are used.
+    terms : SampleTerms, optional
+        The per-sample terms of ``result`` if already computed (`sample_terms` with
+        ``measured`` from ``result.y``).
 
     Returns
     -------
     V, Vdot, Vdot_predicted : ndarray, shape (T,)
     """
     feature, ctrl, arm = system.feature, system.controller, system.arm
-    terms = FrameTerms(
+    count = result.t.size
+    if count == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    q, qd, theta_hat = result.q, result.qd, result.theta_hat
+    if terms is None:
+        measured = result.y.reshape(count, -1, feature.error_size)
+        terms = sample_terms(system, q, qd, theta_hat, measured)
+    frames = FrameTerms(
         feature, ctrl.K3, result.frame_t, result.frame_t_removed, result.frame_q, result.frame_y
     )
-    count = result.t.size
-    V = np.empty(count)
-    Vdot = np.empty(count)
-    predicted = np.empty(count)
+    history, energy = frames.batch(result.t, theta_hat)
     B, K1, Gamma = ctrl.B, ctrl.K1, ctrl.law.Gamma
-    for i in range(count):
-        t, q, qd, theta_hat = result.t[i], result.q[i], result.qd[i], result.theta_hat[i]
-        measured = result.y[i].reshape(-1, feature.error_size)
-        error = measured - ctrl.yd
-        delta = theta_hat - system.theta
-        interaction, depth, depth_rate = feature.closed_loop_terms(q, measured, system.theta)
-        inertia = arm.inertia(q)
-        V[i] = 0.5 * (
-            qd @ inertia @ qd
-            + np.sum(depth * np.einsum("si,ij,sj->s", error, B, error))
-            + delta @ Gamma @ delta
-        )
-        predicted[i] = -qd @ K1 @ qd - terms.energy(t, theta_hat)
-        # (52): each term from the model, with the plant's acceleration under tau
-        qdd = arm.forward_dynamics(q, qd, result.tau[i])
-        inertia_dot = np.einsum("kij,k->ij", arm.inertia_derivatives(q), qd)
-        feature_rate = (interaction @ qd) / depth[:, None]
-        regressor = feature.control_regressor(q, measured, error, B)
-        theta_hat_dot = -ctrl.law.apply_inverse(regressor.T @ qd + terms.history_term(t, theta_hat))
-        Vdot[i] = (
-            qd @ (inertia @ qdd + 0.5 * inertia_dot @ qd)
-            + delta @ Gamma @ theta_hat_dot
-            + np.sum(depth * np.einsum("si,ij,sj->s", error, B, feature_rate))
-            + 0.5 * np.sum((depth_rate @ qd) * np.einsum("si,ij,sj->s", error, B, error))
-        )
+    error = terms.measured - ctrl.yd  # (T, S, e)
+    delta = theta_hat - system.theta
+    depth = terms.depth
+    inertia = _batched(arm, "inertia", arm.inertia, q)
+    visual_energy = _quadratic(error, B, error)  # (T, S)
+    kinetic = np.einsum("ti,ti->t", (inertia @ qd[:, :, None])[:, :, 0], qd)
+    V = 0.5 * (
+        kinetic
+        + np.sum(depth * visual_energy, axis=1)
+        + np.einsum("ti,ti->t", delta @ Gamma, delta)
+    )
+    predicted = -np.einsum("ti,ti->t", qd @ K1, qd) - energy
+    # (52): each term from the model, with the plant's acceleration under tau
+    qdd = _batched(
+        arm,
+        "forward_dynamics",
+        lambda q_, qd_, tau_: arm.forward_dynamics(q_, qd_, tau_, check=False),
+        q,
+        qd,
+        result.tau,
+    )
+    inertia_dot = np.einsum(
+        "tkij,tk->tij", _batched(arm, "inertia_derivatives", arm.inertia_derivatives, q), qd
+    )
+    feature_rate = (terms.interaction @ qd[:, None, :, None])[..., 0] / depth[..., None]
+    theta_hat_dot = -ctrl.law.apply_inverse_batch(terms.regressor_qd + history)
+    power = (inertia @ qdd[:, :, None] + 0.5 * inertia_dot @ qd[:, :, None])[:, :, 0]
+    depth_rate = np.einsum("tsn,tn->ts", terms.depth_rate, qd)
+    Vdot = (
+        np.einsum("ti,ti->t", qd, power)
+        + np.einsum("ti,ti->t", delta @ Gamma, theta_hat_dot)
+        + np.sum(depth * _quadratic(error, B, feature_rate), axis=1)
+        + 0.5 * np.sum(depth_rate * visual_energy, axis=1)
+    )
     return V, Vdot, predicted

@@ -67,7 +67,7 @@ from .errors import (
     SingularEstimateError,
 )
 from .estimation import FrameSet
-from .lyapunov import lyapunov_along
+from .lyapunov import controller_gravity, lyapunov_along, sample_terms
 
 __all__ = [
     "SimulationResult",
@@ -647,20 +647,19 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
     frame_t, frame_t_removed, frame_q, frame_y = frames.log_arrays()
     feature, ctrl = system.feature, system.controller
     count = t.size
-    image = np.empty((count, feature.n_errors))
-    tau = np.empty((count, n))
-    depth = np.empty((count, feature.n_features))
-    depth_hat = np.empty((count, feature.n_features))
-    with np.errstate(all="ignore"):
-        for i in range(count):
-            measured, _ = system.measure(q[i])
-            image[i] = measured.ravel()
-            visual, _, estimated = feature.control_terms(
-                q[i], qd[i], measured, ctrl.yd, theta_hat[i], ctrl.B
-            )
-            tau[i] = ctrl.gravity(q[i]) - ctrl.K1 @ qd[i] + visual
-            depth_hat[i] = estimated
-            depth[i] = feature.depth(q[i], system.theta)
+    terms = None
+    if count:
+        # every sample at once (the models' batched methods; see vslib.lyapunov)
+        with np.errstate(all="ignore"):
+            terms = sample_terms(system, q, qd, theta_hat)
+            gravity = controller_gravity(ctrl, system.arm, q)
+            tau = gravity - qd @ ctrl.K1.T + terms.visual
+        image = terms.measured.reshape(count, feature.n_errors)
+        depth, depth_hat = terms.depth, terms.depth_hat
+    else:
+        image = np.zeros((0, feature.n_errors))
+        tau = np.zeros((0, n))
+        depth = depth_hat = np.zeros((0, feature.n_features))
     if applied is not None and len(applied):
         tau[: len(applied)] = applied
     result = SimulationResult(
@@ -687,7 +686,7 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
         info={"experiment": system.name, "policy": system.policy.name, "n_frames": len(frames)},
     )
     with np.errstate(all="ignore"):
-        result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result)
+        result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result, terms)
     return _drop_non_finite(result)
 
 
