@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from vslib.checks import summarize, summarize_line
-from vslib.errors import ConfigError, ShapeError
+from vslib.errors import ConfigError
 from vslib.experiments import build_line_system, build_point_system
 from vslib.simulate import STATUSES, STOP_STATUSES, simulate
 
@@ -225,37 +225,13 @@ def _paper_torque_limits():
     )
 
 
-_NAN_TAU_AT_THE_STOP = pytest.mark.xfail(
-    strict=True,
-    raises=ShapeError,
-    reason=(
-        "the clipped torque keeps the state finite, the run stops (left_image at t = 0.03 s),"
-        " and the control law at that last sample is NaN: assemble_result "
-        "(vslib/simulate.py:690) calls lyapunov_along, whose checked "
-        "arm.forward_dynamics(q, qd, result.tau[i]) (vslib/lyapunov.py:106 -> "
-        "vslib/robots.py:570 -> vslib/linalg.py:63) raises ShapeError: tau: contains "
-        "non-finite values [nan nan nan], before the non-finite samples are dropped"
-    ),
-)
-_NO_SAMPLE_LEFT = pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason=(
-        "with the literal gains every logged quantity at t = 0 is already non-finite, so "
-        "assemble_result drops every sample; PybulletResult.realtime_factor then reads "
-        "self.t[-1] of an empty array (vslib/plant_pybullet/plant.py:278 -> :99): "
-        "IndexError: index -1 is out of bounds for axis 0 with size 0"
-    ),
-)
-
-
 @pytest.mark.parametrize(
     ("gain_scale", "limits"),
     [
         pytest.param("config", False, id="config-scale-no-limits"),
-        pytest.param("config", True, id="config-scale-paper-limits", marks=_NAN_TAU_AT_THE_STOP),
-        pytest.param(1.0, False, id="literal-gains-no-limits", marks=_NO_SAMPLE_LEFT),
-        pytest.param(1.0, True, id="literal-gains-paper-limits", marks=_NAN_TAU_AT_THE_STOP),
+        pytest.param("config", True, id="config-scale-paper-limits"),
+        pytest.param(1.0, False, id="literal-gains-no-limits"),
+        pytest.param(1.0, True, id="literal-gains-paper-limits"),
     ],
 )
 def test_pybullet_with_huge_B_stops_with_a_status(tmp_path, gain_scale, limits):

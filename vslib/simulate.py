@@ -649,8 +649,9 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
     count = t.size
     terms = None
     if count:
-        # every sample at once (the models' batched methods; see vslib.lyapunov)
-        with np.errstate(all="ignore"):
+        # every sample at once (the models' batched methods; see vslib.lyapunov), on one
+        # BLAS thread: the products are small, and two threads make them far slower
+        with np.errstate(all="ignore"), threadpool_limits(limits=1, user_api="blas"):
             terms = sample_terms(system, q, qd, theta_hat)
             gravity = controller_gravity(ctrl, system.arm, q)
             tau = gravity - qd @ ctrl.K1.T + terms.visual
@@ -685,7 +686,11 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
         wall_time_s=wall,
         info={"experiment": system.name, "policy": system.policy.name, "n_frames": len(frames)},
     )
-    with np.errstate(all="ignore"):
+    # drop the samples from the first non-finite one before the Lyapunov terms, which
+    # need finite states, torques and measurements (a NaN torque under a torque clip)
+    if _drop_non_finite(result).t.size < count:
+        terms = None
+    with np.errstate(all="ignore"), threadpool_limits(limits=1, user_api="blas"):
         result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result, terms)
     return _drop_non_finite(result)
 
