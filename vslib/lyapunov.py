@@ -78,8 +78,8 @@ class FrameTerms:
     def batch(self, t, theta_hat):
         """`history_term` and `energy` at every sample, grouped by the set of active frames.
 
-        The set changes only when a frame is added or removed, so each distinct set is
-        evaluated once for all its samples: ``e_j = W_j theta_hat + c_j`` frame by frame
+        The set changes only when a frame is added or removed, so each run of samples with
+        one set is evaluated at once: ``e_j = W_j theta_hat + c_j`` frame by frame
         (not from the sums of `vslib.estimation.FrameSet`, whose expansion cancels large
         terms near the truth), ``sum_j W_j^T K3 e_j`` (46) and ``sum_j e_j^T K3 e_j`` (54).
 
@@ -100,17 +100,19 @@ class FrameTerms:
         masks = self.active(t)
         if count == 0 or masks.shape[1] == 0:
             return history, energy
-        sets, group = np.unique(masks, axis=0, return_inverse=True)
-        group = group.reshape(-1)
-        for g, mask in enumerate(sets):
+        # runs of consecutive samples with one set of active frames
+        starts = np.flatnonzero(np.any(masks[1:] != masks[:-1], axis=1)) + 1
+        bounds = np.concatenate(([0], starts, [count]))
+        for first, end in zip(bounds[:-1], bounds[1:], strict=True):
+            mask = masks[first]
             if not mask.any():
                 continue
-            rows = np.flatnonzero(group == g)
+            rows = slice(first, end)
             W = self.W[mask].reshape(-1, m)  # (k e, m)
-            errors = (theta_hat[rows] @ W.T).reshape(rows.size, -1, self.K3.shape[0])
+            errors = (theta_hat[rows] @ W.T).reshape(end - first, -1, self.K3.shape[0])
             errors += self.c[mask]
             weighted = errors @ self.K3.T  # (K3 e_j) per frame
-            history[rows] = weighted.reshape(rows.size, -1) @ W
+            history[rows] = weighted.reshape(end - first, -1) @ W
             energy[rows] = np.einsum("tke,tke->t", errors, weighted)
         return history, energy
 
