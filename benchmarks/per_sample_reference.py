@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from vslib.lyapunov import FrameTerms
+from vslib.simulate import SimulationResult
 
 
 def post_process(system, t, q, qd, theta_hat, frame_log, applied=None):
@@ -56,9 +57,7 @@ def post_process(system, t, q, qd, theta_hat, frame_log, applied=None):
     if applied is not None and len(applied):
         tau[: len(applied)] = applied
     with np.errstate(all="ignore"):
-        V, Vdot, predicted = lyapunov_per_sample(
-            system, t, q, qd, theta_hat, image, tau, frame_log
-        )
+        V, Vdot, predicted = lyapunov_per_sample(system, t, q, qd, theta_hat, image, tau, frame_log)
     return {
         "y": image,
         "tau": tau,
@@ -109,6 +108,30 @@ def lyapunov_per_sample(system, t, q, qd, theta_hat, y, tau, frame_log):
 def post_process_result(system, result, applied=None):
     """`post_process` of a `vslib.simulate.SimulationResult`'s states and frame log."""
     frame_log = (result.frame_t, result.frame_t_removed, result.frame_q, result.frame_y)
-    return post_process(
-        system, result.t, result.q, result.qd, result.theta_hat, frame_log, applied
+    return post_process(system, result.t, result.q, result.qd, result.theta_hat, frame_log, applied)
+
+
+def assemble_per_sample(system, frames, t, states, status, message, mode, wall, applied=None):
+    """A drop-in for `vslib.simulate.assemble_result` with the per-sample post-processing
+    (the benchmark's baseline run: the same loop, the old post-processing; samples that
+    are not finite are not dropped)."""
+    n = system.arm.n
+    q, qd, theta_hat = states[:, :n], states[:, n : 2 * n], states[:, 2 * n :]
+    frame_log = frames.log_arrays()
+    arrays = post_process(system, t, q, qd, theta_hat, frame_log, applied)
+    return SimulationResult(
+        t=t,
+        q=q,
+        qd=qd,
+        theta_hat=theta_hat,
+        yd=system.controller.yd.ravel().copy(),
+        frame_t=frame_log[0],
+        frame_t_removed=frame_log[1],
+        frame_q=frame_log[2],
+        frame_y=frame_log[3],
+        status=status,
+        message=message,
+        mode=mode,
+        wall_time_s=wall,
+        **arrays,
     )
