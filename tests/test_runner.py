@@ -144,6 +144,9 @@ def test_finished_notebook_moves_its_files(run):
     assert summary["count"] == 3  # -p values are YAML scalars
     manifest = (target / ".manifests" / "a_ok.txt").read_text().split()
     assert manifest == ["a_ok.png", "a_ok_run"]
+    executed = (run["root"] / "executed" / "a_ok.ipynb").read_text()
+    assert ".partial-" not in executed, "the executed copy names the staging folder"
+    assert json.dumps(str(target.resolve()))[1:-1] in executed
 
 
 def test_kernels_use_the_inline_backend(run):

@@ -324,6 +324,25 @@ def install_outputs(staging, target, stem: str) -> list[str]:
     return names
 
 
+def _name_final_paths(notebook_path: Path, staging: Path, target: Path, executed: Path) -> None:
+    """In an executed copy, name the folder its files were moved to, not the staging one
+    (papermill's injected parameters cell and its metadata)."""
+    import nbformat
+
+    notebook = nbformat.read(notebook_path, as_version=4)
+    old, new = str(staging.resolve()), str(target.resolve())
+    for cell in notebook.cells:
+        if "injected-parameters" in cell.metadata.get("tags", []):
+            cell.source = cell.source.replace(old, new)
+    papermill_metadata = notebook.metadata.get("papermill", {})
+    parameters = papermill_metadata.get("parameters", {})
+    if parameters.get("output_dir") == old:
+        parameters["output_dir"] = new
+    if "output_path" in papermill_metadata:
+        papermill_metadata["output_path"] = str(executed)
+    nbformat.write(notebook, notebook_path)
+
+
 def _describe(error: BaseException) -> str:
     """One line for a notebook failure (papermill's error names the cell)."""
     ename = getattr(error, "ename", None)
@@ -395,6 +414,7 @@ def run_notebook(
                 os.replace(executed_partial, failed)
                 record.executed = failed
             return record
+        _name_final_paths(executed_partial, staging, target, executed)
         with _INSTALL_LOCK:
             record.files = install_outputs(staging, target, path.stem)
         os.replace(executed_partial, executed)
