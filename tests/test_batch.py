@@ -356,3 +356,20 @@ def test_lyapunov_along_recomputes_the_terms(point_system):
     assert_close(V, result.V)
     assert_close(Vdot, result.Vdot)
     assert_close(predicted, result.Vdot_predicted)
+
+
+def test_terms_follow_a_sign_taken_from_the_projection_matrix(point_system, rng):
+    """``fixed_sign=None`` takes sign(pz) from the first ``M``: the cached copy the control
+    step appends to ``theta_hat`` must follow it."""
+    feature = PointFeature(point_system.arm)
+    M = -point_system.camera.M  # the same projection with pz < 0
+    feature.true_parameters(M, point_system.points)
+    assert feature.fixed_sign == -1.0
+    Q, Qd, images, goal, theta_hat, gain = feature_inputs(feature, rng, count=5)
+    for q, qd, y, th in zip(Q, Qd, images, theta_hat, strict=True):
+        _, _, depth_hat = feature.control_terms(q, qd, y, goal, th, gain)
+        assert_close(depth_hat, np.atleast_1d(feature.depth(q, th)))
+    _, _, depth_hat = feature.control_terms_batch(Q, Qd, images, goal, theta_hat, gain)
+    assert_close(
+        depth_hat[:, 0], [feature.depth(q, th) for q, th in zip(Q, theta_hat, strict=True)]
+    )

@@ -170,9 +170,18 @@ class PointFeature:
         self._index_rows = self._index.reshape(3 * self.n_points, N_LIFT)
         self._index_points = self._index.reshape(self.n_points, 3 * N_LIFT)
         self._n_phi = self.n_params + 1
-        self._fixed = np.array([self.fixed_sign])
         # one point: phi is a permutation of its Theta entries (the control step's scatter)
         self._gather = np.argsort(self._index_points[0])[:-1] if self.n_points == 1 else None
+
+    @property
+    def fixed_sign(self):
+        """``sign(pz)``, the fixed value of the normalized ``M34`` (Eq. (9)): a float."""
+        return self._fixed_sign
+
+    @fixed_sign.setter
+    def fixed_sign(self, value):
+        self._fixed_sign = float(value)
+        self._fixed = np.array([self._fixed_sign])  # what the control step appends
 
     def __repr__(self):
         shared = "" if self.shared else ", shared=False"
