@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve().parent
@@ -132,15 +133,17 @@ def per_sample_post_processing():
 
 def cpu_post_processing(system, result):
     """CPU seconds of the batched and of the per-sample post-processing of ``result``."""
-    start = time.process_time()
-    with np.errstate(all="ignore"):
-        terms = sample_terms(system, result.q, result.qd, result.theta_hat)
-        controller_gravity(system.controller, system.arm, result.q)
-        lyapunov_along(system, result, terms)
-    batched = time.process_time() - start
-    start = time.process_time()
-    post_process_result(system, result)
-    return batched, time.process_time() - start
+    with threadpool_limits(limits=1, user_api="blas"):  # as in assemble_result
+        start = time.process_time()
+        with np.errstate(all="ignore"):
+            terms = sample_terms(system, result.q, result.qd, result.theta_hat)
+            controller_gravity(system.controller, system.arm, result.q)
+            lyapunov_along(system, result, terms)
+        batched = time.process_time() - start
+        start = time.process_time()
+        post_process_result(system, result)
+        per_sample = time.process_time() - start
+    return batched, per_sample
 
 
 def relative_difference(first, second):

@@ -30,6 +30,12 @@ frame, ``v`` at the end-effector origin; ``kinematics(q)`` both at once; ``inert
 ``forward_dynamics(q, qd, tau)``: the `vslib.protocols.Arm` protocol. The methods check
 their inputs; ``kinematics``, ``dynamics``, ``gravity`` and ``forward_dynamics`` take
 ``check=False`` for the simulators' hot path, which passes float arrays it made itself.
+
+Batched over the samples of a run (the post-processing of `vslib.simulate`), optionally:
+``kinematics_batch(Q)`` (every `DHArm`: ``(T, 4, 4)``, ``(T, 6, n)``) and, for `PaperArm`,
+``inertia_batch``, ``inertia_derivatives_batch``, ``gravity_batch``, ``dynamics_batch``
+and ``forward_dynamics_batch``, each equal to its per-sample method row by row. An arm
+without them (the pybullet arms' dynamics) is evaluated sample by sample (`over_samples`).
 """
 
 from __future__ import annotations
