@@ -569,14 +569,21 @@ def run_notebooks(
                 _print(f"    executed copy with the traceback: {record.executed}", stream=stream)
         return record
 
-    if jobs == 1:
-        records = [one(index, path) for index, path in enumerate(notebooks, 1)]
-    else:
-        with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
-            futures = [
-                pool.submit(_in_worker_thread, one, i, path) for i, path in enumerate(notebooks, 1)
-            ]
-            records = [future.result() for future in futures]
+    # papermill's cwd= changes the process's working directory for the run and restores
+    # the one it found: two notebooks in parallel threads can leave it in notebooks/
+    cwd = os.getcwd()
+    try:
+        if jobs == 1:
+            records = [one(index, path) for index, path in enumerate(notebooks, 1)]
+        else:
+            with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
+                futures = [
+                    pool.submit(_in_worker_thread, one, i, path)
+                    for i, path in enumerate(notebooks, 1)
+                ]
+                records = [future.result() for future in futures]
+    finally:
+        os.chdir(cwd)
     failed = [record for record in records if not record.ok]
     total = sum(record.seconds for record in records)
     if failed:
