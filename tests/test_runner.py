@@ -23,7 +23,7 @@ pytest.importorskip("papermill")
 
 #: Written by every synthetic notebook: a figure shown inline and saved, a folder, a summary.
 WRITES = """
-import json, pathlib
+import json, os, pathlib
 import matplotlib
 import matplotlib.pyplot as plt
 out = pathlib.Path(output_dir)
@@ -33,7 +33,8 @@ fig.savefig(out / f"{stem}.png")
 (out / f"{stem}_run").mkdir()
 (out / f"{stem}_run" / "arrays.txt").write_text("new")
 (out / "summary.json").write_text(json.dumps({"label": label, "count": count,
-                                                "backend": matplotlib.get_backend()}))
+                                                "backend": matplotlib.get_backend(),
+                                                "cwd": os.getcwd()}))
 """
 
 
@@ -71,7 +72,7 @@ def tree(folder):
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """One `vslib notebooks` run over a good and a failing notebook, through cli.main."""
+    """One `vslib notebooks -j 2` run over a good and a failing notebook, through cli.main."""
     root = tmp_path_factory.mktemp("runner")
     notebooks = root / "notebooks"
     notebooks.mkdir()
@@ -93,6 +94,8 @@ def run(tmp_path_factory):
         "--executed-dir",
         str(root / "executed"),
         "--no-progress",
+        "--jobs",
+        "2",
         "-p",
         "label=from the command line",
         "-p",
@@ -101,6 +104,7 @@ def run(tmp_path_factory):
     saved = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "Agg"  # as in CI: must not reach the kernels
     stdout = io.StringIO()
+    cwd = os.getcwd()
     try:
         with redirect_stdout(stdout):
             code = cli.main(argv)
@@ -112,6 +116,7 @@ def run(tmp_path_factory):
         "before": before,
         "code": code,
         "out": stdout.getvalue(),
+        "cwd_kept": os.getcwd() == cwd,
     }
 
 
@@ -152,6 +157,8 @@ def test_finished_notebook_moves_its_files(run):
 def test_kernels_use_the_inline_backend(run):
     summary = json.loads((run["target"] / "summaries" / "a_ok.json").read_text())
     assert summary["backend"] == runner.INLINE_BACKEND
+    assert summary["cwd"] == str(run["root"] / "notebooks"), "the kernel runs in notebooks/"
+    assert run["cwd_kept"], "the runner changed the working directory of its process"
     executed = nbformat.read(run["root"] / "executed" / "a_ok.ipynb", as_version=4)
     images = [
         output

@@ -363,7 +363,6 @@ def run_notebook(
     *,
     progress=False,
     kernel_name=KERNEL_NAME,
-    stdout=None,
 ) -> NotebookRun:
     """Execute one notebook into ``target`` atomically; never raises for a failed notebook.
 
@@ -382,7 +381,13 @@ def run_notebook(
         Show papermill's progress bar.
     """
     papermill = _require_extra()
-    path, target, executed = Path(path), Path(target), Path(executed)
+    # Absolute paths: nothing below depends on the working directory, which stays as it is
+    # (the kernel gets its own, the notebook's folder, so notebooks can run in threads).
+    path, target, executed = (
+        Path(path).absolute(),
+        Path(target).absolute(),
+        Path(executed).absolute(),
+    )
     record = NotebookRun(name=path.name, target=target)
     target.mkdir(parents=True, exist_ok=True)
     executed.parent.mkdir(parents=True, exist_ok=True)
@@ -402,9 +407,11 @@ def run_notebook(
                     str(executed_partial),
                     parameters=params,
                     kernel_name=kernel_name,
-                    cwd=str(path.parent.resolve()),
                     progress_bar=progress,
                     config=_kernel_config(),
+                    # the kernel's working directory, without papermill's cwd=, which
+                    # changes the whole process's (a race between parallel notebooks)
+                    resources={"metadata": {"path": str(path.parent)}},
                 )
         except Exception as error:  # a failing notebook must not stop the others
             record.error = _describe(error)
@@ -569,8 +576,8 @@ def run_notebooks(
                 _print(f"    executed copy with the traceback: {record.executed}", stream=stream)
         return record
 
-    # papermill's cwd= changes the process's working directory for the run and restores
-    # the one it found: two notebooks in parallel threads can leave it in notebooks/
+    # The runner never changes the working directory (run_notebook gives each kernel its
+    # own); restore it anyway, should a notebook engine change it.
     cwd = os.getcwd()
     try:
         if jobs == 1:
