@@ -50,8 +50,10 @@ test-fast: venv
 # Every notebook at full size: figures into figures/, summaries into figures/summaries/,
 # executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
 # to build/runs/<notebook>-<parameters>/ instead and the default figures stay.
+# Two notebooks at a time (-j 2: the notebooks wait on their kernels, and on two cores
+# that halves the time); each is named as it starts and as it ends.
 figures: venv
-	$(BIN)/vslib notebooks $(NOTEBOOKS_ARGS)
+	$(BIN)/vslib notebooks -j 2 $(NOTEBOOKS_ARGS)
 
 # Static HTML site of the executed notebooks in build/site/ (index.html); runs the
 # notebooks first when build/notebooks/ lacks some of them. Then, where Chromium is

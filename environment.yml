@@ -18,4 +18,4 @@ dependencies:
   - nbformat=5.11.1
   - pip
   - pip:
-      - -e .[test,notebooks,pybullet]
+      - -e .[test,notebooks,book,lab,pybullet]

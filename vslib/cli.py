@@ -25,8 +25,8 @@ import time
 
 from . import runner
 from .config import load_config
-from .experiments import build_system
 from .errors import VslibError
+from .experiments import build_system
 from .outputs import RUN_MODES, describe_run, run_experiment
 
 __all__ = ["main", "build_parser"]

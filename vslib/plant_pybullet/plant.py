@@ -18,9 +18,9 @@ from ..imagelines import chord_length, image_line_segment, line_errors, orient_n
 from ..simulate import (
     SensorReading,
     SimulationResult,
-    resolve_duration,
     assemble_result,
     check_start,
+    resolve_duration,
     run_sampled,
 )
 from ..systems import LineServoSystem
