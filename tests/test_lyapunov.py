@@ -1,14 +1,16 @@
 """Tests of vslib.lyapunov: Eq. (54) pointwise, by differentiating V (48) numerically
 along the true closed-loop vector field of the simulator."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from vslib.checks import random_frames
 from vslib.estimation import FrameSet
-from vslib.experiments import build_point_system
-from vslib.lyapunov import FrameTerms, lyapunov_function
-from vslib.simulate import _rhs_factory
+from vslib.experiments import build_line_system, build_point_system
+from vslib.lyapunov import FrameTerms, lyapunov_function, lyapunov_terms
+from vslib.simulate import _rhs_factory, simulate
 
 
 @pytest.fixture(scope="module")
@@ -122,3 +124,51 @@ def test_frame_terms_match_frame_set(system, rng):
     np.testing.assert_allclose(
         terms.history_term(0.6, theta_hat), history, rtol=0, atol=1e-12 * scale
     )
+
+
+@pytest.mark.parametrize(
+    ("config", "builder", "from_truth"),
+    [
+        ("data/experiments/one_point.yaml", "point", False),
+        ("data/experiments/one_point.yaml", "point", True),
+        ("data/experiments/three_points.yaml", "point", True),
+        ("data/experiments/line.yaml", "line", False),
+        ("data/experiments/line.yaml", "line", True),
+    ],
+    ids=["one_point", "one_point_from_truth", "three_points_from_truth", "line", "line_from_truth"],
+)
+def test_lyapunov_terms_sum_to_V(config, builder, from_truth):
+    """kinetic + image + parameter == result.V; started from the true parameters the
+    parameter term no longer dwarfs the other two, so the sum tests them too."""
+    build = build_point_system if builder == "point" else build_line_system
+    system = build(config)
+    if from_truth:
+        system = replace(system, theta_hat0=system.theta.copy())
+    result = simulate(system, duration=0.3)
+    terms = lyapunov_terms(system, result)
+    assert set(terms) == {"kinetic", "image", "parameter"}
+    for values in terms.values():
+        assert values.shape == result.t.shape
+        assert np.all(values >= 0)
+    total = terms["kinetic"] + terms["image"] + terms["parameter"]
+    np.testing.assert_allclose(total, result.V, rtol=1e-9, atol=0)
+    if from_truth:  # the kinetic and image terms carry V, not round-off of the third
+        carried = terms["kinetic"] + terms["image"] > 100 * terms["parameter"]
+        assert carried[:5].all()
+    assert terms["image"][0] > 0 and terms["kinetic"][-1] > 0
+    # each term by hand at a few samples, from the per-sample models
+    ctrl = system.controller
+    for k in (0, result.t.size // 2, result.t.size - 1):
+        q, qd, theta_hat = result.q[k], result.qd[k], result.theta_hat[k]
+        measured, _ = system.measure(q)
+        error = measured - ctrl.yd
+        depth = np.atleast_1d(system.feature.depth(q, system.theta))
+        image = 0.5 * np.sum(depth * np.einsum("si,ij,sj->s", error, ctrl.B, error))
+        delta = theta_hat - system.theta
+        np.testing.assert_allclose(
+            terms["kinetic"][k], 0.5 * qd @ system.arm.inertia(q) @ qd, rtol=1e-12
+        )
+        np.testing.assert_allclose(terms["image"][k], image, rtol=1e-9)
+        np.testing.assert_allclose(
+            terms["parameter"][k], 0.5 * delta @ ctrl.law.Gamma @ delta, rtol=1e-12
+        )

@@ -274,3 +274,52 @@ def lyapunov_along(system, result, terms=None):
         + 0.5 * np.sum(depth_rate * visual_energy, axis=1)
     )
     return V, Vdot, predicted
+
+
+def lyapunov_terms(system, result):
+    """The three terms of ``V`` (48) (Eq. (68) for a line) at every logged sample.
+
+    ``V = kinetic + image + parameter``, with
+
+    - ``kinetic = qd^T H(q) qd / 2``,
+    - ``image = sum_s cz_s dy_s^T B dy_s / 2``: the depth-weighted image term (``cz``
+      the scaled depth (9) of point ``s``; for a line ``|b| dn^T B dn / 2``, Eq. (68)),
+    - ``parameter = dtheta^T Gamma dtheta / 2`` with ``dtheta = theta_hat - theta``.
+
+    The depth is the true one (``closed_loop_terms`` of the feature, as in
+    `lyapunov_along`) and the image error is that of the logged measurement ``result.y``,
+    so the sum equals ``result.V`` to round-off.
+
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+        The system that produced ``result`` (its true ``theta``, ``B``, ``Gamma``, arm).
+    result : SimulationResult
+        Its ``q, qd, theta_hat, y`` are used.
+
+    Returns
+    -------
+    dict of str to ndarray, shape (T,)
+        ``"kinetic"``, ``"image"`` and ``"parameter"``.
+    """
+    feature, ctrl, arm = system.feature, system.controller, system.arm
+    count = result.t.size
+    if count == 0:
+        return {"kinetic": np.zeros(0), "image": np.zeros(0), "parameter": np.zeros(0)}
+    q, qd = np.asarray(result.q, dtype=float), np.asarray(result.qd, dtype=float)
+    measured = np.asarray(result.y, dtype=float).reshape(count, -1, feature.error_size)
+    if hasattr(feature, "closed_loop_terms_batch"):
+        depth = feature.closed_loop_terms_batch(q, measured, system.theta)[1]
+    else:
+        depth = over_samples(
+            lambda q_, y_: feature.closed_loop_terms(q_, y_, system.theta)[1], q, measured
+        )
+    depth = np.reshape(depth, (count, -1))
+    error = measured - ctrl.yd
+    inertia = _batched(arm, "inertia", arm.inertia, q)
+    delta = np.asarray(result.theta_hat, dtype=float) - system.theta
+    return {
+        "kinetic": 0.5 * np.einsum("ti,tij,tj->t", qd, inertia, qd),
+        "image": 0.5 * np.sum(depth * _quadratic(error, ctrl.B, error), axis=1),
+        "parameter": 0.5 * np.einsum("ti,ij,tj->t", delta, ctrl.law.Gamma, delta),
+    }
