@@ -42,7 +42,7 @@ $(STAMP): pyproject.toml constraints.txt constraints-lab.txt | $(BIN)/python
 # The browser test of the book runs where /usr/bin/chromium exists (CI installs it in
 # .ci/run; elsewhere: apt-get install chromium) and is skipped, with the reason, elsewhere.
 test: venv
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 
 test-fast: venv
 	$(BIN)/python -m pytest -m "not notebook and not browser" $(PYTEST_ARGS)

@@ -208,20 +208,31 @@ def inspect_parameters(path) -> dict[str, object]:
 
 
 class _KernelEnvironment:
-    """``MPLBACKEND`` of the kernels, set while any notebook runs (thread-safe: with
-    ``jobs > 1`` several notebooks start kernels at once)."""
+    """The environment of the kernels, set while any notebook runs (thread-safe: with
+    ``jobs > 1`` several notebooks start kernels at once): ``MPLBACKEND`` is the inline
+    backend, and BLAS gets one thread per kernel unless the caller chose a number
+    (`KERNEL_THREAD_VARIABLES`). The notebooks' matrices are small: with two kernels on
+    two cores, OpenBLAS's threads fight, and a rank study of notebook 04 took 10 s
+    instead of 0.1 s."""
 
     def __init__(self):
         self._lock = threading.Lock()
         self._users = 0
-        self._saved = None
+        self._saved = {}
+
+    def _settings(self):
+        settings = {"MPLBACKEND": INLINE_BACKEND}
+        for name in KERNEL_THREAD_VARIABLES:
+            settings[name] = os.environ.get(name, "1")
+        return settings
 
     @contextlib.contextmanager
     def __call__(self):
         with self._lock:
             if self._users == 0:
-                self._saved = os.environ.get("MPLBACKEND")
-                os.environ["MPLBACKEND"] = INLINE_BACKEND
+                settings = self._settings()
+                self._saved = {name: os.environ.get(name) for name in settings}
+                os.environ.update(settings)
             self._users += 1
         try:
             yield
@@ -229,12 +240,15 @@ class _KernelEnvironment:
             with self._lock:
                 self._users -= 1
                 if self._users == 0:
-                    if self._saved is None:
-                        os.environ.pop("MPLBACKEND", None)
-                    else:
-                        os.environ["MPLBACKEND"] = self._saved
+                    for name, value in self._saved.items():
+                        if value is None:
+                            os.environ.pop(name, None)
+                        else:
+                            os.environ[name] = value
 
 
+#: Thread counts of the numeric libraries, 1 in the kernels unless already set.
+KERNEL_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: Context manager: the environment inherited by the kernels, the inline matplotlib
 #: backend. ``MPLBACKEND=Agg`` (CI, the tests) would otherwise reach the kernels, and the
 #: executed copies would show no figure.
