@@ -1,5 +1,6 @@
-"""Tests of vslib.checks: numerical ranks, the damping-loop poles under a zero-order hold,
-`time_below` and `lyapunov_checks`."""
+"""Tests of vslib.checks: numerical ranks, the damping-loop poles under a zero-order hold
+(and `hold_stability`, the notebooks' block of them in one call), `time_below` and
+`lyapunov_checks`."""
 
 import types
 
@@ -7,14 +8,20 @@ import numpy as np
 import pytest
 
 from vslib.checks import (
+    HoldStability,
     damping_loop_poles,
+    hold_stability,
     lyapunov_checks,
     max_stable_gain_scale,
     numerical_rank,
     singular_values,
     time_below,
 )
+from vslib.config import load_config
+from vslib.errors import GainError, ShapeError, SimulationInputError
+from vslib.experiments import build_point_system
 from vslib.robots import PaperArm
+from vslib.simulate import STOP_STATUSES, simulate
 
 PERIOD = 0.015
 Q_A = np.array([0.05, 0.46, -0.42])  # experiment A's initial joints
@@ -121,3 +128,105 @@ def test_lyapunov_checks_decreasing_v_has_negative_rise():
     rise, identity_error = lyapunov_checks(result)
     np.testing.assert_allclose(rise, -1.0 / 4.0, rtol=1e-14)
     assert identity_error == 0.0
+
+
+# --- hold_stability: the notebooks' hold block in one call ------------------------------
+
+
+@pytest.fixture(scope="module")
+def one_point(repo_root):
+    config = load_config(repo_root / "data" / "experiments" / "one_point.yaml")
+    return config, build_point_system(config)
+
+
+def test_hold_stability_gives_the_numbers_of_the_separate_calls(one_point):
+    config, system = one_point
+    scale, period = config.sampled.gain_scale, config.sampling_period
+    hold = hold_stability(system, scale)
+    K1 = system.controller.K1
+    # what notebooks 01-03 computed cell by cell: the same calls, so bit for bit
+    np.testing.assert_array_equal(hold.poles, damping_loop_poles(system.arm, system.q0, K1, period))
+    np.testing.assert_array_equal(
+        hold.scaled_poles, damping_loop_poles(system.arm, system.q0, scale * K1, period)
+    )
+    assert hold.max_stable_scale == max_stable_gain_scale(system.arm, system.q0, K1, period)
+    assert hold.period == period and hold.scale == scale and hold.armature is None
+    assert hold.max_modulus == np.abs(hold.poles).max() > 1 and not hold.stable
+    assert hold.scaled_max_modulus == np.abs(hold.scaled_poles).max() < 1 and hold.scaled_stable
+    assert hold.literal is None and hold.literal_stopped is None
+    record = hold.record()
+    assert record["max_stable_gain_scale"] == hold.max_stable_scale
+    assert record["literal_max_pole_modulus"] == hold.max_modulus
+    assert "literal_sampled_status" not in record
+    text = str(hold)
+    assert "unstable" in text and f"gains x {scale:g}" in text and "15 ms" in text
+
+
+def test_hold_stability_flags_follow_the_boundary(one_point):
+    _, system = one_point
+    boundary = hold_stability(system, 1.0).max_stable_scale
+    assert hold_stability(system, 0.99 * boundary).scaled_stable
+    assert not hold_stability(system, 1.01 * boundary).scaled_stable
+    # a shorter hold allows a larger scale: s_max = 2 / (period lambda_max)
+    shorter = hold_stability(system, 1.0, period=system.sampling_period / 2)
+    np.testing.assert_allclose(shorter.max_stable_scale, 2 * boundary, rtol=1e-12)
+
+
+def test_hold_stability_runs_the_literal_gains_when_asked(one_point):
+    config, system = one_point
+    hold = hold_stability(system, config.sampled.gain_scale, literal_duration=0.1)
+    reference = simulate(system, mode="sampled", duration=0.1)
+    assert hold.literal.status == reference.status and hold.literal.status in STOP_STATUSES
+    assert hold.literal_stopped is True
+    np.testing.assert_array_equal(hold.literal.q, reference.q)
+    assert hold.record()["literal_sampled_status"] == reference.status
+    assert reference.status in str(hold)
+
+
+def test_hold_stability_with_motor_inertias_equals_the_stand_in_arm(one_point):
+    _, system = one_point
+    arm = system.arm
+    armature = np.array([0.5, 0.2, 0.1])
+
+    class WithMotors:  # the stand-in notebook 04 defined
+        n = arm.n
+
+        def inertia(self, q):
+            return arm.inertia(q) + np.diag(armature)
+
+    period, K1 = system.sampling_period, system.controller.K1
+    hold = hold_stability(system, 1e-4, armature=armature)
+    assert hold.max_stable_scale == max_stable_gain_scale(WithMotors(), system.q0, K1, period)
+    stand_in = damping_loop_poles(WithMotors(), system.q0, K1, period)
+    np.testing.assert_array_equal(hold.poles, stand_in)
+    np.testing.assert_array_equal(hold.armature, armature)
+    # heavier joints: the loop tolerates larger gains
+    assert hold.max_stable_scale > hold_stability(system, 1e-4).max_stable_scale
+    assert "motor inertias" in str(hold)
+    # armature=True asks the arm; the paper's arm has no motor model
+    with pytest.raises(ShapeError, match="armature: PaperArm has no motor inertias"):
+        hold_stability(system, 1e-4, armature=True)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"scale": 0.0}, GainError, "scale: the gain scale must be positive"),
+        ({"scale": float("nan")}, GainError, "scale:"),
+        ({"scale": 1e-4, "period": 0.0}, SimulationInputError, "period: the hold"),
+        ({"scale": 1e-4, "armature": [1.0, 2.0]}, ShapeError, "armature: expected 3"),
+        ({"scale": 1e-4, "armature": [1.0, -2.0, 0.0]}, ShapeError, "non-negative"),
+    ],
+)
+def test_hold_stability_refuses_bad_input(one_point, kwargs, error, match):
+    _, system = one_point
+    with pytest.raises(error, match=match):
+        hold_stability(system, **kwargs)
+
+
+def test_hold_stability_is_frozen(one_point):
+    _, system = one_point
+    hold = hold_stability(system, 1e-4)
+    assert isinstance(hold, HoldStability)
+    with pytest.raises(AttributeError):
+        hold.scale = 2.0

@@ -8,14 +8,17 @@ Checks read arrays (a `SimulationResult`) and return numbers; they never plot.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
+from .errors import GainError, ShapeError, SimulationInputError
 from .imagelines import line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
 from .lyapunov import FrameTerms
+from .simulate import STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
 __all__ = [
@@ -35,6 +38,8 @@ __all__ = [
     "line_rank_audit",
     "line_ranks_along",
     "summarize_line",
+    "HoldStability",
+    "hold_stability",
 ]
 
 
@@ -392,3 +397,206 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
         for key in ("n_params_paper", "rank_paper", "n_params_minimal", "rank_minimal"):
             record[key] = int(audit[key])
     return record
+
+
+# -- the damping loop under the zero-order hold, in one call (notebooks 01-04) ------------
+class _ArmatureLoaded:
+    """The arm's link inertia plus a diagonal of motor inertias (only ``n`` and ``inertia``,
+    what `damping_loop_poles` and `max_stable_gain_scale` read)."""
+
+    def __init__(self, arm, armature):
+        self.n = arm.n
+        self._arm = arm
+        self._armature = np.diag(armature)
+
+    def inertia(self, q):
+        return self._arm.inertia(q) + self._armature
+
+
+def _armature_of(arm, armature):
+    """``None`` or the motor inertias (n,) that `hold_stability` adds to ``H``."""
+    if armature is None or armature is False:
+        return None
+    if armature is True:
+        if not hasattr(arm, "armature_inertia"):
+            raise ShapeError(
+                f"armature: {type(arm).__name__} has no motor inertias (armature_inertia);"
+                f" pass them as {arm.n} numbers (kg m^2, at the joint)"
+            )
+        armature = arm.armature_inertia()
+    values = np.asarray(armature, dtype=float)
+    if values.shape != (arm.n,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+        raise ShapeError(
+            f"armature: expected {arm.n} finite, non-negative joint inertias (kg m^2), got"
+            f" {np.array2string(np.ravel(values), precision=3)}"
+        )
+    return values
+
+
+def _format_poles(poles):
+    poles = np.asarray(poles)
+    if np.all(np.abs(poles.imag) <= 1e-12 * max(1.0, float(np.abs(poles).max(initial=0.0)))):
+        return "[" + ", ".join(f"{value:.3g}" for value in poles.real) + "]"
+    return "[" + ", ".join(f"{value:.3g}" for value in poles) + "]"
+
+
+@dataclass(frozen=True)
+class HoldStability:
+    """The joint damping loop of a system under the zero-order hold, at ``q0``: with the
+    literal gains and with the gains times ``scale`` (what `hold_stability` returns).
+
+    Attributes
+    ----------
+    period : float
+        The hold (the sampling period, s).
+    scale : float
+        The gain scale of the sampled runs (``sampled.gain_scale`` of the configuration).
+    poles : ndarray
+        Discrete poles of the damping loop with the literal ``K1`` (`damping_loop_poles`).
+    scaled_poles : ndarray
+        The same with ``scale * K1``.
+    max_stable_scale : float
+        The largest stable gain scale (`max_stable_gain_scale`); ``inf`` if every one is.
+    armature : ndarray or None
+        Motor inertias added to the diagonal of ``H`` for the analysis (None: links only).
+    literal : SimulationResult or None
+        The sampled run with the literal gains, when `hold_stability` was asked for one.
+    """
+
+    period: float
+    scale: float
+    poles: np.ndarray
+    scaled_poles: np.ndarray
+    max_stable_scale: float
+    armature: np.ndarray | None = None
+    literal: object | None = None
+
+    @property
+    def max_modulus(self):
+        """Largest ``|z|`` of the literal-gain poles (above 1: unstable)."""
+        return float(np.abs(self.poles).max())
+
+    @property
+    def scaled_max_modulus(self):
+        """Largest ``|z|`` of the scaled-gain poles."""
+        return float(np.abs(self.scaled_poles).max())
+
+    @property
+    def stable(self):
+        """Whether the literal gains keep the loop stable (every pole inside the unit circle)."""
+        return self.max_modulus < 1.0
+
+    @property
+    def scaled_stable(self):
+        """Whether the gains times ``scale`` keep the loop stable."""
+        return self.scaled_max_modulus < 1.0
+
+    @property
+    def literal_stopped(self):
+        """Whether the literal-gain sampled run stopped early (None when there is none)."""
+        return None if self.literal is None else self.literal.status in STOP_STATUSES
+
+    def record(self):
+        """Summary keys: ``max_stable_gain_scale`` (the key the notebooks' summaries carry),
+        the hold, the scale, the largest pole moduli, and the literal run's status if any."""
+        record = {
+            "max_stable_gain_scale": float(self.max_stable_scale),
+            "hold_period_s": float(self.period),
+            "sampled_gain_scale": float(self.scale),
+            "literal_max_pole_modulus": self.max_modulus,
+            "scaled_max_pole_modulus": self.scaled_max_modulus,
+        }
+        if self.literal is not None:
+            record["literal_sampled_status"] = self.literal.status
+        return record
+
+    def __str__(self):
+        def verdict(stable):
+            return "stable" if stable else "unstable"
+
+        motors = "" if self.armature is None else ", with motor inertias"
+        text = (
+            f"hold {self.period * 1e3:.3g} ms{motors}: literal poles {_format_poles(self.poles)}"
+            f" (largest |z| {self.max_modulus:.3g}, {verdict(self.stable)}); gains x"
+            f" {self.scale:g}: {_format_poles(self.scaled_poles)} (largest |z|"
+            f" {self.scaled_max_modulus:.3g}, {verdict(self.scaled_stable)}); largest stable"
+            f" gain scale {self.max_stable_scale:.3g}"
+        )
+        if self.literal is not None:
+            text += (
+                f"\nsampled run, literal gains: {self.literal.status} at"
+                f" {self.literal.t[-1] if self.literal.t.size else 0.0:.3g} s"
+            )
+        return text
+
+
+def hold_stability(system, scale, period=None, armature=None, literal_duration=None):
+    """The damping loop ``H qdd = -K1 qd`` of ``system`` under a zero-order hold, at ``q0``.
+
+    What the notebooks check before a sampled run: the literal gains are unstable under
+    the hold (`damping_loop_poles`), the largest stable gain scale
+    (`max_stable_gain_scale`) and the poles with the configuration's scale; optionally
+    the sampled run with the literal gains that shows the divergence.
+
+    Parameters
+    ----------
+    system : ServoSystem
+        Its arm, ``q0``, ``controller.K1`` and (by default) ``sampling_period`` are used.
+    scale : float
+        The gain scale of the sampled runs, e.g. ``config.sampled.gain_scale``.
+    period : float, optional
+        The hold (s); default ``system.sampling_period``.
+    armature : bool or array_like, optional
+        Motor inertias (kg m^2 at the joints) added to the diagonal of ``H``: ``True``
+        takes the arm's ``armature_inertia()`` (`vslib.robots.Puma560`). Only the
+        analysis sees them; the simulated plants do not.
+    literal_duration : float, optional
+        Also run ``simulate(system, mode="sampled", duration=literal_duration)`` with the
+        literal gains and keep it as ``literal`` (it stops early when the loop is unstable).
+
+    Returns
+    -------
+    HoldStability
+
+    Raises
+    ------
+    GainError
+        If ``scale`` is not positive and finite.
+    SimulationInputError
+        If ``period`` is not positive and finite.
+    ShapeError
+        If ``armature`` does not give ``n`` non-negative inertias.
+
+    Examples
+    --------
+    >>> import os
+    >>> from vslib.experiments import build_point_system
+    >>> here = os.path.dirname(__file__)
+    >>> path = os.path.join(here, "..", "data", "experiments", "one_point.yaml")
+    >>> system = build_point_system(path)
+    >>> hold = hold_stability(system, 5e-4)  # sampled.gain_scale of one_point.yaml
+    >>> hold.stable, hold.scaled_stable, hold.scale < hold.max_stable_scale
+    (False, True, True)
+    """
+    scale = float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise GainError(f"scale: the gain scale must be positive and finite, got {scale}")
+    period = float(system.sampling_period if period is None else period)
+    if not (math.isfinite(period) and period > 0):
+        raise SimulationInputError(f"period: the hold must be positive and finite, got {period}")
+    arm = system.arm
+    motors = _armature_of(arm, armature)
+    loaded = arm if motors is None else _ArmatureLoaded(arm, motors)
+    K1 = system.controller.K1
+    literal = None
+    if literal_duration is not None:
+        literal = simulate(system, mode="sampled", duration=literal_duration)
+    return HoldStability(
+        period=period,
+        scale=scale,
+        poles=damping_loop_poles(loaded, system.q0, K1, period),
+        scaled_poles=damping_loop_poles(loaded, system.q0, scale * K1, period),
+        max_stable_scale=float(max_stable_gain_scale(loaded, system.q0, K1, period)),
+        armature=motors,
+        literal=literal,
+    )
