@@ -19,6 +19,7 @@ What needs a built model is checked here, with errors that name the file and the
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 from contextlib import contextmanager
 
@@ -203,14 +204,29 @@ def build_system(config, **options):
     ----------
     config : str, Path, mapping or ExperimentConfig
     **options
-        Passed to `build_point_system` or `build_line_system`.
+        Passed to `build_point_system` (``policy``, ``gain_scale``, ``shared``) or
+        `build_line_system` (``policy``, ``gain_scale``, ``parameterization``,
+        ``flip_measurement_sign``).
+
+    Raises
+    ------
+    TypeError
+        For an option the builder of this kind of experiment does not take (``shared``
+        for a line, ``parameterization`` for points), naming the option and the kind.
     """
     config = _config(config, None)
     builder = build_point_system if config.kind == "points" else build_line_system
+    known = set(inspect.signature(builder).parameters) - {"config"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise TypeError(
+            f"build_system: {', '.join(unknown)}: not an option of {builder.__name__} (a"
+            f" {config.kind} experiment); its options are {', '.join(sorted(known))}"
+        )
     return builder(config, **options)
 
 
-def build_point_system(config, policy=None, gain_scale=1.0):
+def build_point_system(config, policy=None, gain_scale=1.0, shared=True):
     """A `PointServoSystem` from a configuration with ``features.points``.
 
     Parameters
@@ -221,6 +237,12 @@ def build_point_system(config, policy=None, gain_scale=1.0):
         Override the frame-selection policy (``"time"`` or ``"motion"``).
     gain_scale : float, optional
         Multiply all four gains by this (see `PointServoSystem.with_gains`).
+    shared : bool, optional
+        True (default): the points share one ``Omega``, ``chi`` (the paper's (92) layout,
+        ``27 S + 11`` parameters). False: independent per-point parameters (``38 S``,
+        `vslib.points.PointFeature` with ``shared=False``); ``Gamma`` must then be a
+        scalar (a vector or matrix in the file is written for the shared layout). The
+        same as True for one point.
 
     Returns
     -------
@@ -229,15 +251,18 @@ def build_point_system(config, policy=None, gain_scale=1.0):
     Raises
     ------
     ConfigError
-        For a line experiment, gains that do not fit, features out of view (see the
-        module docstring); model errors (`SingularEstimateError`, ...) name the key too.
+        For a line experiment, gains that do not fit (a non-scalar ``Gamma`` with
+        ``shared=False``), features out of view (see the module docstring); model errors
+        (`SingularEstimateError`, ...) name the key too.
     """
     config = _config(config, "points")
     arm = make_robot(config.robot)
     camera = make_camera(config.camera.true)
     points = np.array(config.features.points.true)
     with _naming(config, "camera.true.T_ec"):
-        feature = PointFeature(arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz))
+        feature = PointFeature(
+            arm, n_points=points.shape[0], fixed_sign=np.sign(camera.pz), shared=shared
+        )
         theta = feature.true_parameters(camera.M, points)
     estimate = config.camera.initial_estimate
     with _naming(config, "camera.initial_estimate"):
@@ -249,7 +274,13 @@ def build_point_system(config, policy=None, gain_scale=1.0):
     desired = config.joints.desired
     with _naming(config, "joints.desired", "the desired image: "):
         yd = np.array([camera.project(arm.fkine(desired), x)[0] for x in points])
-    controller = PointController(feature, yd, *_checked_gains(config, feature))
+    note = (
+        ""
+        if feature.shared
+        else f" ({feature.n_params} = 38 S independent parameters with shared=False: use a"
+        " scalar Gamma)"
+    )
+    controller = PointController(feature, yd, *_checked_gains(config, feature, note))
     system = PointServoSystem(
         arm=arm,
         camera=camera,
