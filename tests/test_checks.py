@@ -2,6 +2,7 @@
 (and `hold_stability`, the notebooks' block of them in one call), `time_below` and
 `lyapunov_checks`."""
 
+import dataclasses
 import types
 
 import numpy as np
@@ -230,3 +231,19 @@ def test_hold_stability_is_frozen(one_point):
     assert isinstance(hold, HoldStability)
     with pytest.raises(AttributeError):
         hold.scale = 2.0
+
+
+def test_hold_stability_text_near_the_unit_circle():
+    hold = HoldStability(
+        period=0.015,
+        scale=1e-4,
+        poles=np.array([-2.5, 0.5]),
+        scaled_poles=np.array([0.3, 0.99999]),
+        max_stable_scale=2e-4,
+    )
+    text = str(hold)
+    # three digits would print 1 beside "stable"
+    assert "(largest |z| 1 - 1e-05, stable)" in text
+    assert "(largest |z| 2.5, unstable)" in text and "0.0002" in text
+    complex_poles = dataclasses.replace(hold, poles=np.array([0.5 + 0.5j, 0.5 - 0.5j]))
+    assert "0.5+0.5j" in str(complex_poles)

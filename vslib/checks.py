@@ -440,6 +440,14 @@ def _format_poles(poles):
     return "[" + ", ".join(f"{value:.3g}" for value in poles) + "]"
 
 
+def _format_modulus(value):
+    """``|z|`` in a few digits, as ``1 - 2.3e-05`` close to the unit circle (where 3
+    digits would read 1 and hide the verdict)."""
+    if abs(value - 1.0) < 1e-3:
+        return f"1 {'-' if value < 1 else '+'} {abs(value - 1.0):.2g}"
+    return f"{value:.3g}"
+
+
 @dataclass(frozen=True)
 class HoldStability:
     """The joint damping loop of a system under the zero-order hold, at ``q0``: with the
@@ -517,9 +525,10 @@ class HoldStability:
         motors = "" if self.armature is None else ", with motor inertias"
         text = (
             f"hold {self.period * 1e3:.3g} ms{motors}: literal poles {_format_poles(self.poles)}"
-            f" (largest |z| {self.max_modulus:.3g}, {verdict(self.stable)}); gains x"
-            f" {self.scale:g}: {_format_poles(self.scaled_poles)} (largest |z|"
-            f" {self.scaled_max_modulus:.3g}, {verdict(self.scaled_stable)}); largest stable"
+            f" (largest |z| {_format_modulus(self.max_modulus)}, {verdict(self.stable)}); gains"
+            f" x {self.scale:g}: {_format_poles(self.scaled_poles)} (largest |z|"
+            f" {_format_modulus(self.scaled_max_modulus)}, {verdict(self.scaled_stable)});"
+            " largest stable"
             f" gain scale {self.max_stable_scale:.3g}"
         )
         if self.literal is not None:
