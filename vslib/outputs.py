@@ -10,6 +10,7 @@ of old and new files. `run_experiment` is what ``vslib run`` does.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import shutil
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 from .checks import summarize
 from .config import check_run_length, load_config
@@ -25,18 +27,21 @@ from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_system
 from .figures import plot_image_error, plot_lyapunov, plot_normal_error, save_figure
 from .plant_pybullet import SensingOptions, simulate_pybullet
-from .simulate import MODES, STOP_STATUSES, simulate
+from .simulate import MODES, STOP_STATUSES, simulate, strict_json
 from .systems import LineServoSystem
 
 __all__ = [
     "RUN_MODES",
+    "SUMMARY_FILE",
     "RunOutcome",
     "RunStoppedError",
+    "SummaryError",
     "atomic_directory",
     "check_notebook_parameters",
     "describe_run",
     "require_completed",
     "run_experiment",
+    "write_summary",
 ]
 
 #: Modes of ``vslib run``: the exact plant, continuous or sampled, and the pybullet plant.
@@ -230,3 +235,134 @@ def require_completed(result, expect_stop=False, what="the run"):
             "(set the notebook parameter expect_stop=True if that is what you want to see)"
         )
     return result.status
+
+
+# -- the one summary of a notebook ----------------------------------------------------
+#: The file name of a notebook's one summary inside its ``output_dir``. The notebook
+#: runner (`vslib.runner`, its ``SUMMARY_NAME``) moves this file to
+#: ``<target>/summaries/<notebook>.json``; ``make figures`` keeps it as
+#: ``figures/summaries/<notebook>.json``.
+SUMMARY_FILE = "summary.json"
+#: Names a run folder may not take: the summary, the runner's own folders.
+_RESERVED_RUN_NAMES = {SUMMARY_FILE, "summaries", ".manifests"}
+_JSON_TYPES = (str, int, float, bool, type(None))
+
+
+class SummaryError(VslibError, ValueError):
+    """A summary that cannot be written as asked: a key given twice, a value JSON cannot
+    hold (the message names its key), a run folder name that is not a plain name."""
+
+
+def _first_unserializable(value, path):
+    """The dotted key and type of the first value of ``value`` that `strict_json` cannot
+    write (it converts numpy values, tuples and paths), or None."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            found = _first_unserializable(item, f"{path}.{key}" if path else str(key))
+            if found is not None:
+                return found
+        return None
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+        return None
+    if isinstance(value, (list, tuple, np.ndarray)):
+        for index, item in enumerate(value):
+            found = _first_unserializable(item, f"{path}[{index}]")
+            if found is not None:
+                return found
+        return None
+    if isinstance(value, (*_JSON_TYPES, Path)) or (
+        isinstance(value, np.generic) and value.dtype.kind in "biufU"
+    ):
+        return None
+    return path, type(value).__name__
+
+
+def _check_run_name(name):
+    plain = isinstance(name, str) and Path(name).name == name and name not in ("", ".", "..")
+    if not plain or name.startswith(".") or name in _RESERVED_RUN_NAMES:
+        raise SummaryError(
+            f"write_summary: runs: {name!r} is not a plain folder name for a run (no '/', not"
+            f" hidden, none of {sorted(_RESERVED_RUN_NAMES)})"
+        )
+
+
+def write_summary(output_dir, summary, *, runs=None, **extra):
+    """Write a notebook's one summary, ``output_dir/summary.json``, as strict JSON.
+
+    The rule: a notebook writes exactly one summary, with this function, as its last
+    step; the notebook runner moves ``output_dir/summary.json`` to
+    ``<target>/summaries/<notebook>.json`` (`SUMMARY_FILE`). Numbers keep their full
+    precision (round in the prose, not in the file); a number that is not finite is
+    written as ``null`` (`vslib.simulate.strict_json`). The file is replaced atomically.
+
+    Parameters
+    ----------
+    output_dir : str or Path
+        The notebook's ``output_dir`` parameter (created if missing).
+    summary : mapping
+        The record, e.g. from `vslib.checks.summarize` with the notebook's own keys.
+        Not modified.
+    runs : mapping of str to SimulationResult, optional
+        Runs whose arrays to keep: each is saved into ``output_dir/<name>/`` by
+        `SimulationResult.save` with its own record only (``arrays.npz`` and the
+        status, message, mode, wall time and info that `SimulationResult.load` reads
+        back), not a second copy of the summary.
+    **extra
+        Keys added to the summary (``max_stable_gain_scale=...``); a key that is already
+        in ``summary`` is refused rather than overwritten.
+
+    Returns
+    -------
+    dict
+        The summary as written (read back: numpy values as numbers, non-finite as None).
+
+    Raises
+    ------
+    SummaryError
+        For a key in both ``summary`` and ``extra``, a value JSON cannot hold (naming its
+        dotted key) or a run name that is not a plain folder name; nothing is written.
+
+    Examples
+    --------
+    >>> import tempfile, numpy as np
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     write_summary(folder, {"final_error_px": np.float64(0.25)}, rank=np.int64(32))
+    {'final_error_px': 0.25, 'rank': 32}
+    >>> write_summary(".", {"rank": 3}, rank=4)
+    Traceback (most recent call last):
+    ...
+    vslib.outputs.SummaryError: write_summary: rank: given in the summary and as an extra key
+    """
+    clashing = sorted(set(map(str, summary)) & set(extra))
+    if clashing:
+        raise SummaryError(
+            f"write_summary: {', '.join(clashing)}: given in the summary and as an extra key"
+        )
+    record = {**summary, **extra}
+    runs = dict(runs or {})
+    for name in runs:
+        _check_run_name(name)
+    found = _first_unserializable(record, "")
+    if found is not None:
+        raise SummaryError(
+            f"write_summary: {found[0]}: a {found[1]} is not a JSON value (convert it to a"
+            " number, a string, a list or a dict)"
+        )
+    text = strict_json(record)
+    directory = Path(output_dir)
+    directory.mkdir(parents=True, exist_ok=True)
+    for name, result in runs.items():
+        result.save(directory / name)
+    target = directory / SUMMARY_FILE
+    handle, partial = tempfile.mkstemp(prefix=f".{SUMMARY_FILE}.", dir=directory)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(partial, 0o666 & ~umask)  # mkstemp makes it private; the summary is not
+        os.replace(partial, target)
+    except BaseException:
+        Path(partial).unlink(missing_ok=True)
+        raise
+    return json.loads(text)
