@@ -8,12 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import vslib.checks
+import vslib.linalg
 from vslib.camera import intrinsic_matrix
 from vslib.checks import damping_loop_poles, hold_stability, max_stable_gain_scale
 from vslib.config import load_config
 from vslib.control import PointController
 from vslib.errors import ConfigError
-from vslib.experiments import build_point_system, build_system
+from vslib.experiments import build_point_system, build_system, estimated_intrinsics
 from vslib.points import PointFeature
 from vslib.simulate import SimulationResult, simulate
 
@@ -134,3 +136,20 @@ def test_puma_motor_inertias_in_the_hold_analysis_equal_the_stand_in(repo_root):
     # the motors make the joints far heavier: a much larger stable scale
     assert motors.max_stable_scale > 10 * links.max_stable_scale
     assert config.sampled.gain_scale < links.max_stable_scale < 1.0
+
+
+def test_estimated_intrinsics_is_the_hand_written_K_hat(repo_root):
+    """Notebooks 02 and 03 built ``K_hat`` by hand from ``camera.initial_estimate``."""
+    config = load_config(repo_root / "data" / "experiments" / "line.yaml")
+    estimate = config.camera.initial_estimate
+    by_hand = intrinsic_matrix(
+        **{k: getattr(estimate.intrinsics, k) for k in ("au", "av", "u0", "v0")}
+    )
+    np.testing.assert_array_equal(estimated_intrinsics(estimate), by_hand)
+    skewed = config.replace(**{"camera.initial_estimate.intrinsics.skew": 3.0})
+    assert estimated_intrinsics(skewed.camera.initial_estimate)[0, 1] == 3.0
+
+
+def test_rank_tolerance_is_public_where_the_notebooks_read_it():
+    assert "RANK_RTOL" in vslib.checks.__all__
+    assert vslib.checks.RANK_RTOL is vslib.linalg.RANK_RTOL

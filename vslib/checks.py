@@ -22,6 +22,7 @@ from .simulate import STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
 __all__ = [
+    "RANK_RTOL",
     "numerical_rank",
     "singular_values",
     "identifiability_rank",

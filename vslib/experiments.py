@@ -40,6 +40,7 @@ __all__ = [
     "ROBOT_MODELS",
     "make_robot",
     "make_camera",
+    "estimated_intrinsics",
     "build_system",
     "build_point_system",
     "build_line_system",
@@ -71,8 +72,20 @@ def make_camera(camera):
     )
 
 
-def _estimated_intrinsics(estimate):
-    """``K_hat`` of a configuration's ``camera.initial_estimate`` section."""
+def estimated_intrinsics(estimate):
+    """``K_hat`` (3 x 3) of a configuration's ``camera.initial_estimate`` section (skew
+    included): what the builders give `PointFeature.initial_estimate` and
+    `LineFeature.initial_estimate`. ``K_hat @ estimate.T_ce[:3]`` is the estimate's
+    projection matrix ``M_hat``.
+
+    Examples
+    --------
+    >>> import os
+    >>> here = os.path.dirname(__file__)
+    >>> config = load_config(os.path.join(here, "..", "data", "experiments", "one_point.yaml"))
+    >>> estimated_intrinsics(config.camera.initial_estimate).tolist()
+    [[2000.0, 0.0, 300.0], [0.0, 2000.0, 300.0], [0.0, 0.0, 1.0]]
+    """
     intrinsics = estimate.intrinsics
     return intrinsic_matrix(
         intrinsics.au, intrinsics.av, intrinsics.u0, intrinsics.v0, intrinsics.skew
@@ -267,7 +280,7 @@ def build_point_system(config, policy=None, gain_scale=1.0, shared=True):
     estimate = config.camera.initial_estimate
     with _naming(config, "camera.initial_estimate"):
         theta_hat0 = feature.initial_estimate(
-            _estimated_intrinsics(estimate),
+            estimated_intrinsics(estimate),
             estimate.T_ce,
             np.array(config.features.points.initial_estimate),
         )
@@ -339,7 +352,7 @@ def build_line_system(
     line_hat = lines.initial_estimate
     with _naming(config, "features.lines.initial_estimate"):
         theta_hat0 = feature.initial_estimate(
-            _estimated_intrinsics(estimate),
+            estimated_intrinsics(estimate),
             estimate.T_ce,
             np.array(line_hat.point),
             np.array(line_hat.direction),
