@@ -7,6 +7,7 @@ inside a function, and no module may use another module's underscore names.
 """
 
 import ast
+import json
 from pathlib import Path
 
 import pytest
@@ -37,6 +38,7 @@ ORDER = [
     "plant_pybullet",
     "checks",
     "figures",
+    "animations",
     "config",
     "experiments",
     "outputs",
@@ -186,4 +188,28 @@ def test_no_module_uses_another_modules_private_attributes():
                 and node.attr not in own
             ):
                 problems.append(f"vslib/{path.relative_to(PACKAGE)}:{node.lineno}: .{node.attr}")
+    assert not problems, "\n".join(problems)
+
+
+NOTEBOOKS = sorted((PACKAGE.parent / "notebooks").glob("*.ipynb"))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebooks_name_no_private_member(path):
+    """A notebook calls the library's public names only (`obj._x`, `module._x`)."""
+    problems = []
+    for cell in json.loads(path.read_text(encoding="utf-8"))["cells"]:
+        if cell["cell_type"] != "code":
+            continue
+        tree = ast.parse("".join(cell["source"]))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_"):
+                if not node.attr.startswith("__"):
+                    problems.append(f"cell {cell.get('id')}: .{node.attr}")
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("vslib"):
+                problems += [
+                    f"cell {cell.get('id')}: imports {alias.name} from {node.module}"
+                    for alias in node.names
+                    if alias.name.startswith("_")
+                ]
     assert not problems, "\n".join(problems)
