@@ -1,4 +1,6 @@
-"""Figures: each function returns a Figure of the expected structure; save writes both files."""
+"""Figures: each function returns a Figure of the expected structure, with legends outside
+the data, log error axes with a 1 px line, the caller's equation labels, no NaN drawn and
+no offset tick labels; save writes both files."""
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -6,6 +8,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from vslib import figures
+from vslib.simulate import STATUSES
 
 
 @pytest.fixture(autouse=True)
@@ -19,8 +22,180 @@ def run():
     """A small synthetic run: two points converging to their goals."""
     t = np.linspace(0.0, 1.0, 21)
     yd = np.array([320.0, 240.0, 300.0, 200.0])
-    y = yd[None, :] + np.outer(np.exp(-3.0 * t), [100.0, -50.0, 80.0, 60.0])
+    y = yd[None, :] + np.outer(np.exp(-6.0 * t), [100.0, -50.0, 80.0, 60.0])
     return t, y, yd
+
+
+@pytest.fixture
+def line_run():
+    """A synthetic line run: the normal, its angle (deg) and offset (px) errors."""
+    t = np.linspace(0.0, 2.0, 41)
+    nd = np.array([0.3, -0.8, 150.0])
+    nd = nd / np.linalg.norm(nd)
+    n = nd[None, :] + np.outer(np.exp(-3.0 * t), [2e-4, -1e-4, 1e-6])
+    angle = -1.2 * np.exp(-1.0 * t)  # converges slower than the offset
+    offset = 80.0 * np.exp(-4.0 * t)
+    return t, n, nd, angle, offset
+
+
+@pytest.fixture
+def terms(run):
+    """Lyapunov terms: the parameter term dwarfs the others and first falls, then rises."""
+    t = run[0]
+    kinetic = 1e-3 * t * np.exp(-5.0 * t)
+    image = 2.0 * np.exp(-6.0 * t)
+    parameter = 4e13 - 1e3 * np.sin(2.0 * np.pi * t)
+    Vdot = -1e3 * (1.0 + t)
+    Vdot_predicted = Vdot.copy()
+    Vdot_predicted[1::2] += 1e-11
+    return t, kinetic, image, parameter, Vdot, Vdot_predicted
+
+
+# -- generic checks, applied to every figure function ----------------------------------
+
+
+def _legends(fig):
+    return [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None] + list(fig.legends)
+
+
+def assert_legends_outside(fig):
+    """Every legend lies outside every (2-D) axes' data area; a 3-D axes' legend is
+    anchored to the right of it."""
+    fig.canvas.draw()
+    legends = _legends(fig)
+    assert legends, "the figure has no legend"
+    for legend in legends:
+        box = legend.get_window_extent()
+        for ax in fig.axes:
+            area = ax.get_window_extent()
+            if ax.name == "3d":
+                assert legend.get_bbox_to_anchor().x0 >= area.x1 - 1.0
+                continue
+            assert not box.overlaps(area), (
+                f"legend {[t.get_text() for t in legend.get_texts()]} over the axes "
+                f"{ax.get_title()!r}"
+            )
+
+
+def assert_nothing_non_finite(fig):
+    for ax in fig.axes:
+        for line in ax.lines:
+            x = np.asarray(line.get_xdata(), dtype=float)
+            y = np.asarray(line.get_ydata(), dtype=float)
+            assert np.all(np.isfinite(x)) and np.all(np.isfinite(y)), line.get_label()
+
+
+def assert_no_offset_labels(fig):
+    fig.canvas.draw()
+    for ax in fig.axes:
+        axes = [ax.xaxis, ax.yaxis] + ([ax.zaxis] if ax.name == "3d" else [])
+        for axis in axes:
+            assert axis.get_offset_text().get_text() == "", ax.get_title()
+
+
+def legend_texts(fig):
+    return [t.get_text() for legend in _legends(fig) for t in legend.get_texts()]
+
+
+def all_texts(fig):
+    """Every visible string: titles, axis labels, legend entries, texts."""
+    texts = legend_texts(fig)
+    for ax in fig.axes:
+        texts += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        texts += [t.get_text() for t in ax.texts]
+    texts += [t.get_text() for t in fig.texts]
+    if fig._suptitle is not None:
+        texts.append(fig._suptitle.get_text())
+    for label in (fig._supxlabel, fig._supylabel):
+        if label is not None:
+            texts.append(label.get_text())
+    return texts
+
+
+def one_pixel_lines(ax):
+    return [
+        line
+        for line in ax.lines
+        if line.get_label() == "1 px"
+        and line.get_linestyle() == "--"
+        and np.allclose(line.get_ydata(), 1.0)
+    ]
+
+
+def _builders(run, line_run, terms):
+    t, y, yd = run
+    tl, n, nd, angle, offset = line_run
+    theta_hat = np.outer(1.0 + t, np.logspace(-2, 4, 12))
+    theta = np.where(np.arange(12) % 4 == 0, 0.0, theta_hat[-1] * 1.1)
+    identifiable = np.arange(12) != 5
+    error = np.linalg.norm((y - yd).reshape(t.size, -1, 2), axis=2)
+    return {
+        "initial_desired": lambda: figures.plot_initial_desired(y[0], yd, 640, 480),
+        "image_error": lambda: figures.plot_image_error(t, y, yd),
+        "image_trajectory": lambda: figures.plot_image_trajectory(y, yd, 640, 480),
+        "parameters": lambda: figures.plot_parameters(
+            t, theta_hat, theta=theta, identifiable=identifiable, ncols=4
+        ),
+        "end_effector_3d": lambda: figures.plot_end_effector_3d(
+            np.column_stack([0.2 + 1e-4 * t, 0.05 + 1e-4 * t**2, 0.1 - 2e-4 * t])
+        ),
+        "lyapunov": lambda: figures.plot_lyapunov(t, 1e13 - 5 * t, -5 + 0 * t, -5 + 0 * t),
+        "lyapunov_terms": lambda: figures.plot_lyapunov_terms(*terms),
+        "mode_comparison": lambda: figures.plot_mode_comparison(
+            {"a": (t, error), "b (left_image)": (t[:5], error[:5, 0], "left_image")}
+        ),
+        "singular_values": lambda: figures.plot_singular_values(
+            {"stored": np.logspace(0, -12, 10)}, rtol=1e-9
+        ),
+        "line_initial_desired": lambda: figures.plot_line_initial_desired(
+            n[0], nd, 640, 480, n_estimated=n[0] + [0, 0, -0.02]
+        ),
+        "normal_error": lambda: figures.plot_normal_error(tl, n, nd, angle, offset),
+        "normal_error_alone": lambda: figures.plot_normal_error(tl, n, nd),
+        "line_trajectory": lambda: figures.plot_line_trajectory(n, nd, 640, 480),
+    }
+
+
+BUILDERS = [
+    "initial_desired",
+    "image_error",
+    "image_trajectory",
+    "parameters",
+    "end_effector_3d",
+    "lyapunov",
+    "lyapunov_terms",
+    "mode_comparison",
+    "singular_values",
+    "line_initial_desired",
+    "normal_error",
+    "normal_error_alone",
+    "line_trajectory",
+]
+
+
+@pytest.mark.parametrize("name", BUILDERS)
+def test_every_figure_keeps_the_rules(run, line_run, terms, name):
+    fig = _builders(run, line_run, terms)[name]()
+    assert isinstance(fig, Figure)
+    assert_nothing_non_finite(fig)
+    assert_legends_outside(fig)
+    assert_no_offset_labels(fig)
+    for text in all_texts(fig):
+        for code in ("left_image", "not_converged", "behind_camera", "non_finite"):
+            assert code not in text
+
+
+@pytest.mark.parametrize("name", ["image_error", "lyapunov_terms", "parameters"])
+def test_paper_style_scales_the_new_layouts(run, line_run, terms, name, tmp_path):
+    with figures.paper_style(columns=2):
+        fig = _builders(run, line_run, terms)[name]()
+        saved = figures.save_figure(fig, "x", tmp_path)
+    assert fig.get_size_inches()[0] == pytest.approx(7.16)
+    assert saved.png.stat().st_size > 0
+    assert_legends_outside(fig)
+
+
+# -- saving ---------------------------------------------------------------------------
 
 
 def test_save_figure_writes_pdf_and_png(tmp_path):
@@ -33,53 +208,208 @@ def test_save_figure_writes_pdf_and_png(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("n_points", [1, 2])
+# -- image points (Figs. 5, 6, 9, 10) ---------------------------------------------------
+
+
+@pytest.mark.parametrize("n_points", [1, 3])
 def test_initial_desired(n_points):
-    y0 = np.arange(2.0 * n_points) + 100.0
-    yd = np.arange(2.0 * n_points) + 300.0
+    y0 = np.arange(2.0 * n_points) * 50 + 100.0
+    yd = np.arange(2.0 * n_points) * 40 + 300.0
     fig = figures.plot_initial_desired(y0, yd, 640, 480)
-    assert isinstance(fig, Figure)
     (ax,) = fig.axes
-    assert len(ax.lines) == 3  # border, initial, desired
-    assert ax.lines[1].get_xdata().size == n_points
+    assert len(ax.lines) == 1 + 2 * n_points  # border, then (start, goal) per point
     bottom, top = ax.get_ylim()
     assert bottom > top  # v points down
+    for s in range(n_points):
+        start, goal = ax.lines[1 + 2 * s], ax.lines[2 + 2 * s]
+        assert start.get_marker() == "o" and goal.get_marker() == "s"
+        assert start.get_markeredgecolor() == goal.get_color()  # paired by colour
+        np.testing.assert_allclose(start.get_xydata(), [y0[2 * s : 2 * s + 2]])
+    numbers = sorted(t.get_text() for t in ax.texts)
+    assert numbers == ([] if n_points == 1 else sorted([str(s + 1) for s in range(n_points)] * 2))
+    assert set(legend_texts(fig)) == {"initial", "desired"}
+
+
+def test_point_numbers_avoid_the_border():
+    # a start 15 px from the right border: its number goes elsewhere, not over the border
+    y0 = np.array([625.0, 270.0, 300.0, 300.0])
+    yd = np.array([460.0, 190.0, 200.0, 150.0])
+    fig = figures.plot_initial_desired(y0, yd, 640, 480)
+    (ax,) = fig.axes
+    for text in ax.texts:
+        u, v = text.get_position()
+        assert min(abs(u), abs(u - 640), abs(v), abs(v - 480)) > 10
 
 
 def test_image_error(run):
     t, y, yd = run
     fig = figures.plot_image_error(t, y, yd)
-    (ax,) = fig.axes
-    assert len(ax.lines) == 1 + 4  # zero line + (du, dv) per point
-    np.testing.assert_allclose(ax.lines[1].get_ydata(), y[:, 0] - yd[0])
+    top, bottom = fig.axes
+    assert len(top.lines) == 1 + 4  # zero line + (du, dv) per point
+    np.testing.assert_allclose(top.lines[1].get_ydata(), y[:, 0] - yd[0])
+    assert bottom.get_yscale() == "log"
+    assert len(one_pixel_lines(bottom)) == 1
+    norm = np.hypot(y[:, 2] - yd[2], y[:, 3] - yd[3])
+    np.testing.assert_allclose(bottom.lines[1].get_ydata(), norm)
+    # the time from which every point stays within 1 px is marked and named
+    worst = np.hypot(*(y - yd).reshape(t.size, 2, 2).transpose(2, 0, 1)).max(axis=1)
+    within = t[np.flatnonzero(worst > 1.0)[-1] + 1]
+    assert f"within 1 px from {within:.3g} s" in legend_texts(fig)
 
 
-def test_image_error_one_point(run):
+def test_image_error_says_when_it_ends_above_one_pixel(run):
     t, y, yd = run
-    fig = figures.plot_image_error(t, y[:, :2], yd[:2])
-    assert len(fig.axes[0].lines) == 3
+    fig = figures.plot_image_error(t, y + 3.0, yd)
+    assert any("not within 1 px" in text for text in legend_texts(fig))
+
+
+def test_image_error_one_point_linear_only(run):
+    t, y, yd = run
+    fig = figures.plot_image_error(t, y[:, :2], yd[:2], log=False)
+    (ax,) = fig.axes
+    assert len(ax.lines) == 3
+    assert set(legend_texts(fig)) == {"Δu", "Δv"}
+
+
+def test_image_error_skips_exact_zeros_on_the_log_axis():
+    t = np.linspace(0.0, 1.0, 11)
+    yd = np.array([100.0, 100.0])
+    y = np.tile(yd, (11, 1))
+    y[:5, 0] += 10.0  # the error is exactly 0 from the sixth sample
+    fig = figures.plot_image_error(t, y, yd)
+    assert_nothing_non_finite(fig)
+    (norm,) = [line for line in fig.axes[1].lines if line.get_label() == "|Δy|"]
+    assert norm.get_xdata().size == 5
 
 
 def test_image_trajectory(run):
     t, y, yd = run
     fig = figures.plot_image_trajectory(y, yd, 640, 480)
     (ax,) = fig.axes
-    assert len(ax.lines) == 2 + 2 * 2  # border, goals, (path, start) per point
+    assert len(ax.lines) == 1 + 3 * 2  # border, (path, start, goal) per point
     bottom, top = ax.get_ylim()
     assert bottom > top
+    for s in range(2):
+        path, start, goal = ax.lines[1 + 3 * s : 4 + 3 * s]
+        assert path.get_color() == start.get_markeredgecolor() == goal.get_color()
+        np.testing.assert_allclose(path.get_xdata(), y[:, 2 * s])
+    assert sorted(t.get_text() for t in ax.texts) == ["1", "1", "2", "2"]
+    assert set(legend_texts(fig)) == {"path", "initial", "desired"}
 
 
-@pytest.mark.parametrize("with_truth", [False, True])
-def test_parameters(run, with_truth):
+# -- parameters (Figs. 7, 13) ------------------------------------------------------------
+
+
+@pytest.fixture
+def estimates(run):
     t = run[0]
-    theta_hat = np.outer(1.0 + t, np.logspace(-2, 4, 38))
-    theta = theta_hat[-1] * 1.1 if with_truth else None
-    names = [f"p{i}" for i in range(38)]
-    fig = figures.plot_parameters(t, theta_hat, names=names, theta=theta)
-    assert len(fig.axes) == 38
-    assert all(len(ax.lines) == 1 for ax in fig.axes)
-    np.testing.assert_allclose(fig.axes[3].lines[0].get_ydata(), theta_hat[:, 3] - theta_hat[0, 3])
-    assert fig.axes[5].get_title().endswith("p5")
+    m = 10
+    theta = np.linspace(1.0, 10.0, m) * np.where(np.arange(m) % 2, 1.0, -1.0)
+    theta[[2, 7]] = 0.0
+    start = 0.5 * theta + 0.1
+    start[7] = 0.0  # true value 0 and initial estimate 0
+    # parameter i moves by move[i] (absolute) along the run
+    move = np.array([0.1, 2.0, 0.3, 0.5, 1e-3, 4.0, 0.0, 0.2, 3.0, 0.05])
+    theta_hat = start[None, :] + np.outer(1.0 - np.exp(-5.0 * t), move)
+    return t, theta, theta_hat, move
+
+
+def test_parameters_relative_error_on_one_scale(estimates):
+    t, theta, theta_hat, move = estimates
+    identifiable = np.ones(theta.size, bool)
+    identifiable[5] = False
+    names = [f"p{i}" for i in range(theta.size)]
+    fig = figures.plot_parameters(
+        t, theta_hat, names=names, theta=theta, identifiable=identifiable, ncols=4
+    )
+    panels = fig.axes
+    assert len(panels) == theta.size
+    limits = {ax.get_ylim() for ax in panels}
+    assert len(limits) == 1  # one shared y scale
+    for i, ax in enumerate(panels):
+        truth_line, estimate = ax.lines
+        np.testing.assert_allclose(truth_line.get_ydata(), 0.0)  # the true value
+        assert truth_line.get_linestyle() == "--"
+        if theta[i] != 0:
+            expected = (theta_hat[:, i] - theta[i]) / abs(theta[i])
+        elif theta_hat[0, i] != 0:
+            expected = theta_hat[:, i] / abs(theta_hat[0, i])
+        else:
+            expected = theta_hat[:, i] / np.abs(theta).max()
+        np.testing.assert_allclose(estimate.get_ydata(), expected)
+        assert ax.get_title().startswith(f"{i + 1}: p{i}\n")
+        assert len(ax.texts) == 0  # no text inside the axes
+    grey = panels[5]
+    assert "never identifiable" in grey.get_title()
+    assert grey.get_facecolor()[:3] != panels[4].get_facecolor()[:3]
+    assert "moved" in panels[4].get_title()
+    ylabel = fig._supylabel.get_text()
+    assert r"|\theta_i|" in ylabel and r"|\hat\theta_i(0)|" in ylabel  # both zero rules
+    assert r"\|\theta\|_\infty" in ylabel
+    assert any("never identifiable" in text for text in legend_texts(fig))
+
+
+def test_parameters_zero_reference_options(estimates):
+    t, theta, theta_hat, _ = estimates
+    fig = figures.plot_parameters(t, theta_hat, theta=theta, zero_reference="vector")
+    np.testing.assert_allclose(
+        fig.axes[2].lines[1].get_ydata(), theta_hat[:, 2] / np.abs(theta).max()
+    )
+    assert r"|\hat\theta_i(0)|" not in fig._supylabel.get_text()
+    fig = figures.plot_parameters(t, theta_hat, theta=theta, zero_reference=0.5)
+    np.testing.assert_allclose(fig.axes[2].lines[1].get_ydata(), theta_hat[:, 2] / 0.5)
+    with pytest.raises(ValueError, match="zero_reference"):
+        figures.plot_parameters(t, theta_hat, theta=theta, zero_reference="median")
+
+
+def test_parameters_indices_and_old_call(estimates):
+    t, theta, theta_hat, _ = estimates
+    names = [f"p{i}" for i in range(theta.size)]
+    fig = figures.plot_parameters(t, theta_hat, names=names, theta=theta, indices=[8, 1, 3])
+    assert [ax.get_title().split("\n")[0] for ax in fig.axes] == ["9: p8", "2: p1", "4: p3"]
+    # the notebooks' call: the first columns only, no mask
+    fig = figures.plot_parameters(t, theta_hat[:, :4], names=names[:4], theta=theta[:4], ncols=4)
+    assert len(fig.axes) == 4
+    # no truth: the change relative to the initial estimate
+    fig = figures.plot_parameters(t, theta_hat)
+    np.testing.assert_allclose(
+        fig.axes[0].lines[1].get_ydata(),
+        (theta_hat[:, 0] - theta_hat[0, 0]) / abs(theta_hat[0, 0]),
+    )
+    with pytest.raises(ValueError, match="names"):
+        figures.plot_parameters(t, theta_hat, names=names[:3])
+    with pytest.raises(ValueError, match="identifiable"):
+        figures.plot_parameters(t, theta_hat, theta=theta, identifiable=[True])
+    with pytest.raises(ValueError, match="indices"):
+        figures.plot_parameters(t, theta_hat, indices=[theta.size])
+
+
+def test_select_parameters(estimates):
+    t, theta, theta_hat, move = estimates
+    identifiable = np.ones(theta.size, bool)
+    identifiable[5] = False  # the largest move, but never identifiable
+    picked = figures.select_parameters(theta, theta_hat, identifiable, count=3)
+    relative = np.abs(theta_hat - theta_hat[:1]).max(axis=0) / np.where(theta, np.abs(theta), 1)
+    candidates = [i for i in range(theta.size) if identifiable[i] and theta[i] != 0]
+    expected = sorted(sorted(candidates, key=lambda i: -relative[i])[:3])
+    np.testing.assert_array_equal(picked, expected)
+    assert 5 not in picked and 2 not in picked and 7 not in picked
+    # more than the candidates: the zero-truth ones follow (by their move), then the rest
+    picked = figures.select_parameters(theta, theta_hat, identifiable, count=len(candidates) + 1)
+    assert set(picked) == set(candidates) | {2}  # move 0.3 beats 0.2 of parameter 7
+    assert figures.select_parameters(theta, theta_hat, count=50).size == theta.size
+
+
+def test_identifiable_columns():
+    W = np.zeros((4, 2, 5))
+    W[:, :, [0, 3]] = 1.0
+    W[1, 0, 4] = 1e-20  # round-off
+    np.testing.assert_array_equal(
+        figures.identifiable_columns(W), [True, False, False, True, False]
+    )
+
+
+# -- 3-D, Lyapunov, runs, identifiability -----------------------------------------------
 
 
 def test_end_effector_3d():
@@ -91,21 +421,87 @@ def test_end_effector_3d():
     assert len(ax.lines) == 3  # path, start, end
 
 
-def test_lyapunov(run):
+def test_lyapunov_labels_from_the_caller(run):
     t = run[0]
-    V = np.exp(-t)
+    V = 10.0 + np.exp(-t)
+    V[-3:] += 2.0  # an increase is drawn too (dashed), not hidden
+    fig = figures.plot_lyapunov(t, V, -V, -V, equations=figures.LINE_EQUATIONS)
+    top, bottom = fig.axes
+    assert top.get_yscale() == bottom.get_yscale() == "log"
+    assert "(68)" in top.get_title()
+    texts = " ".join(all_texts(fig))
+    assert "(72)" in texts and "(73)" in texts
+    assert "(48)" not in texts and "(52)" not in texts and "(54)" not in texts
+    dashed = [line for line in top.lines if line.get_linestyle() == "--"]
+    assert dashed and dashed[0].get_label().startswith("V(t) − V(0)")
     fig = figures.plot_lyapunov(t, V, -V, -V)
-    assert len(fig.axes) == 2
-    assert [len(ax.lines) for ax in fig.axes] == [1, 2]
+    assert "(48)" in fig.axes[0].get_title() and "(54)" in " ".join(legend_texts(fig))
+
+
+def test_lyapunov_terms(terms):
+    t, kinetic, image, parameter, Vdot, Vdot_predicted = terms
+    fig = figures.plot_lyapunov_terms(*terms)
+    top, rates, gap = fig.axes
+    assert all(ax.get_yscale() == "log" for ax in fig.axes)
+    kinetic_line, image_line = top.lines[:2]
+    np.testing.assert_allclose(kinetic_line.get_ydata(), kinetic[1:])  # kinetic(0) = 0: skipped
+    np.testing.assert_allclose(image_line.get_ydata(), image)
+    change = parameter[0] - parameter
+    decrease = [line for line in top.lines if "decrease" in line.get_label()]
+    increase = [line for line in top.lines if "increase" in line.get_label()]
+    assert decrease and increase  # the parameter term falls, then rises above V(0)
+    drawn = np.concatenate([line.get_ydata() for line in top.lines[2:]])
+    assert np.all(drawn > 0)
+    np.testing.assert_allclose(np.sort(drawn), np.sort(np.abs(change[change != 0])))
+    assert f"{parameter[0]:.4g}" in top.get_title()
+    np.testing.assert_allclose(rates.lines[0].get_ydata(), -Vdot)
+    (difference,) = gap.lines
+    np.testing.assert_allclose(difference.get_ydata(), 1e-11, rtol=1e-3)
+    assert "equal at 11 of 21 samples" in gap.get_title()
+    texts = " ".join(all_texts(fig))
+    assert "(48)" in texts and "(52)" in texts and "(54)" in texts
+
+
+def test_lyapunov_terms_for_a_line(terms):
+    fig = figures.plot_lyapunov_terms(*terms, equations=figures.LINE_EQUATIONS)
+    texts = " ".join(all_texts(fig))
+    assert "(68)" in texts and "(72)" in texts and "(73)" in texts
+    for point_label in ("(48)", "(52)", "(54)", "Delta y", "W_p", "Wp"):
+        assert point_label not in texts
+    assert r"\|b\|" in texts  # the line's depth-like weight
+    fig = figures.plot_lyapunov_terms(*terms, equations=("68", "72", "73"), image_label="mine")
+    assert "mine" in legend_texts(fig)
+    with pytest.raises(ValueError, match="equations"):
+        figures.plot_lyapunov_terms(*terms, equations=("68", "72"))
 
 
 def test_mode_comparison(run):
     t, y, yd = run
     error = np.abs(y - yd)[:, :2]
-    fig = figures.plot_mode_comparison({"a": (t, error), "b": (t[:5], error[:5, 0])})
+    fig = figures.plot_mode_comparison(
+        {
+            "a": (t, error),
+            "sampled, literal gains (left_image)": (t[:5], error[:5, 0]),
+            "c": (t[:3], error[:3, 0], "estimated_depth_nonpositive"),
+        },
+        title="Runs",
+    )
     (ax,) = fig.axes
     assert ax.get_yscale() == "log"
-    assert len(ax.lines) == 2 * 2 + 1  # line and end cross per run, threshold
+    assert len(one_pixel_lines(ax)) == 1
+    texts = legend_texts(fig)
+    assert "sampled, literal gains (the feature left the image)" in texts
+    assert "c (stopped: the estimated depth reached zero)" in texts
+    assert ax.get_title() == "Runs"
+    crosses = [line for line in ax.lines if line.get_marker() == "x" and line.get_xdata().size]
+    assert len(crosses) == 3  # the last sample of each run
+
+
+def test_status_words_cover_every_status():
+    for status in STATUSES:
+        assert status in figures.STATUS_WORDS
+        assert "_" not in figures.status_words(status)
+    assert figures.status_words("some_new_code") == "some new code"
 
 
 def test_singular_values():
@@ -115,3 +511,39 @@ def test_singular_values():
     assert ax.get_yscale() == "log"
     assert len(ax.lines) == 2 + 2
     assert ax.lines[0].get_xdata().size == 3  # exact zero dropped
+    assert "$W_p$" in ax.get_title()
+    fig = figures.plot_singular_values(values, regressor="W_l")
+    assert "$W_l$" in fig.axes[0].get_title()
+
+
+# -- lines (Figs. 11, 12) ------------------------------------------------------------------
+
+
+def test_normal_error_offset_and_angle_on_separate_axes(line_run):
+    t, n, nd, angle, offset = line_run
+    fig = figures.plot_normal_error(t, n, nd, angle, offset)
+    normal, offset_ax, angle_ax = fig.axes  # no twin axes: three of them
+    assert normal.get_yscale() == "linear"
+    assert offset_ax.get_yscale() == angle_ax.get_yscale() == "log"
+    assert len(one_pixel_lines(offset_ax)) == 1
+    (offset_line,) = [line for line in offset_ax.lines if line.get_label() == "|offset error|"]
+    np.testing.assert_allclose(offset_line.get_ydata(), np.abs(offset))
+    (angle_line,) = [line for line in angle_ax.lines if line.get_label() == "|angle error|"]
+    np.testing.assert_allclose(angle_line.get_ydata(), np.abs(angle))
+    assert "deg" in angle_ax.get_ylabel() and "px" in offset_ax.get_ylabel()
+    # the components are scaled by a power of ten named in the label, not an offset text
+    scaled = normal.lines[1].get_ydata()
+    np.testing.assert_allclose(scaled * 1e-4, n[:, 0] - nd[0])
+    assert "10^{-4}" in normal.get_ylabel()
+
+
+def test_normal_error_alone(line_run):
+    t, n, nd, _, offset = line_run
+    assert len(figures.plot_normal_error(t, n, nd).axes) == 1
+    assert len(figures.plot_normal_error(t, n, nd, offset_px=offset).axes) == 2
+
+
+def test_line_initial_desired_says_when_the_prediction_misses(line_run):
+    _, n, nd, _, _ = line_run
+    fig = figures.plot_line_initial_desired(n[0], nd, 640, 480, n_estimated=[0.0, 0.0, 1.0])
+    assert "initial estimate's prediction (outside the image)" in legend_texts(fig)

@@ -1,21 +1,31 @@
-"""The paper's figures (Sec. V.A, Figs. 5-8) and our diagnostic plots, from arrays.
+"""The paper's figures (Sec. V, Figs. 5-13) and our diagnostic plots, from arrays.
 
 Every function takes plain arrays (the fields of a `vslib.simulate.SimulationResult`)
 and returns a matplotlib ``Figure``; nothing here simulates, shows or closes a figure
 (the caller closes it). `save_figure` writes the PDF (for papers) and the PNG (for the
 README) under the paper's figure names:
 
-======================  =====================================================
-``fig05_initial_desired``   Fig. 5: initial and desired image points
-``fig06a_image_error``      Fig. 6(a): image errors against time
-``fig06b_image_trajectory`` Fig. 6(b): the feature's path in the image plane
-``fig07_parameters``        Fig. 7: the estimated parameters
-``fig08_end_effector_3d``   Fig. 8: the end-effector's 3-D trajectory
-======================  =====================================================
+==========================  =====================================================
+``fig05_initial_desired``   Fig. 5 (Fig. 9 for three points): `plot_initial_desired`
+``fig06a_image_error``      Fig. 6(a) (Fig. 10): `plot_image_error`
+``fig06b_image_trajectory`` Fig. 6(b): `plot_image_trajectory`
+``fig07_parameters``        Fig. 7 (Fig. 13 for the line): `plot_parameters`, with
+                            `select_parameters` to pick Fig. 13's panels
+``fig08_end_effector_3d``   Fig. 8: `plot_end_effector_3d`
+``fig11_*``, ``fig12_*``    Figs. 11, 12: `plot_line_initial_desired`,
+                            `plot_normal_error`, `plot_line_trajectory`
+==========================  =====================================================
 
-Our additions: `plot_lyapunov` (V of Eq. (48), its derivative (52) and the identity
-(54)), `plot_mode_comparison` (continuous / sampled runs) and `plot_singular_values`
-(identifiability, Prop. 3).
+Our additions: `plot_lyapunov_terms` (the three terms of V, Eq. (48) or (68), and its
+rate (52) against (54), or (72) against (73)), `plot_lyapunov` (V alone),
+`plot_mode_comparison` (several runs) and `plot_singular_values` (identifiability,
+Prop. 3). Functions that serve points and lines take the equation labels from the
+caller (`POINT_EQUATIONS`, `LINE_EQUATIONS`).
+
+Rules every figure keeps: image errors on a log scale with a dashed "1 px" line;
+legends outside the axes (to the right, or below an image plane), never over the data
+or the image border; statuses in words (`STATUS_WORDS`), not codes; no offset tick
+labels; no text inside the axes over a curve; nothing drawn from a NaN.
 """
 
 from __future__ import annotations
@@ -23,12 +33,15 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import math
+import re
 from pathlib import Path
 from typing import NamedTuple
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import MaxNLocator
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
 from .imagelines import image_line_segment
 
@@ -36,12 +49,19 @@ __all__ = [
     "SavedFigure",
     "paper_style",
     "save_figure",
+    "POINT_EQUATIONS",
+    "LINE_EQUATIONS",
+    "STATUS_WORDS",
+    "status_words",
     "plot_initial_desired",
     "plot_image_error",
     "plot_image_trajectory",
     "plot_parameters",
+    "select_parameters",
+    "identifiable_columns",
     "plot_end_effector_3d",
     "plot_lyapunov",
+    "plot_lyapunov_terms",
     "plot_mode_comparison",
     "plot_singular_values",
     "plot_line_initial_desired",
@@ -56,6 +76,23 @@ COLUMN_WIDTHS = {1: 3.5, 2: 7.16}
 
 #: Colours of successive image points (matplotlib's default cycle).
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+#: Equation labels of ``V``, its rate from the dynamics and the predicted rate.
+POINT_EQUATIONS = ("48", "52", "54")
+LINE_EQUATIONS = ("68", "72", "73")
+
+#: A run's status (`vslib.simulate.STATUSES`, and the checks' verdicts) in words.
+STATUS_WORDS = {
+    "completed": "completed",
+    "converged": "converged",
+    "not_converged": "did not converge",
+    "left_image": "the feature left the image",
+    "behind_camera": "the feature went behind the camera",
+    "estimated_depth_nonpositive": "the estimated depth reached zero",
+    "non_finite": "the state became infinite or NaN",
+    "solver_failed": "the ODE solver failed",
+    "feature_lost": "the feature was lost",
+}
 
 
 class SavedFigure(NamedTuple):
@@ -107,6 +144,88 @@ def _points(y):
     return np.asarray(y, dtype=float).reshape(-1, 2)
 
 
+def _colour(s):
+    """Colour of point (or run) ``s`` (0-based): matplotlib's default cycle."""
+    return _COLOURS[s % len(_COLOURS)]
+
+
+def status_words(status):
+    """A run's status in words for a legend or a title (`STATUS_WORDS`; unknown codes
+    are returned with underscores replaced by spaces)."""
+    return STATUS_WORDS.get(status, str(status).replace("_", " "))
+
+
+def _words(label):
+    """``label`` with every status code of `STATUS_WORDS` in it replaced by its words."""
+    for code in sorted(STATUS_WORDS, key=len, reverse=True):
+        if "_" in code:
+            label = re.sub(rf"(?<![\w-]){re.escape(code)}(?![\w-])", STATUS_WORDS[code], label)
+    return label
+
+
+def _legend_right(ax, handles=None, **style):
+    """A legend outside the axes, to the right of its top edge (never over the data)."""
+    kwargs = {"loc": "upper left", "bbox_to_anchor": (1.02, 1.0), "borderaxespad": 0.0}
+    kwargs.update({"fontsize": 8} | style)
+    if handles is not None:
+        kwargs["handles"] = handles
+    return ax.legend(**kwargs)
+
+
+def _legend_below(ax, handles=None, ncol=3, **style):
+    """A legend below an image-plane axes (its ``u`` ticks are on top): never over the
+    image or its border."""
+    kwargs = {
+        "loc": "upper center",
+        "bbox_to_anchor": (0.5, -0.02),
+        "ncol": ncol,
+        "fontsize": 8,
+        "frameon": False,
+    } | style
+    if handles is not None:
+        kwargs["handles"] = handles
+    return ax.legend(**kwargs)
+
+
+def _runs(mask):
+    """``(start, stop)`` of each run of consecutive ``True`` in a boolean array."""
+    padded = np.concatenate(([False], np.asarray(mask, dtype=bool), [False]))
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return list(zip(edges[::2], edges[1::2], strict=True))
+
+
+def _plot_positive(ax, x, values, label=None, **style):
+    """Plot the positive finite samples of ``values`` as separate runs (a log axis shows
+    neither zeros nor negative values, and a line must not bridge a gap); return the lines.
+
+    Only the first run carries ``label``. A run of one sample is drawn as a marker.
+    """
+    x, values = np.asarray(x, dtype=float), np.asarray(values, dtype=float)
+    lines = []
+    for start, stop in _runs(np.isfinite(values) & (values > 0)):
+        extra = {"marker": "."} if stop - start == 1 and "marker" not in style else {}
+        lines += ax.plot(
+            x[start:stop], values[start:stop], label=None if lines else label, **style, **extra
+        )
+    return lines
+
+
+def _one_pixel(ax, threshold=1.0):
+    """The dashed ``threshold`` px reference line, labelled ``"1 px"`` (for 1)."""
+    return ax.axhline(threshold, color="0.25", ls="--", lw=1.0, label=f"{threshold:g} px")
+
+
+def _time_within(t, error, threshold):
+    """The time from which ``error`` (T,) stays at or below ``threshold``; None if the
+    last sample is above it."""
+    above = np.flatnonzero(~(np.asarray(error) <= threshold))
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
 def _image_axes(ax, width, height):
     """Draw the image border and set pixel axes with ``v`` pointing down."""
     ax.plot([0, width, width, 0, 0], [0, 0, height, height, 0], color="0.4", lw=1.0)
@@ -120,8 +239,64 @@ def _image_axes(ax, width, height):
     ax.xaxis.set_label_position("top")
 
 
+def _label_spot(point, avoid, width, height, radius):
+    """Where to write a label near ``point``: of eight directions at ``radius`` (px), the
+    one farthest from the image border and from the ``avoid`` points (paths, markers)."""
+    angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False) + np.pi / 4
+    spots = point + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    border = np.minimum.reduce(
+        [
+            np.abs(spots[:, 0]),
+            np.abs(spots[:, 0] - width),
+            np.abs(spots[:, 1]),
+            np.abs(spots[:, 1] - height),
+        ]
+    )
+    clearance = border
+    if len(avoid):
+        distance = np.linalg.norm(spots[:, None, :] - avoid[None, :, :], axis=2).min(axis=1)
+        clearance = np.minimum(border, distance)
+    return spots[int(np.argmax(clearance))]
+
+
+def _number_points(ax, points, colours, width, height, avoid=()):
+    """Write ``1 .. S`` beside each point (same colour), where it covers neither the
+    image border nor the ``avoid`` points ((N, 2), e.g. the paths and markers)."""
+    avoid = np.asarray(avoid, dtype=float).reshape(-1, 2)
+    radius = 0.04 * max(width, height)
+    for s, point in enumerate(np.asarray(points, dtype=float)):
+        spot = _label_spot(point, avoid, width, height, radius)
+        ax.text(
+            *spot,
+            str(s + 1),
+            color=colours[s],
+            fontsize=9,
+            fontweight="bold",
+            ha="center",
+            va="center",
+        )
+
+
+def _marker_handles(path=False):
+    """Legend proxies (grey) for the start / goal markers (and the path)."""
+    handles = [
+        Line2D(
+            [], [], ls="none", marker="o", mfc="none", mec="0.2", ms=8, mew=1.6, label="initial"
+        ),
+        Line2D([], [], ls="none", marker="s", color="0.2", ms=7, label="desired"),
+    ]
+    if path:
+        handles.insert(0, Line2D([], [], color="0.2", lw=1.5, label="path"))
+    return handles
+
+
 def plot_initial_desired(y0, yd, width, height):
-    """Fig. 5: the initial image point(s) (circles) and the desired one(s) (black squares).
+    """Fig. 5 (one point) / Fig. 9 (several): the initial image points (open circles) and
+    the desired ones (filled squares).
+
+    Point ``s`` has one colour for its start and its goal, and for ``S > 1`` both are
+    numbered ``s`` (1-based), so each start is paired with its goal. The legend lies below
+    the image, never over it.
 
     Parameters
     ----------
@@ -133,20 +308,28 @@ def plot_initial_desired(y0, yd, width, height):
     Returns
     -------
     matplotlib.figure.Figure
-        One axes with three lines: border, initial points, desired points.
+        One axes: the border, then per point its start and its goal (``1 + 2 S`` lines);
+        ``S`` pairs of number labels when ``S > 1``.
     """
     start, goal = _points(y0), _points(yd)
-    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    colours = [_colour(s) for s in range(len(start))]
+    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
     _image_axes(ax, width, height)
-    ax.plot(start[:, 0], start[:, 1], "o", mfc="none", mec="C0", ms=9, mew=1.8, label="initial")
-    ax.plot(goal[:, 0], goal[:, 1], "s", color="black", ms=7, label="desired")
-    ax.legend(loc="best")  # the least crowded corner: never over a feature
-    ax.set_title("Initial and desired image features", pad=28)
+    for s in range(len(start)):
+        ax.plot(*start[s], "o", mfc="none", mec=colours[s], ms=9, mew=1.8)
+        ax.plot(*goal[s], "s", color=colours[s], mec="black", mew=0.6, ms=7)
+    if len(start) > 1:
+        markers = np.concatenate([start, goal])
+        _number_points(ax, start, colours, width, height, markers)
+        _number_points(ax, goal, colours, width, height, markers)
+    _legend_below(ax, _marker_handles(), ncol=2)
+    ax.set_title("Initial and desired image features")
     return fig
 
 
-def plot_image_error(t, y, yd):
-    """Fig. 6(a): the image errors ``Δu`` and ``Δv`` (px) against time, Eq. (37).
+def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
+    """Fig. 6(a) / Fig. 10: the image errors ``Δu``, ``Δv`` (px) of ``Δy = y - y_d`` (Eq. (37))
+    against time, and the error norm per point on a log scale with the 1 px line.
 
     Parameters
     ----------
@@ -155,34 +338,79 @@ def plot_image_error(t, y, yd):
         Image points at ``t``.
     yd : array_like
         Desired image points, ``(2 S,)`` or ``(S, 2)``.
+    threshold : float, optional
+        The dashed reference line of the log panel (px), default 1 px.
+    log : bool, optional
+        Add the log panel (default). ``False`` gives the paper's linear plot alone.
 
     Returns
     -------
     matplotlib.figure.Figure
-        One axes with ``2 S`` error lines (solid ``Δu``, dashed ``Δv``; one colour per
-        point) and a zero reference line.
+        ``axes[0]``: a zero line and ``2 S`` error lines (solid ``Δu``, dashed ``Δv``;
+        one colour per point, as in `plot_image_trajectory`). ``axes[1]`` (``log``): the
+        norm ``|Δy_s|`` per point (log scale), the dashed ``threshold`` line and, when
+        the error ends below it, a dotted vertical line at the time from which every
+        point stays within it. Legends lie outside the axes.
     """
     t = np.asarray(t, dtype=float)
     error = np.asarray(y, dtype=float).reshape(t.size, -1) - np.ravel(yd)[None, :]
     n_points = error.shape[1] // 2
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
-    ax.axhline(0.0, color="0.6", lw=0.8)
+    fig, axes = plt.subplots(
+        2 if log else 1,
+        1,
+        figsize=(7.0, 5.6 if log else 3.4),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
+    )
+    top = axes[0, 0]
+    top.axhline(0.0, color="0.6", lw=0.8)
     for s in range(n_points):
-        colour = _COLOURS[s % len(_COLOURS)]
-        suffix = f" (point {s + 1})" if n_points > 1 else ""
-        ax.plot(t, error[:, 2 * s], color=colour, label=f"Δu{suffix}")
-        ax.plot(t, error[:, 2 * s + 1], color=colour, ls="--", label=f"Δv{suffix}")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("image error (px)")
-    ax.set_xlim(t[0], t[-1])
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("Image errors")
+        suffix = f", point {s + 1}" if n_points > 1 else ""
+        top.plot(t, error[:, 2 * s], color=_colour(s), label=f"Δu{suffix}")
+        top.plot(t, error[:, 2 * s + 1], color=_colour(s), ls="--", label=f"Δv{suffix}")
+    top.set_ylabel("image error (px)")
+    top.set_xlim(t[0], t[-1])
+    top.grid(alpha=0.3)
+    _legend_right(top)
+    top.set_title("Image errors")
+    if log:
+        bottom = axes[1, 0]
+        bottom.set_yscale("log")
+        norm = np.hypot(error[:, 0::2], error[:, 1::2])
+        for s in range(n_points):
+            label = f"|Δy|, point {s + 1}" if n_points > 1 else "|Δy|"
+            _plot_positive(bottom, t, norm[:, s], label=label, color=_colour(s))
+        _one_pixel(bottom, threshold)
+        within = _time_within(t, norm.max(axis=1), threshold) if t.size else None
+        if within is not None:
+            bottom.axvline(
+                within,
+                color="0.4",
+                ls=":",
+                lw=1.0,
+                label=f"within {threshold:g} px from {within:.3g} s",
+            )
+        elif t.size:  # say it: the error ends above the line
+            bottom.plot(
+                [],
+                [],
+                ls="none",
+                label=f"ends at {norm[-1].max():.3g} px: not within {threshold:g} px",
+            )
+        bottom.set_ylabel("|Δy| (px, log scale)")
+        bottom.grid(alpha=0.3, which="both")
+        _legend_right(bottom)
+    axes[-1, 0].set_xlabel("time (s)")
     return fig
 
 
 def plot_image_trajectory(y, yd, width, height):
-    """Fig. 6(b): the path of the image point(s) from the start to the goal.
+    """Fig. 6(b) / Fig. 10(b): the path of each image point from its start to its goal.
+
+    Point ``s`` has one colour for its start (open circle), its path and its goal (filled
+    square); for ``S > 1`` its start and goal are numbered ``s`` (1-based). The legend
+    lies below the image.
 
     Parameters
     ----------
@@ -195,107 +423,302 @@ def plot_image_trajectory(y, yd, width, height):
     Returns
     -------
     matplotlib.figure.Figure
-        One axes: the border, then per point its path and its start (circle), then the
-        goals (black squares): ``2 + 2 S`` lines.
+        One axes: the border, then per point its path, its start and its goal
+        (``1 + 3 S`` lines); number labels when ``S > 1``.
     """
     y = np.asarray(y, dtype=float)
     path = y.reshape(y.shape[0], -1, 2)
     goal = _points(yd)
-    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    colours = [_colour(s) for s in range(path.shape[1])]
+    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
     _image_axes(ax, width, height)
     for s in range(path.shape[1]):
-        colour = _COLOURS[s % len(_COLOURS)]
-        ax.plot(
-            path[:, s, 0], path[:, s, 1], color=colour, lw=1.5, label="path" if s == 0 else None
-        )
-        ax.plot(
-            path[0, s, 0],
-            path[0, s, 1],
-            "o",
-            mfc="none",
-            mec=colour,
-            ms=9,
-            mew=1.8,
-            label="start" if s == 0 else None,
-        )
-    ax.plot(goal[:, 0], goal[:, 1], "s", color="black", ms=7, label="goal")
-    ax.legend(loc="best")
-    ax.set_title("Image-plane trajectory", pad=28)
+        ax.plot(path[:, s, 0], path[:, s, 1], color=colours[s], lw=1.5)
+        ax.plot(*path[0, s], "o", mfc="none", mec=colours[s], ms=9, mew=1.8)
+        ax.plot(*goal[s], "s", color=colours[s], mec="black", mew=0.6, ms=7)
+    if path.shape[1] > 1:
+        avoid = np.concatenate([path.reshape(-1, 2), goal])
+        _number_points(ax, path[0], colours, width, height, avoid)
+        _number_points(ax, goal, colours, width, height, avoid)
+    _legend_below(ax, _marker_handles(path=True), ncol=3)
+    ax.set_title("Image-plane trajectory")
     return fig
 
 
-def plot_parameters(t, theta_hat, names=None, theta=None, ncols=6):
-    """Fig. 7: the estimated parameters, one small subplot each, as ``theta_hat(t) - theta_hat(0)``.
+#: How `plot_parameters` normalizes a parameter: its own truth, or for a true value of 0
+#: (the axis label names the rules used by the drawn panels).
+_REFERENCE_NOTES = {
+    "initial": r"$\theta_i = 0$: divided by $|\hat\theta_i(0)|$",
+    "vector": r"$\theta_i = 0$: divided by $\|\theta\|_\infty$",
+    "fallback": r"$\theta_i = \hat\theta_i(0) = 0$: divided by $\|\theta\|_\infty$",
+}
 
-    The 38 scaled parameters differ by orders of magnitude (products ``Omega_ij x_k`` of
-    order ``10^4``, others of order ``10^-1``), several start at exactly zero, and with
-    the paper's large ``Gamma`` they move by a tiny fraction of their size. So neither one
-    shared axis nor normalizing by the initial value reads well: each parameter gets its
-    own small subplot showing its change from the initial estimate on its own scale, with
-    ``theta_hat(0)`` (and the true value, when given) written in the corner. Parameters
-    that never move (those with identically zero regressor columns, see `vslib.points`)
-    show as flat lines at zero.
+
+def _parameter_references(theta, theta_hat0, zero_reference):
+    """Per-parameter normalizers of `plot_parameters` and how each was chosen.
+
+    Returns ``(reference (m,), kind (m,) of str)``: ``kind`` is ``"truth"`` (divided by
+    ``|theta_i|``), ``"initial"`` (``|theta_hat_i(0)|``), ``"vector"`` (``max_j |theta_j|``),
+    ``"fallback"`` (``max_j |theta_j|``, since ``theta_hat_i(0)`` is 0 as well) or
+    ``"value"`` (a given number).
+    """
+    theta, theta_hat0 = np.asarray(theta, float), np.asarray(theta_hat0, float)
+    vector_scale = float(np.abs(theta).max()) if theta.size else 0.0
+    vector_scale = vector_scale if vector_scale > 0 else 1.0
+    reference = np.abs(theta).astype(float)
+    kind = np.full(theta.size, "truth", dtype=object)
+    zero = reference == 0
+    if isinstance(zero_reference, str):
+        if zero_reference == "initial":
+            initial = zero & (np.abs(theta_hat0) > 0)
+            reference[initial] = np.abs(theta_hat0[initial])
+            kind[initial] = "initial"
+            reference[zero & ~initial] = vector_scale
+            kind[zero & ~initial] = "fallback"
+        elif zero_reference == "vector":
+            reference[zero] = vector_scale
+            kind[zero] = "vector"
+        else:
+            raise ValueError(
+                f"zero_reference must be 'initial', 'vector' or a positive number, "
+                f"not {zero_reference!r}"
+            )
+    else:
+        value = float(zero_reference)
+        if not value > 0:
+            raise ValueError(f"zero_reference must be positive, not {zero_reference!r}")
+        reference[zero] = value
+        kind[zero] = "value"
+    return reference, kind
+
+
+def _reference_note(kinds, zero_reference):
+    """The axis-label note for the normalizers of the drawn panels (``""`` if none is 0)."""
+    notes = []
+    for name in ("initial", "vector", "fallback"):
+        if name in kinds:
+            notes.append(_REFERENCE_NOTES[name])
+    if "value" in kinds:
+        notes.append(rf"$\theta_i = 0$: divided by {float(zero_reference):g}")
+    return "\n".join(notes)
+
+
+def _check_length(name, values, m):
+    if values is not None and len(values) != m:
+        raise ValueError(f"{name}: expected {m} entries (one per parameter), got {len(values)}")
+
+
+def select_parameters(theta, theta_hat, identifiable=None, count=8):
+    """Pick the ``count`` parameters whose estimates moved most relative to their truth.
+
+    The rule (say it where the panels are shown): among the identifiable parameters with
+    a nonzero true value, the ``count`` largest relative moves
+    ``max_t |theta_hat_i(t) - theta_hat_i(0)| / |theta_i|``. If fewer than ``count``
+    qualify, the identifiable parameters with true value 0 follow, by their move
+    relative to ``max_j |theta_j|``, then the others in index order. Ties keep index
+    order.
+
+    Parameters
+    ----------
+    theta : array_like, shape (m,)
+        True parameters.
+    theta_hat : array_like, shape (T, m)
+        Estimates along the run.
+    identifiable : array_like of bool, shape (m,), optional
+        ``False`` for parameters that can never be identified (e.g. an identically zero
+        regressor column, `identifiable_columns`); default all ``True``.
+    count : int, optional
+
+    Returns
+    -------
+    ndarray of int
+        0-based indices, ascending (the panels keep the parameters' order); pass them
+        as ``indices`` to `plot_parameters`.
+    """
+    theta = np.ravel(np.asarray(theta, dtype=float))
+    m = theta.size
+    theta_hat = np.asarray(theta_hat, dtype=float).reshape(-1, m)
+    usable = np.ones(m, bool) if identifiable is None else np.ravel(identifiable).astype(bool)
+    _check_length("identifiable", usable, m)
+    move = np.abs(theta_hat - theta_hat[:1]).max(axis=0)
+    scale = float(np.abs(theta).max()) or 1.0
+    nonzero = usable & (theta != 0)
+    zero_truth = usable & (theta == 0)
+    relative = np.where(theta != 0, move / np.where(theta != 0, np.abs(theta), 1.0), 0.0)
+    order = list(np.flatnonzero(nonzero)[np.argsort(-relative[nonzero], kind="stable")])
+    order += list(np.flatnonzero(zero_truth)[np.argsort(-move[zero_truth] / scale, kind="stable")])
+    order += list(np.flatnonzero(~usable))
+    return np.sort(np.array(order[: max(int(count), 0)], dtype=int))
+
+
+def identifiable_columns(W, rtol=1e-12):
+    """Mask of the columns of a stacked regressor that are not identically zero.
+
+    A parameter whose column is zero in every frame (e.g. ``Omega_i3 x_3`` of the 3-DOF
+    arm, see `vslib.points`) never enters the projection, so it can never be identified.
+
+    Parameters
+    ----------
+    W : array_like, shape (..., m)
+        Regressor rows (e.g. the ``W_p`` or ``W_l`` of many frames, stacked).
+    rtol : float, optional
+        Entries below ``rtol * max|W|`` count as zero.
+
+    Returns
+    -------
+    ndarray of bool, shape (m,)
+    """
+    W = np.asarray(W, dtype=float)
+    W = W.reshape(-1, W.shape[-1])
+    largest = np.abs(W).max() if W.size else 0.0
+    return np.any(np.abs(W) > rtol * largest, axis=0)
+
+
+def plot_parameters(
+    t,
+    theta_hat,
+    names=None,
+    theta=None,
+    ncols=6,
+    *,
+    identifiable=None,
+    indices=None,
+    zero_reference="initial",
+    title=None,
+):
+    """Figs. 7 and 13: the estimates against the truth, on one scale shared by all panels.
+
+    With the true ``theta``, each panel shows the relative error
+    ``(theta_hat_i(t) - theta_i) / |theta_i|``: 0 (the dashed line) is the true value,
+    -1 an estimate of 0, and every panel has the same y axis, so a reader can compare
+    them. A true value of 0 has no size of its own: its error is divided by
+    ``|theta_hat_i(0)|`` (``zero_reference="initial"``: its error starts at +-1), by
+    ``max_j |theta_j|`` (``"vector"``) or by a given number; the axis label says which.
+    Without ``theta`` the panels show ``(theta_hat_i(t) - theta_hat_i(0)) / |theta_hat_i(0)|``.
+
+    Each panel's title gives the index (1-based), the name, the true value and how far
+    the estimate ever moved on this scale (``max_t |theta_hat_i(t) - theta_hat_i(0)|``
+    over the normalizer): no text lies inside the axes. Never-identifiable parameters
+    (``identifiable`` False) have a grey panel and say so in the title.
 
     Parameters
     ----------
     t : array_like, shape (T,)
     theta_hat : array_like, shape (T, m)
+        Estimates along the run (all parameters, or only those to draw if ``indices``
+        is not given).
     names : sequence of str, optional
-        Subplot titles (e.g. ``PointFeature.parameter_names()``); default
-        ``theta1 ... theta_m``. Panels are numbered from 1.
+        One per parameter (e.g. ``feature.parameter_names()``); default ``theta1 ...``.
     theta : array_like, shape (m,), optional
-        True values, written in each panel (the estimate need not converge to them:
-        convergence of the image error does not require it).
+        True values.
     ncols : int, optional
-        Subplots per row.
+        Panels per row.
+    identifiable : array_like of bool, shape (m,), optional
+        ``False`` marks a parameter that can never be identified (a zero regressor
+        column, `identifiable_columns`).
+    indices : array_like of int, optional
+        The parameters to draw (0-based, e.g. from `select_parameters`); default all.
+    zero_reference : {"initial", "vector"} or float, optional
+        Normalizer of the parameters whose true value is 0 (see above). For
+        ``"initial"``, a parameter with ``theta_hat_i(0) = 0`` too is divided by
+        ``max_j |theta_j|``.
+    title : str, optional
+        Figure title.
 
     Returns
     -------
     matplotlib.figure.Figure
-        ``m`` axes (unused grid cells are removed), each with one line.
+        One axes per drawn parameter (unused grid cells are removed), each with the
+        true-value line and the estimate (two lines), a shared y scale, and a figure
+        legend below the panels.
     """
     t = np.asarray(t, dtype=float)
     theta_hat = np.asarray(theta_hat, dtype=float).reshape(t.size, -1)
     m = theta_hat.shape[1]
     names = list(names) if names is not None else [f"theta{i + 1}" for i in range(m)]
-    truth = None if theta is None else np.ravel(theta)
-    nrows = math.ceil(m / ncols)
+    _check_length("names", names, m)
+    truth = None if theta is None else np.ravel(np.asarray(theta, dtype=float))
+    _check_length("theta", truth, m)
+    usable = np.ones(m, bool) if identifiable is None else np.ravel(identifiable).astype(bool)
+    _check_length("identifiable", usable, m)
+    shown = np.arange(m) if indices is None else np.ravel(np.asarray(indices, dtype=int))
+    if shown.size == 0:
+        raise ValueError("indices: no parameter to draw")
+    if shown.min() < 0 or shown.max() >= m:
+        raise ValueError(f"indices: expected 0-based indices below {m}, got {shown.tolist()}")
+    if truth is None:
+        reference, kind = _parameter_references(theta_hat[0], theta_hat[0], "vector")
+        values = (theta_hat - theta_hat[:1]) / reference
+        ylabel = r"$(\hat\theta_i(t) - \hat\theta_i(0))\,/\,|\hat\theta_i(0)|$"
+        if np.any(kind[shown] != "truth"):
+            ylabel += "\n" + r"$\hat\theta_i(0) = 0$: divided by $\|\hat\theta(0)\|_\infty$"
+        default_title = "Estimated parameters: change relative to the initial estimate"
+    else:
+        reference, kind = _parameter_references(truth, theta_hat[0], zero_reference)
+        values = (theta_hat - truth) / reference
+        ylabel = r"relative error $(\hat\theta_i - \theta_i)\,/\,|\theta_i|$"
+        note = _reference_note(set(kind[shown]), zero_reference)
+        if note:
+            ylabel += "\n" + note
+        default_title = "Estimated parameters against the truth (0 = true value)"
+    moved = np.abs(theta_hat - theta_hat[:1]).max(axis=0) / reference
+    count = shown.size
+    ncols = max(1, min(int(ncols), count))
+    nrows = math.ceil(count / ncols)
     fig, axes = plt.subplots(
-        nrows, ncols, figsize=(1.95 * ncols, 1.4 * nrows), sharex=True, squeeze=False
+        nrows,
+        ncols,
+        figsize=(1.9 * ncols + 0.7, 1.3 * nrows + 1.2),
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+        layout="constrained",
     )
     flat = axes.ravel()
-    change = theta_hat - theta_hat[:1]
-    for i in range(m):
-        ax = flat[i]
-        ax.plot(t, change[:, i], color="C0", lw=1.2)
-        ax.set_title(f"{i + 1}: {names[i]}", fontsize=7, pad=2)
-        note = f"$\\hat\\theta(0)$ = {theta_hat[0, i]:.3g}"
+    low = min(0.0, float(values[:, shown].min()))
+    high = max(0.0, float(values[:, shown].max()))
+    pad = 0.08 * (high - low) if high > low else 1.0
+    for panel, i in enumerate(shown):
+        ax = flat[panel]
+        ax.axhline(0.0, color="black", ls="--", lw=0.9, zorder=3)  # visible over the estimate
+        if usable[i]:
+            ax.plot(t, values[:, i], color="C0", lw=1.4)
+            detail = f"moved {moved[i]:.2g}"
+        else:
+            ax.set_facecolor("0.88")
+            ax.plot(t, values[:, i], color="0.45", lw=1.2)
+            detail = "never identifiable"
         if truth is not None:
-            note += f"\ntrue = {truth[i]:.3g}"
-        ax.text(
-            0.97,
-            0.06,
-            note,
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=5.5,
-            color="0.25",
-            bbox={"fc": "white", "ec": "none", "alpha": 0.75, "pad": 0.5},
-        )
+            if truth[i] != 0:
+                detail = rf"$\theta$ = {truth[i]:.3g}, " + detail
+            elif kind[i] == "fallback":
+                detail = r"$\theta = \hat\theta(0)$ = 0, " + detail
+            else:
+                detail = r"$\theta$ = 0, " + detail
+        ax.set_title(f"{i + 1}: {names[i]}\n{detail}", fontsize=6.5, pad=2)
         ax.tick_params(labelsize=6, pad=1)
-        ax.yaxis.get_offset_text().set_fontsize(6)
-        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3), useOffset=False)
-        ax.set_xlim(t[0], t[-1])
-        if np.ptp(change[:, i]) == 0:
-            ax.set_ylim(-1.0, 1.0)
-    for ax in flat[m:]:
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.25)
+    flat[0].set_xlim(t[0], t[-1])
+    flat[0].set_ylim(low - pad, high + pad)
+    for ax in flat[count:]:
         ax.remove()
-    for ax in flat[:m][-ncols:]:
-        ax.set_xlabel("time (s)", fontsize=7)
+    for ax in flat[:count][-ncols:]:
         ax.xaxis.set_tick_params(labelbottom=True)
-    fig.suptitle("Estimated parameters: change from the initial estimate", fontsize=10)
-    fig.tight_layout(h_pad=0.4, w_pad=0.3)
+        ax.set_xlabel("time (s)", fontsize=7)
+    fig.supylabel(ylabel, fontsize=8)
+    fig.suptitle(title or default_title, fontsize=10)
+    handles = [
+        Line2D([], [], color="C0", lw=1.4, label="estimate"),
+        Line2D([], [], color="black", ls="--", lw=0.9, label="true value"),
+    ]
+    if not usable[shown].all():
+        handles.append(
+            Patch(fc="0.88", ec="0.6", label="never identifiable (zero regressor column)")
+        )
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=7, frameon=False
+    )
     return fig
 
 
@@ -311,10 +734,11 @@ def plot_end_effector_3d(positions):
     -------
     matplotlib.figure.Figure
         One 3-D axes with three lines: the path, its start and its end. The axes are
-        scaled equally, so the path keeps its true shape.
+        scaled equally, so the path keeps its true shape; tick labels are absolute (no
+        offset); the legend lies outside the axes.
     """
     path = 1e3 * np.asarray(positions, dtype=float).reshape(-1, 3)
-    fig = plt.figure(figsize=(5.0, 4.5))
+    fig = plt.figure(figsize=(6.0, 4.5), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     ax.plot(path[:, 0], path[:, 1], path[:, 2], color="C0", lw=1.5, label="path")
     ax.plot(*path[0], "o", mfc="none", mec="C2", ms=8, mew=1.8, label="start")
@@ -327,84 +751,281 @@ def plot_end_effector_3d(positions):
     ax.set_box_aspect((1.0, 1.0, 1.0))
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(5))
+        axis.set_major_formatter(ScalarFormatter(useOffset=False))
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    ax.legend(loc="upper left")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     ax.set_title("End-effector trajectory")
     return fig
 
 
-def plot_lyapunov(t, V, Vdot, Vdot_predicted):
-    """``V`` of Eq. (48) and its derivative: (52) from the dynamics against (54).
+def _equations(equations):
+    """``(V, Vdot from the dynamics, Vdot predicted)`` labels as ``"(48)"`` strings."""
+    labels = tuple(str(e).strip("() ") for e in equations)
+    if len(labels) != 3:
+        raise ValueError(
+            f"equations: expected three labels (V, dV/dt, prediction), got {equations!r}"
+        )
+    return tuple(f"({e})" for e in labels)
+
+
+def _plot_signed_log(ax, x, values, positive_label, negative_label, **style):
+    """``values`` on a log axis: positive runs solid with ``positive_label``, the
+    magnitude of negative runs dashed with ``negative_label``."""
+    values = np.asarray(values, dtype=float)
+    lines = _plot_positive(ax, x, values, label=positive_label, **style)
+    lines += _plot_positive(ax, x, -values, label=negative_label, **(style | {"ls": "--"}))
+    return lines
+
+
+def _plot_rates(ax, t, Vdot, Vdot_predicted, labels):
+    """``-dV/dt`` from the dynamics against the prediction, log scale."""
+    v, rate, prediction = labels
+    ax.set_yscale("log")
+    Vdot, Vdot_predicted = np.asarray(Vdot, float), np.asarray(Vdot_predicted, float)
+    _plot_positive(
+        ax, t, -Vdot, label=f"−dV/dt from the dynamics {rate}", color="C1", lw=2.4, alpha=0.6
+    )
+    _plot_positive(
+        ax,
+        t,
+        Vdot,
+        label=f"dV/dt > 0 {rate} (should not happen)",
+        color="C3",
+        ls="none",
+        marker="x",
+        ms=4,
+    )
+    _plot_positive(
+        ax,
+        t,
+        -Vdot_predicted,
+        label=f"{prediction}: " + r"$\dot q^TK_1\dot q + \sum_j e_j^TK_3e_j$",
+        color="black",
+        ls="--",
+        lw=1.0,
+    )
+    ax.set_ylabel("−dV/dt (log scale)")
+    ax.grid(alpha=0.3, which="both")
+    _legend_right(ax)
+
+
+def plot_lyapunov(t, V, Vdot, Vdot_predicted, *, equations=POINT_EQUATIONS):
+    """``V`` of Eq. (48) (Eq. (68) for a line) and its rate: (52) against (54), or (72)
+    against (73) for a line. See `plot_lyapunov_terms` for the terms of ``V`` one by one.
 
     Parameters
     ----------
     t, V, Vdot, Vdot_predicted : array_like, shape (T,)
         As in `vslib.simulate.SimulationResult`.
+    equations : tuple of three str, optional
+        Labels of ``V``, of its rate from the dynamics and of the predicted rate:
+        `POINT_EQUATIONS` ``("48", "52", "54")`` (default) or `LINE_EQUATIONS`
+        ``("68", "72", "73")``.
 
     Returns
     -------
     matplotlib.figure.Figure
-        Two axes: ``V(t) - V(0)`` (one line; ``V(0)`` is in the title, since the
-        parameter-error term usually dwarfs the decrease); ``Vdot`` (52) solid and (54)
-        dashed (two lines).
+        Two axes, log scale: the decrease ``V(0) - V(t)`` (solid; an increase is drawn
+        dashed as ``V(t) - V(0)``; ``V(0)`` is in the title, since the parameter term
+        usually dwarfs the change); ``-dV/dt`` from the dynamics (thick) and the
+        prediction (dashed). Legends lie outside the axes.
     """
+    labels = _equations(equations)
     t = np.asarray(t, dtype=float)
     V = np.asarray(V, dtype=float)
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(5.5, 4.8), sharex=True)
-    top.plot(t, V - V[0], color="C0")
-    top.set_ylabel("V(t) - V(0)")
-    top.grid(alpha=0.3)
-    top.set_title(f"Lyapunov function (48), V(0) = {V[0]:.4g}")
-    bottom.plot(t, Vdot, color="C1", lw=2.2, alpha=0.7, label="dV/dt from the dynamics (52)")
-    bottom.plot(
-        t, Vdot_predicted, color="black", ls="--", lw=1.0, label="(54): -qd'K1 qd - Σ e'K3 e"
-    )
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True, layout="constrained")
+    top.set_yscale("log")
+    if V.size:
+        _plot_signed_log(top, t, V[0] - V, "V(0) − V(t)", "V(t) − V(0) (increase)", color="C0")
+    top.set_ylabel("change of V (log scale)")
+    top.grid(alpha=0.3, which="both")
+    start = f"V(0) = {V[0]:.4g}" if V.size else "no samples"
+    top.set_title(f"Lyapunov function {labels[0]}: {start}")
+    _legend_right(top)
+    _plot_rates(bottom, t, Vdot, Vdot_predicted, labels)
     bottom.set_xlabel("time (s)")
-    bottom.set_ylabel("dV/dt")
-    bottom.set_xlim(t[0], t[-1])
-    bottom.grid(alpha=0.3)
-    bottom.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    if t.size:
+        bottom.set_xlim(t[0], t[-1])
     return fig
 
 
-def plot_mode_comparison(results, threshold=1.0):
-    """Image error norm (log scale) against time for several runs.
+def plot_lyapunov_terms(
+    t,
+    kinetic,
+    image_term,
+    parameter_term,
+    Vdot,
+    Vdot_predicted,
+    equations=POINT_EQUATIONS,
+    *,
+    image_label=None,
+):
+    """The terms of ``V`` (Eq. (48); (68) for a line) one by one, and its rate (52)
+    against (54) ((72) against (73) for a line).
+
+    ``V = q̇ᵀHq̇/2 + Σ_s cz_s Δy_sᵀBΔy_s/2 + ΔθᵀΓΔθ/2``: the parameter term is usually
+    orders of magnitude larger than the others and nearly constant, so ``V(t) - V(0)``
+    shows only its slow change. Here each term has its own line on a log axis, and the
+    parameter term is drawn as its change ``V_θ(0) - V_θ(t)`` (its value at ``t = 0`` is
+    in the title).
 
     Parameters
     ----------
-    results : dict of str to (t, error_norm)
-        Label to ``(t (T,), error (T,) or (T, S))``; for several points the largest
-        error is drawn. A run that stopped early simply ends early; its last sample is
-        marked with a cross.
-    threshold : float, optional
-        Reference line (px), default the 1 px tolerance.
+    t : array_like, shape (T,)
+    kinetic, image_term, parameter_term : array_like, shape (T,)
+        The three terms, e.g. from `vslib.lyapunov.lyapunov_terms` (``"kinetic"``,
+        ``"image"``, ``"parameter"``).
+    Vdot, Vdot_predicted : array_like, shape (T,)
+        The rate from the dynamics, (52) or (72), and the prediction, (54) or (73)
+        (``result.Vdot``, ``result.Vdot_predicted``).
+    equations : tuple of three str, optional
+        Labels of ``V``, its rate and the prediction: `POINT_EQUATIONS` (default) or
+        `LINE_EQUATIONS`. With the line's labels the image term reads
+        ``|b| ΔnᵀBΔn/2``.
+    image_label : str, optional
+        Legend text of the image term, replacing the default.
 
     Returns
     -------
     matplotlib.figure.Figure
-        One axes with one line per run, a cross per run, and the threshold line.
+        Three axes, log scale: (a) the kinetic term, the image term, the decrease of
+        the parameter term (solid; an increase dashed); (b) ``-dV/dt`` from the
+        dynamics and the prediction; (c) ``|dV/dt - prediction|``. Samples at which a
+        quantity is zero or negative are not drawn on a log axis (only a sign change is
+        drawn, dashed or as crosses). Legends lie outside the axes.
     """
-    fig, ax = plt.subplots(figsize=(6.0, 3.8))
-    for i, (label, (t, error)) in enumerate(results.items()):
-        t = np.asarray(t, dtype=float)
-        error = np.asarray(error, dtype=float).reshape(t.size, -1).max(axis=1)
-        colour = _COLOURS[i % len(_COLOURS)]
-        ax.semilogy(t, error, color=colour, label=label)
-        ax.semilogy(t[-1:], error[-1:], "x", color=colour, ms=8, mew=2)
-    ax.axhline(threshold, color="0.4", ls=":", lw=1.0, label=f"{threshold:g} px")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("image error |Δy| (px)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    ax.set_title("Image error: continuous and sampled control")
+    labels = _equations(equations)
+    line = labels == _equations(LINE_EQUATIONS)
+    t = np.asarray(t, dtype=float)
+    kinetic, image_term, parameter_term = (
+        np.asarray(a, dtype=float) for a in (kinetic, image_term, parameter_term)
+    )
+    Vdot, Vdot_predicted = np.asarray(Vdot, float), np.asarray(Vdot_predicted, float)
+    if image_label is None:
+        image_label = (
+            r"image term $\|b\|\,\Delta n^TB\,\Delta n/2$"
+            if line
+            else r"image term $\sum_s\ {}^{c}z_s\,\Delta y_s^TB\,\Delta y_s/2$"
+        )
+    fig, (terms, rates, gap) = plt.subplots(
+        3, 1, figsize=(8.8, 7.6), sharex=True, layout="constrained"
+    )
+    terms.set_yscale("log")
+    _plot_positive(terms, t, kinetic, label=r"kinetic $\dot q^TH\dot q/2$", color="C0")
+    _plot_positive(terms, t, image_term, label=image_label, color="C1")
+    if parameter_term.size:
+        _plot_signed_log(
+            terms,
+            t,
+            parameter_term[0] - parameter_term,
+            r"parameter term's decrease $V_\theta(0) - V_\theta(t)$",
+            r"parameter term's increase $V_\theta(t) - V_\theta(0)$",
+            color="C2",
+        )
+        start = rf"$V_\theta(0) = \Delta\theta^T\Gamma\Delta\theta/2$ = {parameter_term[0]:.4g}"
+    else:
+        start = "no samples"
+    terms.set_ylabel("term of V (log scale)")
+    terms.grid(alpha=0.3, which="both")
+    terms.set_title(f"Terms of V {labels[0]}; {start}", fontsize=10)
+    _legend_right(terms)
+    _plot_rates(rates, t, Vdot, Vdot_predicted, labels)
+    rates.set_title(f"Rate of V: {labels[1]} from the dynamics against {labels[2]}", fontsize=10)
+    gap.set_yscale("log")
+    difference = np.abs(Vdot - Vdot_predicted)
+    drawn = np.isfinite(difference) & (difference > 0)
+    # round-off: points, not a line (a line would join samples across the exact zeros)
+    gap.plot(
+        t[drawn],
+        difference[drawn],
+        ls="none",
+        marker=".",
+        ms=3,
+        color="C4",
+        label=f"|{labels[1]} − {labels[2]}|",
+    )
+    gap.set_ylabel("difference (log scale)")
+    gap.grid(alpha=0.3, which="both")
+    exact = int(np.sum(Vdot == Vdot_predicted))
+    scale = (
+        f": at most {np.abs(Vdot - Vdot_predicted).max():.2g}, "
+        f"against |{labels[2]}| up to {np.abs(Vdot_predicted).max():.2g}"
+        if t.size
+        else ""
+    )
+    gap.set_title(
+        f"Difference {labels[1]} − {labels[2]}{scale}"
+        + (f"\n(equal at {exact} of {t.size} samples: not drawn on the log axis)" if exact else ""),
+        fontsize=10,
+    )
+    _legend_right(gap)
+    gap.set_xlabel("time (s)")
+    if t.size:
+        gap.set_xlim(t[0], t[-1])
     return fig
 
 
-def plot_singular_values(values, rtol=None):
-    """Singular values (log scale) of stacked regressors, e.g. ``Wp`` of Prop. 3.
+def _run(value):
+    """``(t, error, status)`` from ``(t, error)`` or ``(t, error, status)``."""
+    if len(value) == 3:
+        return value
+    t, error = value
+    return t, error, None
+
+
+def plot_mode_comparison(results, threshold=1.0, *, title=None):
+    """Image error norm (log scale) against time for several runs, with the 1 px line.
+
+    Parameters
+    ----------
+    results : dict of str to tuple
+        Label to ``(t (T,), error (T,) or (T, S))`` or ``(t, error, status)``; for
+        several points the largest error is drawn. A run that stopped early simply ends
+        early; its last sample is marked with a cross. A ``status`` other than
+        ``"completed"`` is added to the label in words (`status_words`), and status
+        codes written in a label (``"left_image"``) are replaced by their words.
+    threshold : float, optional
+        The dashed reference line (px), default 1 px, labelled ``"1 px"``.
+    title : str, optional
+        Default "Image error: continuous and sampled control".
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes with one line per run, a cross per run, and the threshold line; the
+        legend (a figure legend) below the axes.
+    """
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), layout="constrained")
+    ax.set_yscale("log")
+    for i, (label, value) in enumerate(results.items()):
+        t, error, status = _run(value)
+        t = np.asarray(t, dtype=float)
+        error = np.asarray(error, dtype=float).reshape(t.size, -1).max(axis=1)
+        text = _words(str(label))
+        if status is not None and status != "completed":
+            text += f" (stopped: {status_words(status)})"
+        drawn = _plot_positive(ax, t, error, label=text, color=_colour(i))
+        finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+        if finite.size:
+            ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=_colour(i), ms=8, mew=2)
+        elif not drawn:  # keep the run in the legend
+            ax.plot([], [], color=_colour(i), label=text)
+    _one_pixel(ax, threshold)
+    ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("image error |Δy| (px, log scale)")
+    ax.grid(alpha=0.3, which="both")
+    # long run labels: below the axes, so the axes keep the figure's width
+    fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    ax.set_title(title or "Image error: continuous and sampled control")
+    return fig
+
+
+def plot_singular_values(values, rtol=None, *, regressor="W_p"):
+    """Singular values (log scale) of stacked regressors: ``W_p`` of Prop. 3 (points) or
+    ``W_l`` (lines, Eq. (65)).
 
     Parameters
     ----------
@@ -413,34 +1034,36 @@ def plot_singular_values(values, rtol=None):
         returned by `vslib.checks.identifiability_rank`. Exact zeros are not drawn.
     rtol : float, optional
         Draw the rank threshold ``rtol * max`` of each set (dotted, same colour).
+    regressor : str, optional
+        The regressor's name in the title, as TeX: ``"W_p"`` (default) or ``"W_l"``.
 
     Returns
     -------
     matplotlib.figure.Figure
-        One axes with one marker line per set (plus one threshold line per set).
+        One axes with one marker line per set (plus one threshold line per set); the
+        legend outside the axes.
     """
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig, ax = plt.subplots(figsize=(7.0, 3.6), layout="constrained")
     for i, (label, sv) in enumerate(values.items()):
         sv = np.asarray(sv, dtype=float)
-        colour = _COLOURS[i % len(_COLOURS)]
         index = np.arange(1, sv.size + 1)
         positive = sv > 0
-        ax.semilogy(index[positive], sv[positive], "o-", color=colour, ms=4, lw=1, label=label)
+        ax.semilogy(index[positive], sv[positive], "o-", color=_colour(i), ms=4, lw=1, label=label)
         if rtol is not None and sv.size:
             label = "rank threshold" if i == 0 else None
-            ax.axhline(rtol * sv[0], color=colour, ls=":", lw=1.0, label=label)
+            ax.axhline(rtol * sv[0], color=_colour(i), ls=":", lw=1.0, label=label)
     if rtol is not None:
         # below the threshold lies round-off: do not spend the axis on it
         ax.set_ylim(bottom=max(ax.get_ylim()[0], 1e-9 * rtol))
     ax.set_xlabel("index")
     ax.set_ylabel("singular value (equilibrated)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    ax.set_title("Identifiability: singular values of the stacked Wp")
+    _legend_right(ax)
+    ax.set_title(f"Identifiability: singular values of the stacked ${regressor}$")
     return fig
 
 
-# -- line features (Sec. V.C, Figs. 11-13): owned by the line-feature work -------------
+# -- line features (Sec. V.C, Figs. 11-13) ----------------------------------------------
 def _draw_image_line(ax, normal, width, height, **style):
     """Draw the chord of the image line ``normal`` inside the image; return the line."""
 
@@ -465,15 +1088,17 @@ def plot_line_initial_desired(n0, nd, width, height, n_estimated=None):
     Returns
     -------
     matplotlib.figure.Figure
+        One axes: the border and one line per image line that crosses the image; the
+        legend below the image.
     """
-    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
     _image_axes(ax, width, height)
     _draw_image_line(ax, np.ravel(n0), width, height, color="C0", lw=2.0, label="initial")
     _draw_image_line(
         ax, np.ravel(nd), width, height, color="black", ls="--", lw=1.8, label="desired"
     )
     if n_estimated is not None:
-        _draw_image_line(
+        drawn = _draw_image_line(
             ax,
             np.ravel(n_estimated),
             width,
@@ -483,60 +1108,129 @@ def plot_line_initial_desired(n0, nd, width, height, n_estimated=None):
             lw=1.5,
             label="initial estimate's prediction",
         )
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Initial and desired image lines", pad=28)
+        if drawn is None:  # say so rather than leave it out silently
+            ax.plot(
+                [],
+                [],
+                color="C3",
+                ls=":",
+                lw=1.5,
+                label="initial estimate's prediction (outside the image)",
+            )
+    _legend_below(ax, ncol=3)
+    ax.set_title("Initial and desired image lines")
     return fig
 
 
-def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None):
-    """Fig. 12: the errors of the normal vector ``dn = n - nd`` (three components), and,
-    when given, the line's angle (deg) and offset (px) errors on a second axes.
+def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None, *, threshold_px=1.0):
+    """Fig. 12: the errors of the normal vector ``Δn = n - n_d`` (three components), and,
+    when given, the line's offset (px) and angle (deg) errors, each on its own log axes.
+
+    On separate log axes the reader sees which of offset and angle converges faster
+    (the slope of each line), and the offset against the dashed 1 px line.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+    n : array_like, shape (T, 3)
+        Image-line normals along the run.
+    nd : array_like, shape (3,)
+        Desired normal.
+    angle_deg, offset_px : array_like, shape (T,), optional
+        Angle and offset errors of the image line (e.g. from
+        `vslib.imagelines.line_errors`); their magnitudes are drawn.
+    threshold_px : float, optional
+        The dashed reference line of the offset axes (px), default 1 px.
 
     Returns
     -------
     matplotlib.figure.Figure
+        ``axes[0]``: a zero line and the three components of ``Δn`` (linear, as in the
+        paper); then, for each of ``offset_px`` and ``angle_deg`` given, one log axes
+        with ``|offset|`` and the 1 px line, or ``|angle|``. Legends lie outside.
     """
     t = np.asarray(t, dtype=float)
     error = np.asarray(n, dtype=float).reshape(t.size, 3) - np.ravel(nd)[None, :]
-    extra = angle_deg is not None and offset_px is not None
+    extra = [a for a in (offset_px, angle_deg) if a is not None]
     fig, axes = plt.subplots(
-        2 if extra else 1, 1, figsize=(5.5, 5.6 if extra else 3.5), sharex=True, squeeze=False
+        1 + len(extra),
+        1,
+        figsize=(7.0, 3.2 + 2.2 * len(extra)),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
     )
     ax = axes[0, 0]
     ax.axhline(0.0, color="0.6", lw=0.8)
+    largest = float(np.abs(error).max()) if error.size else 0.0
+    exponent = int(math.floor(math.log10(largest))) if largest > 0 else 0
+    exponent = exponent if abs(exponent) >= 3 else 0  # the scale goes into the label
     for i in range(3):
-        ax.plot(t, error[:, i], color=_COLOURS[i], label=f"Δn{i + 1}")
-    ax.set_ylabel("normal error Δn")
-    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+        ax.plot(t, error[:, i] / 10.0**exponent, color=_colour(i), label=f"Δn{i + 1}")
+    ax.set_ylabel("normal error Δn" + (rf" ($\times 10^{{{exponent}}}$)" if exponent else ""))
+    ax.ticklabel_format(axis="y", style="plain", useOffset=False)
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("Errors of the normal vector")
-    if extra:
-        bottom = axes[1, 0]
-        bottom.plot(t, offset_px, color="C0", label="offset at the image centre (px)")
-        bottom.set_ylabel("offset error (px)")
-        bottom.grid(alpha=0.3)
-        twin = bottom.twinx()
-        twin.plot(t, angle_deg, color="C3", ls="--", label="angle (deg)")
-        twin.set_ylabel("angle error (deg)", color="C3")
-        bottom.legend(loc="upper right", fontsize=8)
-        twin.legend(loc="lower right", fontsize=8)
+    _legend_right(ax)
+    ax.set_title(r"Errors of the normal vector $\Delta n = n - n_d$")
+    row = 1
+    if offset_px is not None:
+        offset = axes[row, 0]
+        offset.set_yscale("log")
+        magnitude = np.abs(np.asarray(offset_px, dtype=float))
+        _plot_positive(offset, t, magnitude, label="|offset error|", color="C0")
+        _one_pixel(offset, threshold_px)
+        within = _time_within(t, magnitude, threshold_px) if t.size else None
+        if within is not None:
+            offset.axvline(
+                within,
+                color="0.4",
+                ls=":",
+                lw=1.0,
+                label=f"within {threshold_px:g} px from {within:.3g} s",
+            )
+        offset.set_ylabel("|offset error| (px)")
+        offset.set_title("Offset of the image line at the image centre")
+        offset.grid(alpha=0.3, which="both")
+        _legend_right(offset)
+        row += 1
+    if angle_deg is not None:
+        angle = axes[row, 0]
+        angle.set_yscale("log")
+        _plot_positive(
+            angle, t, np.abs(np.asarray(angle_deg, dtype=float)), label="|angle error|", color="C3"
+        )
+        angle.set_ylabel("|angle error| (deg)")
+        angle.set_title("Angle of the image line")
+        angle.grid(alpha=0.3, which="both")
+        _legend_right(angle)
     axes[-1, 0].set_xlabel("time (s)")
-    axes[-1, 0].set_xlim(t[0], t[-1])
-    fig.tight_layout()
+    if t.size:
+        axes[-1, 0].set_xlim(t[0], t[-1])
     return fig
 
 
 def plot_line_trajectory(n, nd, width, height, count=8):
-    """The image line along a run: ``count`` snapshots from start (light) to end (dark),
-    and the goal (dashed, black).
+    """The image line along a run: ``count`` snapshots coloured from the start (dark
+    purple) to the end (yellow, viridis), and the goal (dashed, black).
+
+    Parameters
+    ----------
+    n : array_like, shape (T, 3)
+        Image-line normals along the run.
+    nd : array_like, shape (3,)
+    width, height : float
+        Image size (px).
+    count : int, optional
+        Number of snapshots, evenly spaced in samples.
 
     Returns
     -------
     matplotlib.figure.Figure
+        One axes: the border, the snapshots that cross the image and the goal; the
+        legend below the image.
     """
     normals = np.asarray(n, dtype=float).reshape(-1, 3)
-    fig, ax = plt.subplots(figsize=(5.0, 4.2))
+    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
     _image_axes(ax, width, height)
     cmap = plt.get_cmap("viridis")
     picks = np.unique(np.linspace(0, len(normals) - 1, count).astype(int))
@@ -551,8 +1245,8 @@ def plot_line_trajectory(n, nd, width, height, count=8):
             label="start" if rank == 0 else ("end" if index == picks[-1] else None),
         )
     _draw_image_line(ax, np.ravel(nd), width, height, color="black", ls="--", lw=1.5, label="goal")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Image line along the run", pad=28)
+    _legend_below(ax, ncol=3)
+    ax.set_title("Image line along the run")
     return fig
 
 
