@@ -185,14 +185,32 @@ def test_every_figure_keeps_the_rules(run, line_run, terms, name):
             assert code not in text
 
 
-@pytest.mark.parametrize("name", ["image_error", "lyapunov_terms", "parameters"])
-def test_paper_style_scales_the_new_layouts(run, line_run, terms, name, tmp_path):
-    with figures.paper_style(columns=2):
+@pytest.mark.parametrize("columns", [1, 2])
+@pytest.mark.parametrize("name", BUILDERS)
+def test_paper_style_builds_at_the_column_width(run, line_run, terms, name, columns, tmp_path):
+    with figures.paper_style(columns=columns):
         fig = _builders(run, line_run, terms)[name]()
+        width = fig.get_size_inches()[0]
         saved = figures.save_figure(fig, "x", tmp_path)
-    assert fig.get_size_inches()[0] == pytest.approx(7.16)
+    assert width == pytest.approx(figures.COLUMN_WIDTHS[columns])  # laid out for it
     assert saved.png.stat().st_size > 0
     assert_legends_outside(fig)
+    if columns == 1:  # one column: no legend beside an axes, they go below the figure
+        for ax in fig.axes:
+            legend = ax.get_legend()
+            if legend is not None and ax.name != "3d":
+                assert legend.get_window_extent().y1 <= ax.get_window_extent().y0
+
+
+def test_narrow_figure_gathers_the_legends_below(run):
+    t, y, yd = run
+    with figures.paper_style(columns=1):
+        fig = figures.plot_image_error(t, y, yd)
+    (legend,) = fig.legends
+    labels = [text.get_text() for text in legend.get_texts()]
+    assert "Δu, point 1" in labels and "|Δy|, point 2" in labels and "1 px" in labels
+    assert len(labels) == len(set(labels))
+    assert all(ax.get_legend() is None for ax in fig.axes)
 
 
 # -- saving ---------------------------------------------------------------------------

@@ -34,6 +34,7 @@ import contextlib
 import contextvars
 import math
 import re
+import weakref
 from pathlib import Path
 from typing import NamedTuple
 
@@ -149,6 +150,54 @@ def _colour(s):
     return _COLOURS[s % len(_COLOURS)]
 
 
+def _figsize(width, height, narrow_height=None):
+    """The figure size: ``(width, height)`` on screen; inside `paper_style`, the column
+    width with the aspect ratio kept (so the layout is made for the final size), or
+    ``narrow_height`` in a single column if given (stacked axes need the height)."""
+    paper = _PAPER_WIDTH.get()
+    if paper is None:
+        return (width, height)
+    if narrow_height is not None and _narrow():
+        return (paper, narrow_height)
+    return (paper, height * paper / width)
+
+
+def _narrow():
+    """Inside `paper_style(columns=1)`: too narrow for legends beside the axes."""
+    paper = _PAPER_WIDTH.get()
+    return paper is not None and paper < 5.0
+
+
+def _subplots(nrows=1, ncols=1, *, size, **kwargs):
+    """`plt.subplots` with constrained layout (legends outside the axes get their room)
+    and `_figsize` (``size`` is ``(width, height)`` or ``(width, height, narrow_height)``)."""
+    return plt.subplots(nrows, ncols, figsize=_figsize(*size), layout="constrained", **kwargs)
+
+
+#: The legend entries a narrow figure has gathered below itself, per figure.
+_BELOW = weakref.WeakKeyDictionary()
+#: Height (in) of one row of a legend below a figure.
+_LEGEND_ROW = 0.17
+
+
+def _figure_legend_below(ax, handles=None):
+    """Add the entries of ``ax`` (or ``handles``) to one legend below the whole figure,
+    two columns, duplicates merged; the figure grows by the rows it adds."""
+    fig = ax.figure
+    if handles is None:
+        handles, _ = ax.get_legend_handles_labels()
+    known = _BELOW.get(fig, [])
+    seen = {h.get_label() for h in known}
+    added = [h for h in handles if h.get_label() not in seen and not h.get_label().startswith("_")]
+    rows_before = math.ceil(len(known) / 2)
+    known = known + added
+    _BELOW[fig] = known
+    for legend in list(fig.legends):
+        legend.remove()
+    fig.set_figheight(fig.get_figheight() + _LEGEND_ROW * (math.ceil(len(known) / 2) - rows_before))
+    return fig.legend(handles=known, loc="outside lower center", ncol=2, frameon=False)
+
+
 def status_words(status):
     """A run's status in words for a legend or a title (`STATUS_WORDS`; unknown codes
     are returned with underscores replaced by spaces)."""
@@ -164,7 +213,10 @@ def _words(label):
 
 
 def _legend_right(ax, handles=None, **style):
-    """A legend outside the axes, to the right of its top edge (never over the data)."""
+    """A legend outside the axes, to the right of its top edge (never over the data);
+    inside `paper_style(columns=1)`, below the figure instead (`_figure_legend_below`)."""
+    if _narrow():
+        return _figure_legend_below(ax, handles)
     kwargs = {"loc": "upper left", "bbox_to_anchor": (1.02, 1.0), "borderaxespad": 0.0}
     kwargs.update({"fontsize": 8} | style)
     if handles is not None:
@@ -313,7 +365,7 @@ def plot_initial_desired(y0, yd, width, height):
     """
     start, goal = _points(y0), _points(yd)
     colours = [_colour(s) for s in range(len(start))]
-    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
+    fig, ax = _subplots(size=(5.0, 4.6))
     _image_axes(ax, width, height)
     for s in range(len(start)):
         ax.plot(*start[s], "o", mfc="none", mec=colours[s], ms=9, mew=1.8)
@@ -355,13 +407,12 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
     t = np.asarray(t, dtype=float)
     error = np.asarray(y, dtype=float).reshape(t.size, -1) - np.ravel(yd)[None, :]
     n_points = error.shape[1] // 2
-    fig, axes = plt.subplots(
+    fig, axes = _subplots(
         2 if log else 1,
         1,
-        figsize=(7.0, 5.6 if log else 3.4),
+        size=(7.0, 5.6 if log else 3.4, 3.6 if log else 2.4),
         sharex=True,
         squeeze=False,
-        layout="constrained",
     )
     top = axes[0, 0]
     top.axhline(0.0, color="0.6", lw=0.8)
@@ -430,7 +481,7 @@ def plot_image_trajectory(y, yd, width, height):
     path = y.reshape(y.shape[0], -1, 2)
     goal = _points(yd)
     colours = [_colour(s) for s in range(path.shape[1])]
-    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
+    fig, ax = _subplots(size=(5.0, 4.6))
     _image_axes(ax, width, height)
     for s in range(path.shape[1]):
         ax.plot(path[:, s, 0], path[:, s, 1], color=colours[s], lw=1.5)
@@ -665,10 +716,13 @@ def plot_parameters(
     count = shown.size
     ncols = max(1, min(int(ncols), count))
     nrows = math.ceil(count / ncols)
+    width = _PAPER_WIDTH.get() or 1.9 * ncols + 0.7
+    # narrow panels (a journal column): the title's second line is split in two
+    split = width / ncols < 1.5
     fig, axes = plt.subplots(
         nrows,
         ncols,
-        figsize=(1.9 * ncols + 0.7, 1.3 * nrows + 1.2),
+        figsize=(width, (1.05 if split else 1.3) * nrows + 1.2),
         sharex=True,
         sharey=True,
         squeeze=False,
@@ -690,12 +744,13 @@ def plot_parameters(
             detail = "never identifiable"
         if truth is not None:
             if truth[i] != 0:
-                detail = rf"$\theta$ = {truth[i]:.3g}, " + detail
+                value = rf"$\theta$ = {truth[i]:.3g}"
             elif kind[i] == "fallback":
-                detail = r"$\theta = \hat\theta(0)$ = 0, " + detail
+                value = r"$\theta = \hat\theta(0)$ = 0"
             else:
-                detail = r"$\theta$ = 0, " + detail
-        ax.set_title(f"{i + 1}: {names[i]}\n{detail}", fontsize=6.5, pad=2)
+                value = r"$\theta$ = 0"
+            detail = value + ("\n" if split else ", ") + detail
+        ax.set_title(f"{i + 1}: {names[i]}\n{detail}", fontsize=5.5 if split else 6.5, pad=2)
         ax.tick_params(labelsize=6, pad=1)
         ax.ticklabel_format(axis="y", useOffset=False)
         ax.grid(alpha=0.25)
@@ -738,7 +793,7 @@ def plot_end_effector_3d(positions):
         offset); the legend lies outside the axes.
     """
     path = 1e3 * np.asarray(positions, dtype=float).reshape(-1, 3)
-    fig = plt.figure(figsize=(6.0, 4.5), layout="constrained")
+    fig = plt.figure(figsize=_figsize(6.0, 4.5), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     ax.plot(path[:, 0], path[:, 1], path[:, 2], color="C0", lw=1.5, label="path")
     ax.plot(*path[0], "o", mfc="none", mec="C2", ms=8, mew=1.8, label="start")
@@ -835,7 +890,7 @@ def plot_lyapunov(t, V, Vdot, Vdot_predicted, *, equations=POINT_EQUATIONS):
     labels = _equations(equations)
     t = np.asarray(t, dtype=float)
     V = np.asarray(V, dtype=float)
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True, layout="constrained")
+    fig, (top, bottom) = _subplots(2, 1, size=(7.0, 5.0, 3.6), sharex=True)
     top.set_yscale("log")
     if V.size:
         _plot_signed_log(top, t, V[0] - V, "V(0) − V(t)", "V(t) − V(0) (increase)", color="C0")
@@ -909,9 +964,7 @@ def plot_lyapunov_terms(
             if line
             else r"image term $\sum_s\ {}^{c}z_s\,\Delta y_s^TB\,\Delta y_s/2$"
         )
-    fig, (terms, rates, gap) = plt.subplots(
-        3, 1, figsize=(8.8, 7.6), sharex=True, layout="constrained"
-    )
+    fig, (terms, rates, gap) = _subplots(3, 1, size=(8.8, 7.6, 5.4), sharex=True)
     terms.set_yscale("log")
     _plot_positive(terms, t, kinetic, label=r"kinetic $\dot q^TH\dot q/2$", color="C0")
     _plot_positive(terms, t, image_term, label=image_label, color="C1")
@@ -929,10 +982,10 @@ def plot_lyapunov_terms(
         start = "no samples"
     terms.set_ylabel("term of V (log scale)")
     terms.grid(alpha=0.3, which="both")
-    terms.set_title(f"Terms of V {labels[0]}; {start}", fontsize=10)
+    terms.set_title(f"Terms of V {labels[0]}\n{start}")
     _legend_right(terms)
     _plot_rates(rates, t, Vdot, Vdot_predicted, labels)
-    rates.set_title(f"Rate of V: {labels[1]} from the dynamics against {labels[2]}", fontsize=10)
+    rates.set_title(f"Rate of V: {labels[1]} from the dynamics against {labels[2]}")
     gap.set_yscale("log")
     difference = np.abs(Vdot - Vdot_predicted)
     drawn = np.isfinite(difference) & (difference > 0)
@@ -950,15 +1003,14 @@ def plot_lyapunov_terms(
     gap.grid(alpha=0.3, which="both")
     exact = int(np.sum(Vdot == Vdot_predicted))
     scale = (
-        f": at most {np.abs(Vdot - Vdot_predicted).max():.2g}, "
-        f"against |{labels[2]}| up to {np.abs(Vdot_predicted).max():.2g}"
+        f"\nat most {np.abs(Vdot - Vdot_predicted).max():.2g}; "
+        f"|{labels[2]}| is up to {np.abs(Vdot_predicted).max():.2g}"
         if t.size
         else ""
     )
     gap.set_title(
         f"Difference {labels[1]} − {labels[2]}{scale}"
-        + (f"\n(equal at {exact} of {t.size} samples: not drawn on the log axis)" if exact else ""),
-        fontsize=10,
+        + (f"\nequal at {exact} of {t.size} samples (not drawn)" if exact else "")
     )
     _legend_right(gap)
     gap.set_xlabel("time (s)")
@@ -997,7 +1049,7 @@ def plot_mode_comparison(results, threshold=1.0, *, title=None):
         One axes with one line per run, a cross per run, and the threshold line; the
         legend (a figure legend) below the axes.
     """
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), layout="constrained")
+    fig, ax = _subplots(size=(7.0, 4.6))
     ax.set_yscale("log")
     for i, (label, value) in enumerate(results.items()):
         t, error, status = _run(value)
@@ -1043,7 +1095,7 @@ def plot_singular_values(values, rtol=None, *, regressor="W_p"):
         One axes with one marker line per set (plus one threshold line per set); the
         legend outside the axes.
     """
-    fig, ax = plt.subplots(figsize=(7.0, 3.6), layout="constrained")
+    fig, ax = _subplots(size=(7.0, 3.6))
     for i, (label, sv) in enumerate(values.items()):
         sv = np.asarray(sv, dtype=float)
         index = np.arange(1, sv.size + 1)
@@ -1091,7 +1143,7 @@ def plot_line_initial_desired(n0, nd, width, height, n_estimated=None):
         One axes: the border and one line per image line that crosses the image; the
         legend below the image.
     """
-    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
+    fig, ax = _subplots(size=(5.0, 4.6))
     _image_axes(ax, width, height)
     _draw_image_line(ax, np.ravel(n0), width, height, color="C0", lw=2.0, label="initial")
     _draw_image_line(
@@ -1152,13 +1204,12 @@ def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None, *, threshold_px=
     t = np.asarray(t, dtype=float)
     error = np.asarray(n, dtype=float).reshape(t.size, 3) - np.ravel(nd)[None, :]
     extra = [a for a in (offset_px, angle_deg) if a is not None]
-    fig, axes = plt.subplots(
+    fig, axes = _subplots(
         1 + len(extra),
         1,
-        figsize=(7.0, 3.2 + 2.2 * len(extra)),
+        size=(7.0, 3.2 + 2.2 * len(extra), 2.2 + 1.4 * len(extra)),
         sharex=True,
         squeeze=False,
-        layout="constrained",
     )
     ax = axes[0, 0]
     ax.axhline(0.0, color="0.6", lw=0.8)
@@ -1230,7 +1281,7 @@ def plot_line_trajectory(n, nd, width, height, count=8):
         legend below the image.
     """
     normals = np.asarray(n, dtype=float).reshape(-1, 3)
-    fig, ax = plt.subplots(figsize=(5.0, 4.6), layout="constrained")
+    fig, ax = _subplots(size=(5.0, 4.6))
     _image_axes(ax, width, height)
     cmap = plt.get_cmap("viridis")
     picks = np.unique(np.linspace(0, len(normals) - 1, count).astype(int))
