@@ -5,16 +5,16 @@ and returns a matplotlib ``Figure``; nothing here simulates, shows or closes a f
 (the caller closes it). `save_figure` writes the PDF (for papers) and the PNG (for the
 README) under the paper's figure names:
 
-==========================  =====================================================
-``fig05_initial_desired``   Fig. 5 (Fig. 9 for three points): `plot_initial_desired`
-``fig06a_image_error``      Fig. 6(a) (Fig. 10): `plot_image_error`
-``fig06b_image_trajectory`` Fig. 6(b): `plot_image_trajectory`
-``fig07_parameters``        Fig. 7 (Fig. 13 for the line): `plot_parameters`, with
-                            `select_parameters` to pick Fig. 13's panels
-``fig08_end_effector_3d``   Fig. 8: `plot_end_effector_3d`
-``fig11_*``, ``fig12_*``    Figs. 11, 12: `plot_line_initial_desired`,
-                            `plot_normal_error`, `plot_line_trajectory`
-==========================  =====================================================
+=============================  ==========================================================
+``fig05_initial_desired``      Fig. 5 (Fig. 9 for three points): `plot_initial_desired`
+``fig06a_image_error``         Fig. 6(a) (Fig. 10): `plot_image_error`
+``fig06b_image_trajectory``    Fig. 6(b): `plot_image_trajectory`
+``fig07_parameters``           Fig. 7 (Fig. 13 for the line): `plot_parameters`, with
+                               `select_parameters` to pick Fig. 13's panels
+``fig08_end_effector_3d``      Fig. 8: `plot_end_effector_3d`
+``fig11_*``, ``fig12_*``       Figs. 11, 12: `plot_line_initial_desired`,
+                               `plot_normal_error`, `plot_line_trajectory`
+=============================  ==========================================================
 
 Our additions: `plot_lyapunov_terms` (the three terms of V, Eq. (48) or (68), and its
 rate (52) against (54), or (72) against (73)), `plot_lyapunov` (V alone),
