@@ -25,7 +25,16 @@ from .checks import summarize
 from .config import check_run_length, load_config
 from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_system
-from .figures import plot_image_error, plot_lyapunov, plot_normal_error, save_figure
+from .figures import (
+    LINE_EQUATIONS,
+    POINT_EQUATIONS,
+    plot_image_error,
+    plot_lyapunov_terms,
+    plot_normal_error,
+    save_figure,
+)
+from .imagelines import line_errors
+from .lyapunov import lyapunov_terms
 from .plant_pybullet import SensingOptions, simulate_pybullet
 from .simulate import MODES, STOP_STATUSES, simulate, strict_json
 from .systems import LineServoSystem
@@ -86,19 +95,31 @@ class RunOutcome:
 
 
 def _figures(system, result, directory):
-    """The run's figures: image error (or the line's errors) and the Lyapunov terms."""
+    """The run's figures: the image error (the line's offset and angle) and the terms of
+    the Lyapunov function with its rate, (48)/(52)/(54) for points, (68)/(72)/(73) for a line."""
     if result.t.size < 2:
         return []
     if isinstance(system, LineServoSystem):
-        fig = plot_normal_error(result.t, result.y, result.yd)
-        names = [("image_error", fig)]
+        errors = line_errors(result.y, result.yd, system.camera.width, system.camera.height)
+        error_fig = plot_normal_error(
+            result.t, result.y, result.yd, errors["angle_deg"], errors["offset_px"]
+        )
+        equations = LINE_EQUATIONS
     else:
-        names = [("image_error", plot_image_error(result.t, result.y, result.yd))]
-    names.append(
-        ("lyapunov", plot_lyapunov(result.t, result.V, result.Vdot, result.Vdot_predicted))
+        error_fig = plot_image_error(result.t, result.y, result.yd)
+        equations = POINT_EQUATIONS
+    terms = lyapunov_terms(system, result)
+    lyapunov_fig = plot_lyapunov_terms(
+        result.t,
+        terms["kinetic"],
+        terms["image"],
+        terms["parameter"],
+        result.Vdot,
+        result.Vdot_predicted,
+        equations,
     )
     written = []
-    for name, fig in names:
+    for name, fig in (("image_error", error_fig), ("lyapunov", lyapunov_fig)):
         written.extend(save_figure(fig, name, directory))
         matplotlib.pyplot.close(fig)
     return written
