@@ -38,6 +38,7 @@ ORDER = [
     "plant_pybullet",
     "checks",
     "figures",
+    "diagrams",
     "animations",
     "config",
     "experiments",
