@@ -22,8 +22,10 @@ camera:
         - [0.0, 0.0, 1.0]
         - [0.0, -1.0, 0.0]
         - [1.0, 0.0, 0.0]
-      # 3 cm behind and 2 cm above the tip: the EE origin is 3 cm in front of the camera,
-      # so M34 = pz = 0.03 > 0, the sign of the paper's fixed estimate M34_hat = +1 (Eq. (9)).
+      # 3 cm behind the tip (along -EE x, the optical axis) and 2 cm to its side (along
+      # +EE z, which stays horizontal on this arm; it is the camera x axis): the EE origin
+      # is 3 cm in front of the camera, so M34 = pz = 0.03 > 0, the sign of the paper's
+      # fixed estimate M34_hat = +1 (Eq. (9)).
       translation: [-0.03, 0.0, 0.02]
   initial_estimate:
     # paper Sec. V.A: initial intrinsics au = av = 2000, u0 = v0 = 300.
@@ -59,13 +61,13 @@ gains:                           # paper Sec. V.A (unitless there); scalars mean
 sampled:                         # our choice, for the sampled (zero-order-hold) mode only
   gain_scale: 5.0e-4             # all four gains multiplied by this in sampled mode
   substeps: 4                    # integration substeps per sampling period
-  duration: 8.0                  # the rescaled loop is slower and rings: under 1 px from about 5.1 s
+  duration: 8.0                  # the rescaled loop is slower and rings: under 1 px from about 5.0 s
 
 sampling_period: 0.015           # paper Sec. V.A: 15 ms, seconds
-duration: 5.0                    # our choice, seconds (the image error is under 1 px by about 3.3 s)
+duration: 5.0                    # our choice, seconds (the image error is under 1 px from about 3.2 s)
 
 frames:
-  k: 19                          # paper Sec. V.A: 19 stored frames for 38 unknowns
+  k: 19                          # paper Sec. V.A; it calls 19 images "necessary" for 38 unknowns
   policy: time                   # our choice: the paper does not say how frames are picked
   spacing: 0.05                  # our choice: one frame every 0.05 s (time policy)
   threshold: 0.01                # our choice: joint motion (rad) for the motion policy
