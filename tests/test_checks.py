@@ -1,6 +1,6 @@
 """Tests of vslib.checks: numerical ranks, the damping-loop poles under a zero-order hold
-(and `hold_stability`, the notebooks' block of them in one call), `time_below` and
-`lyapunov_checks`."""
+(and `hold_stability`, the notebooks' block of them in one call), `time_below`,
+`lyapunov_checks` and `error_rise`."""
 
 import dataclasses
 import types
@@ -11,6 +11,7 @@ import pytest
 from vslib.checks import (
     HoldStability,
     damping_loop_poles,
+    error_rise,
     hold_stability,
     lyapunov_checks,
     max_stable_gain_scale,
@@ -106,6 +107,32 @@ def test_time_below_semantics():
     # threshold is strict: an error equal to it counts as above
     assert time_below(t, np.array([1.0, 1.0, 0.2, 0.2, 0.2, 0.2]), threshold=1.0) == 1.0
     assert time_below(t, np.array([5.0, 4.0, 3.0, 2.0, 2.0, 2.0]), threshold=2.5) == 1.5
+
+
+# --- error_rise ------------------------------------------------------------------------
+
+
+def test_error_rise_measures_the_climb_above_the_lowest_value_so_far():
+    t = np.arange(7) * 0.5
+    error = np.array(
+        [[9.0, 5.0], [2.0, 4.0], [4.0, 3.0], [3.0, 2.5], [6.0, 2.0], [1.0, 2.2], [0.5, 1.0]]
+    )
+    record = error_rise(t, error)
+    # point 0 falls to 2 at t = 0.5 and climbs back to 6 at t = 2.0 (its step rises: 2, 3)
+    assert (record.rise, record.feature) == (4.0, 0)
+    assert (record.t_low, record.low, record.t_high, record.high) == (0.5, 2.0, 2.0, 6.0)
+    assert record.step_rise == 3.0
+    # the last increase of any error: point 1, 2.0 -> 2.2 at t = 2.5
+    assert record.last_rise_t == 2.5 and not record.monotone
+
+
+def test_error_rise_of_non_increasing_errors_is_zero():
+    t = np.arange(4.0)
+    record = error_rise(t, np.array([3.0, 2.0, 2.0, 1.0]))
+    assert record.rise == 0.0 and record.step_rise == 0.0
+    assert record.monotone and record.last_rise_t is None
+    with pytest.raises(ShapeError, match="error_rise"):
+        error_rise(t, np.ones((3, 2)))
 
 
 # --- lyapunov_checks ---------------------------------------------------------------------

@@ -92,6 +92,25 @@ def test_removing_the_oldest_updates_the_sums(system, stored, rng):
     np.testing.assert_allclose(t_added, 0.1 * np.arange(5))
 
 
+def test_weighted_regressor_factors_the_history_matrix(system, stored):
+    frames, frame_q, frame_y = stored
+    weighted = frames.weighted_regressor()
+    assert weighted.shape == frames.stacked_regressor().shape == (10, 38)
+    scale = np.abs(frames.S).max()
+    np.testing.assert_allclose(weighted.T @ weighted, frames.S, rtol=0, atol=1e-12 * scale)
+    # frame by frame: (L^T W_j)^T (L^T W_j) = W_j^T K3 W_j for the Cholesky factor L of K3
+    first = weighted[:2]
+    regressor = system.feature.estimation_regressor(frame_q[0], frame_y[0])
+    np.testing.assert_allclose(
+        first.T @ first, regressor.T @ K3_MATRIX @ regressor, rtol=0, atol=1e-12 * scale
+    )
+    # its squared singular values are the eigenvalues of S (to S's own round-off)
+    squared = np.linalg.svd(weighted, compute_uv=False) ** 2
+    eigenvalues = np.sort(np.linalg.eigvalsh(frames.S))[::-1][: squared.size]
+    np.testing.assert_allclose(squared, eigenvalues, rtol=0, atol=1e-12 * scale)
+    assert FrameSet(system.feature, 1e-3, capacity=2).weighted_regressor().shape == (0, 38)
+
+
 def test_full_set_refuses_add(system, stored):
     frames, frame_q, frame_y = stored
     frames.add(1.0, frame_q[0], frame_y[0])

@@ -30,6 +30,8 @@ __all__ = [
     "ranks_along",
     "lyapunov_checks",
     "time_below",
+    "ErrorRise",
+    "error_rise",
     "rise_relative_to_decrease",
     "summarize",
     "damping_loop_poles",
@@ -133,6 +135,82 @@ def time_below(t, error, threshold=1.0):
     if above[-1] == len(t) - 1:
         return None
     return float(t[above[-1] + 1])
+
+
+@dataclass(frozen=True)
+class ErrorRise:
+    """How far errors that should fall rise again (what `error_rise` returns).
+
+    Attributes
+    ----------
+    rise : float
+        The largest ``e_s(t) - min_{t' <= t} e_s(t')`` over features ``s`` and logged
+        times ``t``: how far an error climbs back above its lowest value so far (0 when
+        every error is non-increasing).
+    feature : int
+        The feature ``s`` with that rise (0-based).
+    t_low, low, t_high, high : float
+        The minimum it rises from and the peak it reaches (time, value).
+    step_rise : float
+        The largest increase between two consecutive samples, ``max e_s(t_{k+1}) - e_s(t_k)``,
+        or 0 (it depends on the logging step; ``rise`` does not, beyond the sampling).
+    last_rise_t : float or None
+        The last time ``t_{k+1}`` at which an error increased; None when none ever did.
+    """
+
+    rise: float
+    feature: int
+    t_low: float
+    low: float
+    t_high: float
+    high: float
+    step_rise: float
+    last_rise_t: float | None
+
+    @property
+    def monotone(self):
+        """Whether no error ever increased between logged samples."""
+        return self.last_rise_t is None
+
+
+def error_rise(t, error):
+    """The largest rise of per-feature errors (``result.image_error``, px) along a run.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+    error : array_like, shape (T,) or (T, S)
+
+    Returns
+    -------
+    ErrorRise
+
+    Examples
+    --------
+    >>> record = error_rise([0.0, 1.0, 2.0, 3.0], [[4.0, 3.0], [1.0, 2.0], [3.0, 1.5], [2.0, 1.0]])
+    >>> record.rise, record.feature, record.t_low, record.t_high, record.last_rise_t
+    (2.0, 0, 1.0, 2.0, 2.0)
+    """
+    t = np.asarray(t, dtype=float)
+    error = np.asarray(error, dtype=float)
+    error = error[:, None] if error.ndim == 1 else error
+    if error.ndim != 2 or error.shape[0] != t.size or t.size == 0:
+        raise ShapeError(f"error_rise: error must be (T,) or (T, S) with T = {t.size}")
+    above = error - np.minimum.accumulate(error, axis=0)
+    k, s = np.unravel_index(int(np.argmax(above)), above.shape)
+    low = int(np.argmin(error[: k + 1, s]))
+    steps = np.diff(error, axis=0)
+    rising = np.flatnonzero((steps > 0).any(axis=1))
+    return ErrorRise(
+        rise=float(above[k, s]),
+        feature=int(s),
+        t_low=float(t[low]),
+        low=float(error[low, s]),
+        t_high=float(t[k]),
+        high=float(error[k, s]),
+        step_rise=max(0.0, float(steps.max())) if steps.size else 0.0,
+        last_rise_t=float(t[rising[-1] + 1]) if rising.size else None,
+    )
 
 
 def _run_record(system, result, worst_error, tolerance_px, rtol):

@@ -148,6 +148,20 @@ class FrameSet:
             return np.zeros((0, self.n_params))
         return np.vstack([r["W"] for r in self._records])
 
+    def weighted_regressor(self):
+        """The stored ``L^T W_j`` stacked, with ``K3 = L L^T`` (Cholesky), so that
+        ``S = sum_j W_j^T K3 W_j = R^T R`` for the result ``R``, shape ``(k m, n_params)``.
+
+        The history term of (46) alone relaxes with the time constants ``Gamma / lambda(S)``
+        (scalar ``Gamma``). The squared singular values of ``R`` are the eigenvalues of
+        ``S``, resolved down to about ``eps**2 * lambda_max`` where an eigensolver on ``S``
+        itself stops at ``eps * lambda_max`` (and may return a small negative value).
+        """
+        if not self._records:
+            return np.zeros((0, self.n_params))
+        root = np.linalg.cholesky(self.K3).T
+        return np.vstack([root @ r["W"] for r in self._records])
+
     def log_arrays(self):
         """Every frame ever stored as arrays ``(t_added, t_removed, q, y)``."""
         if not self.log:
