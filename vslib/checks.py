@@ -49,8 +49,9 @@ __all__ = [
 def identifiability_rank(feature, frame_q, frame_y, rtol=RANK_RTOL):
     """Rank of the estimation regressors ``Wp`` stacked over frames (Prop. 3).
 
-    The paper claims ``n_params`` (38 for one point) with 19 frames. Returns
-    ``(rank, singular_values)``.
+    Prop. 3 promises the full ``n_params`` (38 for one point) from "a sufficient number"
+    of frames (the paper's experiment uses 19); on the paper's 3-DOF arm at most 32 of the
+    38 are identifiable (``docs/equations.md#errata``). Returns ``(rank, singular_values)``.
     """
     if len(frame_q) == 0:
         return 0, np.zeros(0)

@@ -26,8 +26,8 @@ camera:
         - [0.0, 0.0, 1.0]
         - [0.0, -1.0, 0.0]
         - [1.0, 0.0, 0.0]
-      # 3 cm behind and 2 cm above the tip: the EE origin is 3 cm in front of the camera,
-      # so M34 = pz = 0.03 > 0, the sign of the paper's fixed estimate M34_hat = +1 (Eq. (9)).
+      # 3 cm behind the tip and 2 cm to its side (+EE z): the EE origin is 3 cm in front of
+      # the camera, so M34 = pz = 0.03 > 0, the sign of the paper's fixed estimate M34_hat = +1 (Eq. (9)).
       translation: [-0.03, 0.0, 0.02]
   initial_estimate:
     # paper Sec. V.A/V.B (experiment A's values): initial intrinsics au = av = 2000, u0 = v0 = 300.
