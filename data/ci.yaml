@@ -30,7 +30,7 @@
 03_line:
   duration: 0.5
   mode: "continuous"
-  # 0.5 s leaves the line ~65 px from its goal (within 1 px after about 3.7 s in the full
+  # 0.5 s leaves the line ~65 px from its goal (within 1 px after about 3.8 s in the full
   # 5 s run): the run completes above the 1 px tolerance, so summarize_line reports
   # "not_converged".
   expected_status: not_converged

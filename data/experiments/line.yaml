@@ -37,22 +37,29 @@ camera:
 features:
   lines:
     true:
-      # Our choice: a line close to the paper's initial estimate below (3 cm, 6 deg off),
-      # nearly horizontal, 0.2 m in front of the camera when the arm faces it (q1 ~ 1.45
-      # rad). Reasons: (1) the ~17 deg field of view must hold it at q0 and at the goal;
-      # (2) the paper's literal estimate is then a plausible one: seen through the initial
-      # camera estimate its image line crosses the image at q0, and its model pushes the
-      # arm the right way. For a line straight ahead (q1 ~ 0) the estimated line lies far
-      # outside the image and the initial torque points away from the goal (the notebook
-      # shows both). (3) With the sign rule of vslib.lines the truth's fixed parameter
-      # N31*u2 has the estimate's sign (+1).
+      # Our choice (the paper gives only the estimate): a line close to the paper's
+      # initial estimate below (the estimate's point lies 2.3 cm from this line, and the
+      # directions differ by 2.9 deg), nearly horizontal, 0.2 m in front of the camera
+      # when the arm faces it (q1 ~ 1.45 rad). Reasons: (1) the ~17 deg field of view must
+      # hold it at q0 and at the goal; (2) the paper's literal estimate is then a plausible
+      # one: seen through the initial camera estimate its image line crosses the image at
+      # q0, and its model pushes the arm the right way. That depends on the joints, not on
+      # the line: at experiment A's q0 (q1 = 0.05, the arm facing straight ahead) the
+      # estimated line lies far outside the image and, for a line ahead of the arm, the
+      # initial torque points away from the goal; over random forward-facing
+      # configurations (camera axis within 45 deg of the base x axis) about a quarter see
+      # the estimated line (the notebook shows all three). (3) With the sign rule of
+      # vslib.lines the truth's fixed parameter N31*u2 has the estimate's sign (+1).
       point: [0.03, 0.38, 0.09]
       direction: [0.7, 0.75, 0.05]       # normalized by the library
     initial_estimate:                    # paper Sec. V.C: (xP_hat, u_hat)
       point: [0.02, 0.4, 0.1]
       direction: [0.6, 0.6, 0.01]
     # "paper": the 108 products of Eqs. (22)-(25), 107 estimated; "minimal": the 54
-    # independent combinations (entries of Theta), 53 estimated. Same b, same loop.
+    # independent combinations (entries of Theta), 53 estimated. Same b, not the same
+    # loop: with the same Gamma the 108 form moves the block of Theta that multiplies R
+    # 3x faster (three products per entry), the other block at the same rate; with
+    # Gamma = 1e7 the joint paths still differ by only ~1.5e-4 rad.
     parameterization: paper
     # Our choice (the paper's p_l of Eq. (28) leaves a trivial solution, see vslib.lines):
     # the term-(24) product N31*u2 = au*av*u_y here, fixed to +1 after division by |p_l|.
@@ -72,19 +79,22 @@ gains:                           # scalars mean gain * I
   # paper Sec. V.C: B = 5 with its own normalization, which it does not define (its p_l
   # of Eq. (28) multiplies nothing). The torque (62) depends on B / |p_l| only: the
   # scaled L_hat, c_hat are the unscaled ones over |p_l|. Ours is |p_l| = au av |u_y| =
-  # 3.5e6 (unit u), so our B = 5.0e6 is the paper's B = 5 for a p_l of magnitude 3.5.
-  # Chosen so that the line is within 1 px of its goal after ~3.7 s (continuous mode);
-  # with B = 5 literally, the joints move at ~1e-6 rad/s (the notebook shows it).
+  # 3.5e6 (unit u). Our B = 5.0e6 is a choice: the line is within 1 px of its goal after
+  # ~3.8 s (continuous mode). It gives the paper's torques only if the paper's unstated
+  # p_l had magnitude 3.5 (the same B / |p_l|), which we cannot check. With B = 5
+  # literally, the joint speed scale |K1^-1 tau| at q0 is ~2.5e-8 rad/s (the notebook
+  # shows it).
   B: 5.0e+6
   K3: 0.01                       # paper Sec. V.C: frame-error gain, 3 x 3
   # Our choice (the paper gives none): Gamma = 1e7 (times I, 107 x 107). The Slotine-Li
   # term Gamma^-1 Yl' qd cancels the visual torque of (62) within ~Gamma / |Yl|^2 seconds
-  # (|Yl| ~ 1e4 at q0, since B dn ~ 3e3): with Gamma <= 1e5 it does so before the arm has
+  # (|Yl| ~ 1e4 at q0, since B dn ~ 3e3): with Gamma = 1e3 it does so before the arm has
   # moved, and the arm stops at a spurious rest point where L_hat' B dn = 0, dn != 0 (all
   # frames taken at one configuration cannot identify theta; the notebook shows it).
-  # Gamma = 1e7 lets the servo (time constant ~1 s) act first (Gamma = 1e6 is 5x slower to
-  # converge, 1e3 never moves); the price is an estimator
-  # far slower than the run, so theta_hat barely moves (Fig. 13).
+  # Gamma = 1e7 lets the servo (time constant ~1 s) act first: within 1 px after 3.8 s,
+  # against 7.2 s with Gamma = 1e6, while with 1e5 the line is still ~97 px away after
+  # 10 s and with 1e3 it never moves (the notebook shows all four). The price is an
+  # estimator far slower than the run, so theta_hat stays far from the truth (Fig. 13).
   Gamma: 1.0e+7
 
 sampled:                         # our choice, for the sampled (zero-order-hold) mode only
@@ -97,7 +107,7 @@ sampled:                         # our choice, for the sampled (zero-order-hold)
   substeps: 4
 
 sampling_period: 0.027           # paper Sec. V.C: 27 ms, seconds
-duration: 5.0                    # our choice, seconds (the line is within 1 px by ~3.7 s)
+duration: 5.0                    # our choice, seconds (the line is within 1 px by ~3.8 s)
 
 frames:
   k: 54                          # paper Sec. V.C: 54 stored frames for 107 unknowns
