@@ -30,6 +30,7 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter, writ
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from PIL import Image
 
 from .errors import DegenerateLineError, ShapeError
 from .imagelines import image_line_segment, line_errors
@@ -95,8 +96,9 @@ class ImageAnimation:
 
     A notebook displays it as a JS/HTML player (`html`, `_repr_html_`); `save` writes a
     GIF (and an MP4 where ffmpeg is available); `frame` gives one frame as an RGB array.
-    A `matplotlib.animation.FuncAnimation` is made (and rendered at once) for each of
-    these, so none is left unrendered.
+    The frames are drawn once (`frames`, cached): the GIF is written from them with
+    Pillow and the player shows them as images, so a notebook that shows and saves an
+    animation draws each frame once.
 
     Attributes
     ----------
@@ -118,6 +120,7 @@ class ImageAnimation:
         self.dpi = float(dpi)
         self._draw = draw
         self._html = None
+        self._frames = None
 
     def __repr__(self):
         width, height = self.size
@@ -153,14 +156,40 @@ class ImageAnimation:
         # savefig.dpi: paper_style sets 300; the players must use the animation's own.
         return mpl.rc_context({"savefig.dpi": self.dpi, "animation.frame_format": "png"})
 
+    def frames(self):
+        """Every frame as an RGB array ``(height, width, 3)`` of uint8, drawn once."""
+        if self._frames is None:
+            canvas = FigureCanvasAgg(self.figure)
+            frames = []
+            for index in range(self.n_frames):
+                self._draw(index)
+                canvas.draw()
+                frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+            self._frames = frames
+        return self._frames
+
     def frame(self, index):
         """Frame ``index`` as an RGB array ``(height, width, 3)`` of uint8."""
         if not -self.n_frames <= index < self.n_frames:
             raise IndexError(f"frame {index} of an animation of {self.n_frames} frames")
-        self._draw(index % self.n_frames)
-        canvas = FigureCanvasAgg(self.figure)
-        canvas.draw()
-        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        return self.frames()[index % self.n_frames]
+
+    def _image_animation(self):
+        """A `FuncAnimation` that shows the cached frames as images (cheap to redraw)."""
+        frames = self.frames()
+        height, width = frames[0].shape[:2]
+        figure = Figure(figsize=(width / self.dpi, height / self.dpi), dpi=self.dpi)
+        ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+        ax.set_axis_off()
+        image = ax.imshow(frames[0], interpolation="nearest")
+
+        def show(index):
+            image.set_data(frames[index])
+            return (image,)
+
+        return FuncAnimation(
+            figure, show, frames=len(frames), interval=1000.0 / self.fps, repeat=False
+        )
 
     def html(self):
         """The JS/HTML player: frames embedded as PNG, played once, no CDN reference.
@@ -172,7 +201,7 @@ class ImageAnimation:
             # to_jshtml embeds frames only up to animation.embed_limit (MB): raise it so
             # that a large animation is never cut silently.
             with self._rc(), mpl.rc_context({"animation.embed_limit": 200.0}):
-                text = self.func_animation().to_jshtml(
+                text = self._image_animation().to_jshtml(
                     fps=self.fps, embed_frames=True, default_mode="once"
                 )
             text = _STYLESHEET_LINK.sub("", text)
@@ -188,8 +217,14 @@ class ImageAnimation:
         output_dir = Path(output_dir)
         output_dir.mkdir(parents=True, exist_ok=True)
         gif = output_dir / f"{name}.gif"
-        with self._rc():
-            self.func_animation().save(gif, writer=PillowWriter(fps=self.fps), dpi=self.dpi)
+        images = [Image.fromarray(frame) for frame in self.frames()]
+        images[0].save(
+            gif,
+            save_all=True,
+            append_images=images[1:],
+            duration=int(round(1000.0 / self.fps)),
+            loop=0,
+        )
         mp4 = None
         if writers.is_available("ffmpeg"):
             mp4 = output_dir / f"{name}.mp4"
