@@ -11,9 +11,11 @@
   duration: 0.6
   line_duration: 0.6
   mode: "rendered"
-  # 0.6 s of the rescaled sampled loop leaves the error far above 1 px (under 1 px from
-  # about 5 s): summarize reports "not_converged" (the status is the point run's; the
-  # line run of experiment C, 0.6 s too, reports "not_converged" in line_status).
+  # 0.6 s of the rescaled sampled loop leaves the error about 100 px from the goal (in
+  # the full 8 s run, ideal sensing stays below 1 px from about 5 s; the configured
+  # sensing only dips below it at the end): summarize reports "not_converged" (the status
+  # is the point run's; the line run of experiment C, 0.6 s too, reports "not_converged"
+  # in line_status).
   expected_status: not_converged
 02_three_points:
   duration: 1.0

@@ -24,6 +24,7 @@ from vslib.plant_pybullet import (  # noqa: E402
     simulate_pybullet,
     torque_limits_from_power,
 )
+from vslib.plant_pybullet.plant import run_sensing_variants  # noqa: E402
 from vslib.simulate import STOP_STATUSES, simulate  # noqa: E402
 from vslib.vision import blob_centroid, detect_line  # noqa: E402
 
@@ -506,3 +507,21 @@ def test_torque_saturation_is_counted_not_hidden():
     result = simulate_pybullet(system, duration=0.06, sensing=tight)
     assert result.info["torque_saturated_samples"] > 0
     assert np.all(np.abs(result.tau[:-1]) <= 0.05 + 1e-12)
+
+
+def test_sensing_variants_in_worker_processes_match_runs_in_this_process(sampled_system):
+    """`run_sensing_variants` runs each option in its own process and scene: the results
+    come back in the order given, each bit for bit the run of this process."""
+    ideal = SensingOptions.ideal(features="rendered")
+    variants = [ideal.replace(pixel_noise_std=0.5), ideal.replace(camera_latency_frames=1)]
+    runs = run_sensing_variants(sampled_system, variants, duration=0.15, seed=3, processes=2)
+    assert len(runs) == 2
+    for options, run in zip(variants, runs, strict=True):
+        here = simulate_pybullet(sampled_system, duration=0.15, sensing=options, seed=3)
+        assert isinstance(run, PybulletResult) and run.status == "completed"
+        assert run.info["sensing"] == here.info["sensing"]
+        for name in ("q", "y", "theta_hat", "tau", "y_measured"):
+            np.testing.assert_array_equal(getattr(run, name), getattr(here, name))
+    assert not np.array_equal(runs[0].y_measured, runs[1].y_measured)
+    with pytest.raises(ValueError, match="processes"):
+        run_sensing_variants(sampled_system, variants, processes=0)

@@ -8,7 +8,9 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +37,7 @@ __all__ = [
     "LineMeasurement",
     "measurement_for",
     "simulate_pybullet",
+    "run_sensing_variants",
 ]
 
 
@@ -333,3 +336,50 @@ def simulate_pybullet(
     finally:
         if own_scene:
             scene.close()
+
+
+def _run_variant(system, duration, sensing, seed):
+    """One run in a worker process, in its own scene (`run_sensing_variants`)."""
+    return simulate_pybullet(system, duration=duration, sensing=sensing, seed=seed)
+
+
+def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
+    """`simulate_pybullet` of ``system`` once per sensing option, ``processes`` runs at a
+    time, each in its own process with its own `Scene` (a run is single-threaded, so
+    two runs on two cores take the time of one).
+
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+        Sent to the workers by pickling (the same object for every run).
+    variants : sequence of SensingOptions
+        E.g. ``list(sensing_variants(full).values())``.
+    duration : float, optional
+        As in `simulate_pybullet` (default the system's sampled duration).
+    seed : int, optional
+        The pixel-noise seed of every run.
+    processes : int, optional
+        Worker processes (``spawn``: a fresh interpreter each, safe from a Jupyter
+        kernel's threads); 1 runs them one after the other in this process. As with any
+        ``spawn`` pool, a script calls this under ``if __name__ == "__main__":`` (the
+        workers import the script's main module); a notebook needs nothing.
+
+    Returns
+    -------
+    list of PybulletResult
+        In the order of ``variants``; each the same arrays as a `simulate_pybullet` run
+        with that option in this process.
+    """
+    variants = list(variants)
+    processes = int(processes)
+    if processes < 1:
+        raise ValueError(f"processes must be at least 1, not {processes}")
+    if processes == 1 or len(variants) <= 1:
+        return [_run_variant(system, duration, options, seed) for options in variants]
+    context = multiprocessing.get_context("spawn")
+    workers = min(processes, len(variants))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = [
+            pool.submit(_run_variant, system, duration, options, seed) for options in variants
+        ]
+        return [future.result() for future in futures]
