@@ -274,3 +274,26 @@ def test_hold_stability_text_near_the_unit_circle():
     assert "(largest |z| 2.5, unstable)" in text and "0.0002" in text
     complex_poles = dataclasses.replace(hold, poles=np.array([0.5 + 0.5j, 0.5 - 0.5j]))
     assert "0.5+0.5j" in str(complex_poles)
+
+
+def test_converged_means_below_tolerance_over_the_final_window():
+    """A run whose error dips below 1 px only at its last sample is not converged."""
+    import dataclasses
+
+    from vslib.checks import CONVERGED_WINDOW_S, summarize
+    from vslib.experiments import build_point_system
+    from vslib.simulate import simulate
+
+    system = build_point_system("data/experiments/one_point.yaml")
+    result = simulate(system, mode="sampled", duration=0.6)
+    # the true error of this short run is far above 1 px: put the last point on the goal
+    y = result.y.copy()
+    y[-1] = result.yd
+    dipped = dataclasses.replace(result, y=y)
+    assert dipped.image_error[-1, 0] == 0.0
+    assert summarize(system, dipped)["status"] == "not_converged"
+    # on the goal over the whole final window: converged
+    window = result.t >= result.t[-1] - CONVERGED_WINDOW_S
+    y[window] = result.yd
+    settled = dataclasses.replace(result, y=y)
+    assert summarize(system, settled)["status"] == "converged"

@@ -22,6 +22,7 @@ from .simulate import STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
 __all__ = [
+    "CONVERGED_WINDOW_S",
     "RANK_RTOL",
     "numerical_rank",
     "singular_values",
@@ -44,6 +45,10 @@ __all__ = [
     "HoldStability",
     "hold_stability",
 ]
+
+#: Seconds at the end of a run over which the error must stay below the tolerance for
+#: ``status = "converged"`` (our choice; a run shorter than this is judged over all of it).
+CONVERGED_WINDOW_S = 0.5
 
 
 def identifiability_rank(feature, frame_q, frame_y, rtol=RANK_RTOL):
@@ -217,9 +222,10 @@ def error_rise(t, error):
 def _run_record(system, result, worst_error, tolerance_px, rtol):
     """The keys every summary shares, from the worst feature error (px) at each sample.
 
-    ``status`` is ``"converged"`` when the run completed with the final worst error below
-    ``tolerance_px``, ``"not_converged"`` when it completed above it, and the simulator's
-    stop status otherwise. ``identifiability_rank`` is that of the frames stored at the end.
+    ``status`` is ``"converged"`` when the run completed with the worst error below
+    ``tolerance_px`` over its last `CONVERGED_WINDOW_S` seconds (a dip below it at the last
+    sample is not convergence), ``"not_converged"`` when it completed otherwise, and the
+    simulator's stop status when it stopped. ``identifiability_rank`` is that of the frames stored at the end.
     """
     active = FrameTerms(
         system.feature,
@@ -234,8 +240,10 @@ def _run_record(system, result, worst_error, tolerance_px, rtol):
     )
     rise, vdot_error = lyapunov_checks(result)
     final = float(worst_error[-1])
+    window = result.t >= result.t[-1] - CONVERGED_WINDOW_S - 1e-12
     if result.status == "completed":
-        status = "converged" if final < tolerance_px else "not_converged"
+        settled = float(np.max(worst_error[window])) < tolerance_px
+        status = "converged" if settled else "not_converged"
     else:
         status = result.status
     return {

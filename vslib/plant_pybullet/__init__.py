@@ -58,6 +58,7 @@ from .plant import (
     PybulletPlant,
     PybulletResult,
     measurement_for,
+    run_sensing_variants,
     simulate_pybullet,
 )
 from .scene import (
@@ -107,5 +108,6 @@ __all__ = [
     "PointMeasurement",
     "LineMeasurement",
     "measurement_for",
+    "run_sensing_variants",
     "simulate_pybullet",
 ]
