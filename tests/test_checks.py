@@ -285,7 +285,8 @@ def test_converged_means_below_tolerance_over_the_final_window():
     from vslib.simulate import simulate
 
     system = build_point_system("data/experiments/one_point.yaml")
-    result = simulate(system, mode="sampled", duration=0.6)
+    result = simulate(system, mode="continuous", duration=0.6)
+    assert result.status == "completed"
     # the true error of this short run is far above 1 px: put the last point on the goal
     y = result.y.copy()
     y[-1] = result.yd
