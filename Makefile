@@ -51,9 +51,11 @@ test-fast: venv
 # executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
 # to build/runs/<notebook>-<parameters>/ instead and the default figures stay.
 # Two notebooks at a time (-j 2: the notebooks wait on their kernels, and on two cores
-# that halves the time); each is named as it starts and as it ends.
+# that halves the time); each is named as it starts and as it ends. The longest (05, about
+# 55 s) starts first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
+FIGURES_ORDER := 05_pybullet 01_one_point 04_six_dof 03_line 02_three_points
 figures: venv
-	$(BIN)/vslib notebooks -j 2 $(NOTEBOOKS_ARGS)
+	$(BIN)/vslib notebooks -j 2 $(if $(strip $(NOTEBOOKS_ARGS)),$(NOTEBOOKS_ARGS),$(FIGURES_ORDER))
 
 # Static HTML site of the executed notebooks in build/site/ (index.html); runs the
 # notebooks first when build/notebooks/ lacks some of them. Then, where Chromium is

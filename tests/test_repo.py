@@ -65,3 +65,12 @@ def test_ci_run_calls_make_test(repo_root: Path) -> None:
     ]
     assert "set -euo pipefail" in commands
     assert "make test" in commands
+
+
+def test_make_figures_runs_every_notebook(repo_root):
+    """The Makefile's FIGURES_ORDER (longest notebook first) names every notebook once."""
+    makefile = (repo_root / "Makefile").read_text(encoding="utf-8")
+    line = next(row for row in makefile.splitlines() if row.startswith("FIGURES_ORDER"))
+    listed = line.split(":=", 1)[1].split()
+    stems = sorted(path.stem for path in (repo_root / "notebooks").glob("*.ipynb"))
+    assert sorted(listed) == stems
