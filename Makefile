@@ -17,7 +17,7 @@ export VSLIB_REQUIRE_EXTRAS := 1
 # kernels get the inline backend from the runner (vslib/runner.py), so that the executed
 # notebooks and JupyterLab show every figure.
 
-.PHONY: venv test test-fast figures book lab bench lint clean
+.PHONY: readme-images venv test test-fast figures book lab bench lint clean
 
 venv: $(STAMP)
 
@@ -56,6 +56,13 @@ test-fast: venv
 FIGURES_ORDER := 05_pybullet 01_one_point 04_six_dof 03_line 02_three_points
 figures: venv
 	$(BIN)/vslib notebooks -j 2 $(if $(strip $(NOTEBOOKS_ARGS)),$(NOTEBOOKS_ARGS),$(FIGURES_ORDER))
+
+# The README shows a few of the figures from docs/img/ (committed, about 1 MB); after
+# `make figures`, this refreshes them from figures/.
+README_IMAGES := one_point_image_plane.gif pybullet_camera_view.gif fig06a_image_error.png \
+	fig01_setup.png fig12_normal_error.png
+readme-images:
+	cp $(addprefix figures/,$(README_IMAGES)) docs/img/
 
 # Static HTML site of the executed notebooks in build/site/ (index.html); runs the
 # notebooks first when build/notebooks/ lacks some of them. Then, where Chromium is

@@ -74,3 +74,17 @@ def test_make_figures_runs_every_notebook(repo_root):
     listed = line.split(":=", 1)[1].split()
     stems = sorted(path.stem for path in (repo_root / "notebooks").glob("*.ipynb"))
     assert sorted(listed) == stems
+
+
+def test_readme_images_exist_and_are_the_listed_ones(repo_root):
+    """Every image the README shows is in docs/img/ and is one `make readme-images` refreshes."""
+    import re
+
+    readme = (repo_root / "README.md").read_text(encoding="utf-8")
+    shown = re.findall(r'src="(docs/img/[^"]+)"', readme)
+    assert shown, "the README shows no figure"
+    makefile = (repo_root / "Makefile").read_text(encoding="utf-8").replace("\\\n", " ")
+    listed = next(r for r in makefile.splitlines() if r.startswith("README_IMAGES")).split(":=")[1]
+    for path in shown:
+        assert (repo_root / path).is_file(), path
+        assert path.removeprefix("docs/img/") in listed.split(), path
