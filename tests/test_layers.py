@@ -214,3 +214,15 @@ def test_notebooks_name_no_private_member(path):
                     if alias.name.startswith("_")
                 ]
     assert not problems, "\n".join(problems)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_code_cells_stay_short(path):
+    """Notebooks call the library; a code cell over 40 lines holds logic that belongs there."""
+    cells = json.loads(path.read_text(encoding="utf-8"))["cells"]
+    long = [
+        (cell.get("id"), len("".join(cell["source"]).splitlines()))
+        for cell in cells
+        if cell["cell_type"] == "code" and len("".join(cell["source"]).splitlines()) > 40
+    ]
+    assert not long, f"code cells longer than 40 lines: {long}"
