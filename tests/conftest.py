@@ -51,3 +51,18 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("notebook") is not None:
             item.add_marker(pytest.mark.xdist_group("notebooks"))
+
+
+_SUMMARY_LINES = []
+
+
+def pytest_runtest_logreport(report):
+    """Collect the ``summary_line`` properties that tests record (the bad-input tally):
+    reports carry them from pytest-xdist's workers to this process."""
+    if report.when == "call":
+        _SUMMARY_LINES.extend(v for k, v in report.user_properties if k == "summary_line")
+
+
+def pytest_terminal_summary(terminalreporter):
+    for line in _SUMMARY_LINES:
+        terminalreporter.write_line(line)

@@ -823,7 +823,7 @@ def test_mutation(mutation, tmp_path):
     assert outcome == expected, f"{mutation.name}: {outcome} ({detail})"
 
 
-def test_tally(tmp_path_factory, capsys):
+def test_tally(tmp_path_factory, capsys, record_property):
     """Every mutation (running any that was deselected), the tally, and no "other"."""
     for mutation in MUTATIONS:
         _record(mutation, tmp_path_factory.mktemp("mutation"))
@@ -841,4 +841,6 @@ def test_tally(tmp_path_factory, capsys):
     )
     with capsys.disabled():
         print(f"\n{text}")
+    # also in the terminal summary, which pytest-xdist workers reach (tests/conftest.py)
+    record_property("summary_line", text)
     assert not unexpected, f"{text}; other: {unexpected}"
