@@ -225,7 +225,8 @@ def _run_record(system, result, worst_error, tolerance_px, rtol):
     ``status`` is ``"converged"`` when the run completed with the worst error below
     ``tolerance_px`` over its last `CONVERGED_WINDOW_S` seconds (a dip below it at the last
     sample is not convergence), ``"not_converged"`` when it completed otherwise, and the
-    simulator's stop status when it stopped. ``identifiability_rank`` is that of the frames stored at the end.
+    simulator's stop status when it stopped. ``identifiability_rank`` is that of the
+    frames stored at the end.
     """
     active = FrameTerms(
         system.feature,
