@@ -346,3 +346,25 @@ def test_same_config_and_seed_give_bitwise_identical_arrays_in_two_processes(tmp
             for name in first.files:
                 assert first[name].dtype == second[name].dtype, (mode, name)
                 assert np.array_equal(first[name], second[name], equal_nan=True), (mode, name)
+
+
+def test_continuous_run_too_stiff_for_the_solver_ends_as_solver_failed(tmp_path):
+    """Was: with B = 1e6 on one point Radau's steps shrank to 1e-12 s and the run went on
+    for hours; now the evaluation budget ends it with a status naming the cause."""
+    import vslib
+
+    config = vslib.load_config(EXPERIMENTS / ONE_POINT).replace(**{"gains.B": 1.0e6})
+    system = vslib.build_system(config)
+    result = simulate(system, duration=0.001, max_evaluations=2000)
+    assert result.status == "solver_failed"
+    assert "2,000 times" in result.message and "stiff" in result.message
+    check_result(system, result, tmp_path, 0.001, allowed=STOP_STATUSES)
+
+
+def test_the_evaluation_budget_leaves_ordinary_runs_alone():
+    """Experiment A takes a few hundred evaluations per second: far inside the default
+    budget, while the same run with a budget of 50 evaluations is stopped."""
+    system = build_point_system(EXPERIMENTS / ONE_POINT)
+    assert simulate(system, duration=0.5).status == "completed"
+    starved = simulate(system, duration=0.5, max_evaluations=50)
+    assert starved.status == "solver_failed" and "50 times" in starved.message

@@ -83,6 +83,8 @@ __all__ = [
     "STOP_STATUSES",
     "STATUSES",
     "MAX_SAMPLES",
+    "MAX_EVALUATIONS_BASE",
+    "MAX_EVALUATIONS_PER_SECOND",
 ]
 
 #: Modes of `simulate`.
@@ -101,6 +103,12 @@ STATUSES = ("completed", *STOP_STATUSES)
 #: Largest number of logged samples (sampling instants, or continuous logging points) of
 #: one run: a bound that keeps a mistyped duration or period from filling the memory.
 MAX_SAMPLES = 2_000_000
+
+#: Budget of right-hand-side evaluations of a continuous run (see `simulate`): a base
+#: plus so many per simulated second. Experiment A takes about 340 per second and the
+#: PUMA a few thousand; a loop whose steps shrink to 1e-12 s would take 1e9.
+MAX_EVALUATIONS_BASE = 50_000
+MAX_EVALUATIONS_PER_SECOND = 200_000
 
 #: What numpy, scipy and the models raise when a state has blown up.
 _NUMERIC_ERRORS = (ArithmeticError, ValueError, np.linalg.LinAlgError)
@@ -258,7 +266,15 @@ def _check_samples(count, what):
         )
 
 
-def simulate(system, mode="continuous", duration=None, log_dt=None, rtol=1e-7, atol=1e-9):
+def simulate(
+    system,
+    mode="continuous",
+    duration=None,
+    log_dt=None,
+    rtol=1e-7,
+    atol=1e-9,
+    max_evaluations=None,
+):
     """Run the closed loop and return a `SimulationResult`.
 
     Parameters
@@ -273,6 +289,11 @@ def simulate(system, mode="continuous", duration=None, log_dt=None, rtol=1e-7, a
         mode logs every sampling instant.
     rtol, atol : float
         Tolerances of the implicit solver (continuous mode).
+    max_evaluations : int, optional
+        Continuous mode: the most right-hand-side evaluations the solver may take before
+        the run stops with ``"solver_failed"`` (a loop so stiff that the solver's steps
+        shrink to nothing would otherwise run for hours). Default
+        `MAX_EVALUATIONS_BASE` + `MAX_EVALUATIONS_PER_SECOND` x ``duration``.
 
     Returns
     -------
@@ -299,8 +320,13 @@ def simulate(system, mode="continuous", duration=None, log_dt=None, rtol=1e-7, a
         _check_samples(duration / log_dt, "log_dt")
         frames = FrameSet(system.feature, system.controller.K3, system.policy.k)
         with threadpool_limits(limits=1, user_api="blas"):
+            budget = (
+                MAX_EVALUATIONS_BASE + MAX_EVALUATIONS_PER_SECOND * duration
+                if max_evaluations is None
+                else max_evaluations
+            )
             t, states, status, message = _run_continuous(
-                system, frames, duration, log_dt, rtol, atol
+                system, frames, duration, log_dt, rtol, atol, int(budget)
             )
         applied = None
     else:
@@ -390,9 +416,26 @@ def _as_solution(solution, size):
     return t, y
 
 
-def _run_continuous(system, frames, duration, log_dt, rtol, atol):
+class _EvaluationBudgetSpent(Exception):
+    """Raised inside the solver when the right-hand side was evaluated too often."""
+
+
+def _budgeted(rhs, budget):
+    count = [0]
+
+    def counted(t, z):
+        count[0] += 1
+        if count[0] > budget:
+            raise _EvaluationBudgetSpent(t)
+        return rhs(t, z)
+
+    return counted
+
+
+def _run_continuous(system, frames, duration, log_dt, rtol, atol, budget):
     n = system.arm.n
     rhs, jac = _rhs_factory(system, frames)
+    rhs = _budgeted(rhs, budget)
     events = _events_factory(system, frames)
     names, functions = list(events), list(events.values())
     z = np.concatenate([system.q0, system.qd0, system.theta_hat0])
@@ -433,6 +476,14 @@ def _run_continuous(system, frames, duration, log_dt, rtol, atol):
                 )
         except FloatingPointError as error:
             status, message = "non_finite", f"{error} in the closed loop after t = {t:.4g} s"
+            break
+        except _EvaluationBudgetSpent as spent:
+            status = "solver_failed"
+            message = (
+                f"the solver evaluated the closed loop {budget:,} times and only reached "
+                f"t = {float(spent.args[0]):.4g} s: its steps shrank to nothing (a loop far "
+                "too stiff for the tolerances, e.g. an absurd gain)"
+            )
             break
         except _NUMERIC_ERRORS as error:
             status, message = "solver_failed", f"the solver failed after t = {t:.4g} s: {error}"
