@@ -288,3 +288,40 @@ def test_a_plain_func_animation(tmp_path):
     assert read_gif(saved.gif) == (3, (100, 100))
     with pytest.raises(TypeError):
         save_animation(fig, "x", tmp_path)
+
+
+def test_mp4_where_ffmpeg_is_available(tmp_path):
+    """With ffmpeg installed the MP4 holds every frame at the GIF's size."""
+    import shutil
+    import subprocess
+
+    from matplotlib.animation import writers
+
+    if not (writers.is_available("ffmpeg") and shutil.which("ffprobe")):
+        pytest.skip("ffmpeg is not installed (apt-get install ffmpeg)")
+    from vslib.animations import animate_image_plane
+
+    t = np.linspace(0.0, 1.0, 30)
+    y = np.column_stack([320.0 + 100.0 * (1.0 - t), 240.0 + 50.0 * (1.0 - t)])
+    anim = animate_image_plane(t, y, np.array([320.0, 240.0]), 640, 480, max_frames=30)
+    saved = anim.save("clip", tmp_path)
+    probe = subprocess.run(
+        [
+            "ffprobe",
+            "-v",
+            "error",
+            "-count_frames",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+            "stream=nb_read_frames,width,height",
+            "-of",
+            "csv=p=0",
+            str(saved.mp4),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    width, height, frames = (int(v) for v in probe.stdout.strip().split(","))
+    assert (width, height) == anim.size and frames == anim.n_frames

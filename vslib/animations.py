@@ -229,7 +229,7 @@ class ImageAnimation:
         if writers.is_available("ffmpeg"):
             mp4 = output_dir / f"{name}.mp4"
             with self._rc():
-                self.func_animation().save(
+                self._image_animation().save(
                     mp4, writer=FFMpegWriter(fps=self.fps, codec="h264"), dpi=self.dpi
                 )
         return SavedAnimation(gif, mp4)
