@@ -565,3 +565,20 @@ def test_line_initial_desired_says_when_the_prediction_misses(line_run):
     _, n, nd, _, _ = line_run
     fig = figures.plot_line_initial_desired(n[0], nd, 640, 480, n_estimated=[0.0, 0.0, 1.0])
     assert "initial estimate's prediction (outside the image)" in legend_texts(fig)
+
+
+def test_figure_formats_from_the_environment(tmp_path, monkeypatch):
+    """VSLIB_FIGURE_FORMATS=png (what CI-size notebook runs set) writes no PDF."""
+    import matplotlib.pyplot as plt
+
+    from vslib.figures import FIGURE_FORMATS_VARIABLE, save_figure
+
+    fig = plt.figure()
+    monkeypatch.setenv(FIGURE_FORMATS_VARIABLE, "png")
+    saved = save_figure(fig, "only_png", tmp_path)
+    assert saved.pdf is None and saved.png.is_file()
+    assert not (tmp_path / "only_png.pdf").exists() and repr(saved) == "saved only_png.png"
+    monkeypatch.setenv(FIGURE_FORMATS_VARIABLE, "png,svg")
+    with pytest.raises(ValueError, match="svg"):
+        save_figure(fig, "bad", tmp_path)
+    plt.close(fig)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import math
+import os
 import re
 import weakref
 from pathlib import Path
@@ -50,6 +51,9 @@ __all__ = [
     "SavedFigure",
     "paper_style",
     "save_figure",
+    "figure_formats",
+    "FIGURE_FORMATS",
+    "FIGURE_FORMATS_VARIABLE",
     "POINT_EQUATIONS",
     "LINE_EQUATIONS",
     "STATUS_WORDS",
@@ -97,23 +101,47 @@ STATUS_WORDS = {
 
 
 class SavedFigure(NamedTuple):
-    """The files `save_figure` wrote; shown by name only (a notebook's output line)."""
+    """The files `save_figure` wrote (None for a format not written); shown by name only
+    (a notebook's output line)."""
 
-    pdf: Path
-    png: Path
+    pdf: Path | None
+    png: Path | None
 
     def __repr__(self):
-        return f"saved {self.pdf.name}, {self.png.name}"
+        names = [path.name for path in self if path is not None]
+        return f"saved {', '.join(names)}"
 
     def _repr_pretty_(self, printer, cycle):
         printer.text(repr(self))
+
+
+#: Environment variable with the formats `save_figure` writes, comma-separated, of
+#: `FIGURE_FORMATS` (default both). The notebook runner's CI-size runs set ``png``: the
+#: PDFs are for papers, and writing them was about a third of the smoke runs' time.
+FIGURE_FORMATS_VARIABLE = "VSLIB_FIGURE_FORMATS"
+FIGURE_FORMATS = ("pdf", "png")
+
+
+def figure_formats():
+    """The formats `save_figure` writes now (`FIGURE_FORMATS_VARIABLE`)."""
+    text = os.environ.get(FIGURE_FORMATS_VARIABLE, "")
+    if not text.strip():
+        return FIGURE_FORMATS
+    formats = tuple(part.strip().lower() for part in text.split(",") if part.strip())
+    unknown = sorted(set(formats) - set(FIGURE_FORMATS))
+    if unknown:
+        raise ValueError(
+            f"{FIGURE_FORMATS_VARIABLE}={text!r}: unknown format(s) {unknown} "
+            f"(allowed: {', '.join(FIGURE_FORMATS)})"
+        )
+    return formats
 
 
 def save_figure(fig, name, output_dir="figures"):
     """Save ``fig`` as ``name.pdf`` and ``name.png`` (150 dpi) into ``output_dir``.
 
     Inside `paper_style` the figure is first scaled to the journal column width, its
-    aspect ratio kept.
+    aspect ratio kept. `FIGURE_FORMATS_VARIABLE` can restrict the formats.
 
     Parameters
     ----------
@@ -126,8 +154,9 @@ def save_figure(fig, name, output_dir="figures"):
     Returns
     -------
     SavedFigure
-        ``(pdf_path, png_path)``, a named tuple.
+        ``(pdf_path, png_path)``, a named tuple (None for a format not written).
     """
+    formats = figure_formats()
     directory = Path(output_dir)
     directory.mkdir(parents=True, exist_ok=True)
     pdf_path, png_path = directory / f"{name}.pdf", directory / f"{name}.png"
@@ -135,9 +164,13 @@ def save_figure(fig, name, output_dir="figures"):
     if width is not None:
         old_width, old_height = fig.get_size_inches()
         fig.set_size_inches(width, old_height * width / old_width)
-    fig.savefig(pdf_path, bbox_inches="tight")
-    fig.savefig(png_path, dpi=150, bbox_inches="tight")
-    return SavedFigure(pdf_path, png_path)
+    if "pdf" in formats:
+        fig.savefig(pdf_path, bbox_inches="tight")
+    if "png" in formats:
+        fig.savefig(png_path, dpi=150, bbox_inches="tight")
+    return SavedFigure(
+        pdf_path if "pdf" in formats else None, png_path if "png" in formats else None
+    )
 
 
 def _points(y):

@@ -247,6 +247,9 @@ class _KernelEnvironment:
                             os.environ[name] = value
 
 
+#: What CI-size runs (``--ci``) put in the environment unless it is set: PNG figures only
+#: (`vslib.figures.FIGURE_FORMATS_VARIABLE`).
+CI_FIGURE_FORMATS = ("VSLIB_FIGURE_FORMATS", "png")
 #: Thread counts of the numeric libraries, 1 in the kernels unless already set.
 KERNEL_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: Context manager: the environment inherited by the kernels, the inline matplotlib
@@ -499,7 +502,24 @@ def plan_outputs(
     return target, executed
 
 
-def run_notebooks(
+def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
+    """Run notebooks one after the other; go on past failures; return one record each.
+
+    See `_run_notebooks` for the options. CI-size runs (``ci=True``) write PNG figures only
+    (`CI_FIGURE_FORMATS`), unless the caller set ``VSLIB_FIGURE_FORMATS``.
+    """
+    variable, value = CI_FIGURE_FORMATS
+    added = bool(options.get("ci")) and variable not in os.environ
+    if added:
+        os.environ[variable] = value
+    try:
+        return _run_notebooks(notebook_dir, names, **options)
+    finally:
+        if added:
+            os.environ.pop(variable, None)
+
+
+def _run_notebooks(
     notebook_dir,
     names=None,
     *,
