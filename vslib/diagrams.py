@@ -1213,10 +1213,20 @@ def plot_camera_views(
     matplotlib.figure.Figure
         ``2 len(images)`` axes (image, zoom per row), one legend below.
     """
+    detected = [None] * len(images) if detected is None else list(detected)
+
+    def draw(image, found, title, ax, zoom_ax):
+        plot_rendered_view(image, desired, found, zoom=zoom, title=title, ax=ax, zoom_ax=zoom_ax)
+
+    return _view_grid(images, detected, "detected", times, labels, draw)
+
+
+def _view_grid(images, found, name, times, labels, draw):
+    """One row per image (the image, its zoom beside it) drawn by ``draw(image, found_i,
+    title, ax, zoom_ax)``, one legend below: `plot_camera_views`, `plot_line_camera_views`."""
     count = len(images)
-    detected = [None] * count if detected is None else list(detected)
-    if len(detected) != count:
-        raise ValueError(f"detected: expected {count} entries (one per image), got {len(detected)}")
+    if len(found) != count:
+        raise ValueError(f"{name}: expected {count} entries (one per image), got {len(found)}")
     fig, axes = plt.subplots(
         count,
         2,
@@ -1225,12 +1235,10 @@ def plot_camera_views(
         gridspec_kw={"width_ratios": [4, 2.2]},
         layout="constrained",
     )
-    for row, (image, found, title) in enumerate(
-        zip(images, detected, _view_titles(count, times, labels), strict=True)
+    for row, (image, entry, title) in enumerate(
+        zip(images, found, _view_titles(count, times, labels), strict=True)
     ):
-        plot_rendered_view(
-            image, desired, found, zoom=zoom, title=title, ax=axes[row, 0], zoom_ax=axes[row, 1]
-        )
+        draw(image, entry, title, axes[row, 0], axes[row, 1])
     handles, names = axes[0, 0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, names, loc="outside lower center", ncol=len(handles), frameon=False)
@@ -1321,21 +1329,8 @@ def plot_line_camera_views(
     matplotlib.figure.Figure
         ``2 len(images)`` axes, one legend below.
     """
-    count = len(images)
-    found = list(found)
-    if len(found) != count:
-        raise ValueError(f"found: expected {count} normals (one per image), got {len(found)}")
-    fig, axes = plt.subplots(
-        count,
-        2,
-        figsize=(9.0, 3.9 * count),
-        squeeze=False,
-        gridspec_kw={"width_ratios": [4, 2.2]},
-        layout="constrained",
-    )
-    for row, (image, normal, title) in enumerate(
-        zip(images, found, _view_titles(count, times, labels), strict=True)
-    ):
+
+    def draw(image, normal, title, ax, zoom_ax):
         plot_rendered_line_view(
             image,
             desired,
@@ -1343,13 +1338,11 @@ def plot_line_camera_views(
             found_label=found_label,
             zoom=zoom,
             title=title,
-            ax=axes[row, 0],
-            zoom_ax=axes[row, 1],
+            ax=ax,
+            zoom_ax=zoom_ax,
         )
-    handles, names = axes[0, 0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, names, loc="outside lower center", ncol=len(handles), frameon=False)
-    return fig
+
+    return _view_grid(images, list(found), "found", times, labels, draw)
 
 
 # -- runs side by side -----------------------------------------------------------------
