@@ -1118,6 +1118,19 @@ def _point_marks(ax, desired, detected, ms=12):
         )
 
 
+def _view_and_zoom_axes(zoom):
+    """A new figure with an image axis and, when ``zoom``, a zoom axis beside it."""
+    _, axes = plt.subplots(
+        1,
+        2 if zoom else 1,
+        figsize=(9.5 if zoom else 6.4, 4.2),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [4, 2.2] if zoom else [1]},
+        layout="constrained",
+    )
+    return axes[0, 0], (axes[0, 1] if zoom else None)
+
+
 def plot_rendered_view(
     rgb, desired=None, detected=None, zoom=30.0, title=None, ax=None, zoom_ax=None
 ):
@@ -1141,16 +1154,7 @@ def plot_rendered_view(
     """
     own = ax is None
     if own:
-        fig, axes = plt.subplots(
-            1,
-            2 if zoom else 1,
-            figsize=(9.5 if zoom else 6.4, 4.2),
-            squeeze=False,
-            gridspec_kw={"width_ratios": [4, 2.2] if zoom else [1]},
-            layout="constrained",
-        )
-        ax = axes[0, 0]
-        zoom_ax = axes[0, 1] if zoom else None
+        ax, zoom_ax = _view_and_zoom_axes(zoom)
     fig = ax.figure
     _view_axes(ax, rgb, title)
     if desired is not None:
@@ -1274,16 +1278,7 @@ def plot_rendered_line_view(
     """
     own = ax is None
     if own:
-        fig, axes = plt.subplots(
-            1,
-            2 if zoom else 1,
-            figsize=(9.5 if zoom else 6.4, 4.2),
-            squeeze=False,
-            gridspec_kw={"width_ratios": [4, 2.2] if zoom else [1]},
-            layout="constrained",
-        )
-        ax = axes[0, 0]
-        zoom_ax = axes[0, 1] if zoom else None
+        ax, zoom_ax = _view_and_zoom_axes(zoom)
     fig = ax.figure
     height, width = np.asarray(rgb).shape[:2]
     _view_axes(ax, rgb, title)
