@@ -139,6 +139,7 @@ class Plant(Protocol):
         """Read the sensors at time ``t`` for the true state ``(q, qd)``."""
         ...
 
-    def actuate(self, tau: np.ndarray, period: float) -> None:
-        """Apply ``tau`` held for ``period`` seconds and advance the plant."""
+    def actuate(self, tau: np.ndarray, period: float) -> np.ndarray:
+        """Apply ``tau`` held for ``period`` seconds, advance the plant, and return the
+        torque actually applied (a torque limit may cut it)."""
         ...

@@ -328,11 +328,11 @@ def simulate(
             t, states, status, message = _run_continuous(
                 system, frames, duration, log_dt, rtol, atol, int(budget)
             )
-        applied = None
     else:
         _check_samples(duration / system.sampling_period, "sampling_period")
-        run = run_sampled(system, ExactPlant(system), duration)
-        t, states, frames, status, message, applied = run
+        # the exact plant applies the control law's torque as it is: tau is recomputed
+        # from the logged states, bitwise the same
+        t, states, frames, status, message, _ = run_sampled(system, ExactPlant(system), duration)
     wall = time.perf_counter() - start
     return assemble_result(system, frames, t, states, status, message, mode, wall)
 
@@ -576,6 +576,7 @@ class ExactPlant:
             self.q, self.qd = rk4_hold(
                 self.system.arm, self.q, self.qd, tau, period, self.system.substeps
             )
+        return tau
 
 
 def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta_hat):
@@ -660,7 +661,7 @@ def run_sampled(system, plant, duration):
             status, message = stop
             break
         try:
-            tau = _actuate(plant, tau, period)
+            tau = plant.actuate(tau, period)
         except _NUMERIC_ERRORS as error:
             status, message = "non_finite", f"the plant blew up after t = {t:.4g} s: {error}"
             break
@@ -675,12 +676,6 @@ def run_sampled(system, plant, duration):
         message,
         np.array(applied).reshape(-1, n),
     )
-
-
-def _actuate(plant, tau, period):
-    """Apply ``tau`` and return the torque the plant actually applied (limits)."""
-    applied = plant.actuate(tau, period)
-    return tau if applied is None else applied
 
 
 # -- post-processing -------------------------------------------------------------------
@@ -739,7 +734,8 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
     )
     # drop the samples from the first non-finite one before the Lyapunov terms, which
     # need finite states, torques and measurements (a NaN torque under a torque clip)
-    if _drop_non_finite(result).t.size < count:
+    result = _drop_non_finite(result)
+    if result.t.size < count:
         terms = None
     with np.errstate(all="ignore"), threadpool_limits(limits=1, user_api="blas"):
         result.V, result.Vdot, result.Vdot_predicted = lyapunov_along(system, result, terms)
