@@ -331,7 +331,7 @@ def simulate(
     else:
         _check_samples(duration / system.sampling_period, "sampling_period")
         # the exact plant applies the control law's torque as it is: tau is recomputed
-        # from the logged states, bitwise the same
+        # from the logged states (the same law, equal to round-off)
         t, states, frames, status, message, _ = run_sampled(system, ExactPlant(system), duration)
     wall = time.perf_counter() - start
     return assemble_result(system, frames, t, states, status, message, mode, wall)
