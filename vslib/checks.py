@@ -23,6 +23,7 @@ from .systems import LineServoSystem
 
 __all__ = [
     "CONVERGED_WINDOW_S",
+    "final_window_max",
     "RANK_RTOL",
     "numerical_rank",
     "singular_values",
@@ -219,6 +220,17 @@ def error_rise(t, error):
     )
 
 
+def final_window_max(t, error, window=CONVERGED_WINDOW_S):
+    """The largest ``error`` over the last ``window`` seconds of a run (all of it if the
+    run is shorter): below the tolerance means converged (`summarize`).
+
+    ``error`` is ``(T,)`` or ``(T, S)`` (then the worst feature at each sample).
+    """
+    error = np.asarray(error, dtype=float).reshape(len(t), -1)
+    last = np.asarray(t) >= t[-1] - window - 1e-12
+    return float(error[last].max())
+
+
 def _run_record(system, result, worst_error, tolerance_px, rtol):
     """The keys every summary shares, from the worst feature error (px) at each sample.
 
@@ -241,9 +253,8 @@ def _run_record(system, result, worst_error, tolerance_px, rtol):
     )
     rise, vdot_error = lyapunov_checks(result)
     final = float(worst_error[-1])
-    window = result.t >= result.t[-1] - CONVERGED_WINDOW_S - 1e-12
     if result.status == "completed":
-        settled = float(np.max(worst_error[window])) < tolerance_px
+        settled = final_window_max(result.t, worst_error) < tolerance_px
         status = "converged" if settled else "not_converged"
     else:
         status = result.status
