@@ -78,7 +78,7 @@ import numpy as np
 
 from .errors import DegenerateLineError, ShapeError, SingularEstimateError
 from .gains import as_gain
-from .linalg import SKEW_BASIS, as_joint_vector, numerical_rank
+from .linalg import SKEW_BASIS, as_joint_vector, numerical_rank, skew
 from .robots import inverse_pose_columns, inverse_pose_derivatives_batch
 
 __all__ = [
@@ -115,10 +115,6 @@ def cofactor(matrix):
         raise ShapeError(f"expected a 3 x 3 matrix, got shape {a.shape}")
     c1, c2, c3 = a[:, 0], a[:, 1], a[:, 2]
     return np.column_stack([np.cross(c2, c3), np.cross(c3, c1), np.cross(c1, c2)])
-
-
-def _sk(vector):
-    return (vector @ SKEW_BASIS).reshape(3, 3)
 
 
 def _skew_times_map():
@@ -309,7 +305,7 @@ class LineFeature:
         xP, u = _line(xP, u)
         omega, chi = M[:, :3], M[:, 3]
         N = cofactor(omega)
-        P = _sk(chi) @ omega
+        P = skew(chi) @ omega
         if self.parameterization == "paper":
             pairs = np.array([xP[a] * u[b] for a, b in _PAIRS])
             return np.concatenate(
