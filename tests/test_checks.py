@@ -4,10 +4,12 @@
 
 import dataclasses
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import vslib.checks
 from vslib.checks import (
     HoldStability,
     damping_loop_poles,
@@ -21,9 +23,11 @@ from vslib.checks import (
 )
 from vslib.config import load_config
 from vslib.errors import GainError, ShapeError, SimulationInputError
-from vslib.experiments import build_point_system
+from vslib.experiments import build_point_system, build_system
 from vslib.robots import PaperArm
 from vslib.simulate import STOP_STATUSES, simulate
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 PERIOD = 0.015
 Q_A = np.array([0.05, 0.46, -0.42])  # experiment A's initial joints
@@ -298,3 +302,38 @@ def test_converged_means_below_tolerance_over_the_final_window():
     y[window] = result.yd
     settled = dataclasses.replace(result, y=y)
     assert summarize(system, settled)["status"] == "converged"
+
+
+# -- the quality of an estimated camera model: held-out poses, identifiable subspace --------
+@pytest.mark.parametrize("name", ["one_point", "line"])
+def test_reprojection_errors_vanish_at_the_truth_and_not_at_the_initial_estimate(name):
+    system = build_system(load_config(REPO_ROOT / "data" / "experiments" / f"{name}.yaml"))
+    poses = vslib.checks.held_out_poses(system, count=40, seed=3)
+    assert poses.shape == (40, system.arm.n)
+    at_truth = vslib.checks.reprojection_errors(system, system.theta, poses)
+    at_start = vslib.checks.reprojection_errors(system, system.theta_hat0, poses)
+    assert np.max(at_truth) < 1e-9
+    assert np.median(at_start) > 50.0
+    # the same held-out poses for the same seed, others for another
+    assert np.array_equal(poses, vslib.checks.held_out_poses(system, count=40, seed=3))
+    assert not np.allclose(poses, vslib.checks.held_out_poses(system, count=40, seed=4))
+
+
+def test_reprojection_error_is_inf_where_the_model_puts_the_point_behind_the_camera():
+    system = build_system(load_config(REPO_ROOT / "data" / "experiments" / "one_point.yaml"))
+    poses = vslib.checks.held_out_poses(system, count=5)
+    errors = vslib.checks.reprojection_errors(system, -system.theta, poses)
+    assert np.all(np.isinf(errors))
+
+
+@pytest.mark.parametrize(("name", "rank"), [("one_point", 32), ("line", 44)])
+def test_identifiable_subspace_has_the_generic_rank_and_ignores_unseen_directions(name, rank):
+    system = build_system(load_config(REPO_ROOT / "data" / "experiments" / f"{name}.yaml"))
+    subspace = vslib.checks.identifiable_subspace(system)
+    assert subspace.rank == rank
+    assert subspace.relative_error(system.theta, system.theta) == 0.0
+    # a change along a direction the frames never see leaves the identifiable error at 0
+    null = np.linalg.svd(subspace.basis.T)[2][-1] * subspace.scale
+    moved = system.theta + 0.1 * np.linalg.norm(system.theta) * null / np.linalg.norm(null)
+    assert subspace.relative_error(system.theta, moved) < 1e-10
+    assert subspace.relative_error(system.theta, system.theta_hat0) > 0.1

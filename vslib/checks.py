@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import GainError, ShapeError, SimulationInputError
-from .imagelines import line_errors
+from .imagelines import image_line_segment, line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
 from .lyapunov import FrameTerms
@@ -29,6 +29,10 @@ __all__ = [
     "singular_values",
     "identifiability_rank",
     "random_frames",
+    "held_out_poses",
+    "reprojection_errors",
+    "IdentifiableSubspace",
+    "identifiable_subspace",
     "ranks_along",
     "lyapunov_checks",
     "time_below",
@@ -85,6 +89,113 @@ def random_frames(system, n_frames, rng, spread=0.3):
             frame_q.append(q)
             frame_y.append(image)
     return np.array(frame_q), np.array(frame_y)
+
+
+def held_out_poses(system, count=200, seed=0, spread=0.3):
+    """Joint configurations for judging an estimated camera model away from its data.
+
+    ``count`` configurations ``q0 + U(-spread, spread)`` per joint (our choice: the
+    neighbourhood the servo works in, as `random_frames`), each keeping every true feature
+    in front of the camera and in the image, drawn from their own generator (``seed``) so
+    that they are independent of the frames a run stores. Returns ``(count, n)``.
+
+    Examples
+    --------
+    >>> from vslib.config import load_config
+    >>> from vslib.experiments import build_point_system
+    >>> system = build_point_system(load_config("data/experiments/one_point.yaml"))
+    >>> held_out_poses(system, count=5).shape
+    (5, 3)
+    """
+    frame_q, _ = random_frames(system, count, np.random.default_rng(seed), spread)
+    return frame_q
+
+
+def reprojection_errors(system, theta_hat, poses):
+    """Pixel error of the camera model ``theta_hat`` at each of ``poses`` (``(P, n)``).
+
+    For points: the largest distance (px) over the points between the image predicted by
+    ``theta_hat`` (Eqs. (3)-(9): ``Theta_s h(q)`` normalized by its depth) and the true
+    image. For a line: the largest distance (px) of the two end points of the true image
+    line's chord across the image from the line predicted by ``theta_hat`` (Eq. (28)),
+    as `vslib.imagelines.line_errors` measures the servo error. A pose at which the model
+    puts a point behind its camera, or predicts no line, gets ``inf``: summarize the result
+    with medians or quantiles (`numpy.median` of an array with a few ``inf`` is finite).
+
+    Returns
+    -------
+    ndarray, shape (P,)
+    """
+    feature = system.feature
+    theta_hat = np.asarray(theta_hat, dtype=float)
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    errors = np.full(len(poses), np.inf)
+    width, height = system.camera.width, system.camera.height
+    lines = isinstance(system, LineServoSystem)
+    with np.errstate(all="ignore"):
+        for i, q in enumerate(poses):
+            truth, _ = system.measure(q)
+            if lines:
+                normal = feature.theta_matrix(theta_hat) @ lift_line_pose(system.arm, q)[0]
+                segment = image_line_segment(truth[0], width, height)
+                size = math.hypot(normal[0], normal[1])
+                if segment is None or not size > 0:
+                    continue
+                ends = np.column_stack([segment, np.ones(2)])
+                errors[i] = float(np.max(np.abs(ends @ normal)) / size)
+            else:
+                homogeneous = feature.homogeneous(q, theta_hat)
+                depth = homogeneous[:, 2]
+                if np.all(depth > 0):
+                    predicted = homogeneous[:, :2] / depth[:, None]
+                    errors[i] = float(np.max(np.linalg.norm(predicted - truth, axis=1)))
+    errors[~np.isfinite(errors)] = np.inf
+    return errors
+
+
+@dataclass(frozen=True)
+class IdentifiableSubspace:
+    """The parameter directions that generic frames determine (Prop. 3, Eq. (43)).
+
+    ``basis`` (``n_params x r``) is an orthonormal basis of the row space of the stacked
+    regressors ``W_j`` of many generic frames, in the column-equilibrated coordinates
+    ``psi = theta / scale`` of `vslib.linalg.singular_values` (the parameters differ in size
+    by orders of magnitude); ``r`` is the generic rank (32 for experiment A). Projection
+    errors ``e_j = W_j (theta_hat - theta)`` see only this component of the error.
+    """
+
+    basis: np.ndarray
+    scale: np.ndarray
+
+    @property
+    def rank(self):
+        return self.basis.shape[1]
+
+    def coordinates(self, theta):
+        """Coordinates of ``theta`` (``(n_params,)`` or ``(T, n_params)``) in the basis."""
+        return (np.asarray(theta, dtype=float) / self.scale) @ self.basis
+
+    def relative_error(self, theta, theta_hat):
+        """``|P (theta_hat - theta)| / |P theta|``, ``P`` the projection on the subspace;
+        ``theta_hat`` may be ``(T, n_params)`` (one value per row)."""
+        truth = self.coordinates(theta)
+        difference = self.coordinates(theta_hat) - truth
+        return np.linalg.norm(difference, axis=-1) / np.linalg.norm(truth)
+
+
+def identifiable_subspace(system, n_frames=None, seed=0, spread=0.5, rtol=RANK_RTOL):
+    """The `IdentifiableSubspace` of ``system`` from ``n_frames`` random frames
+    (`random_frames`; default ``n_params`` frames, more than the rank needs)."""
+    feature = system.feature
+    n_frames = feature.n_params if n_frames is None else int(n_frames)
+    frame_q, frame_y = random_frames(system, n_frames, np.random.default_rng(seed), spread)
+    pairs = zip(frame_q, frame_y, strict=True)
+    stacked = np.vstack([feature.estimation_terms(q, np.atleast_2d(y))[0] for q, y in pairs])
+    scale = np.linalg.norm(stacked, axis=0)
+    scale[scale == 0] = 1.0
+    _, values, vt = np.linalg.svd(stacked / scale, full_matrices=False)
+    rank = int(np.sum(values > rtol * values[0]))
+    return IdentifiableSubspace(basis=vt[:rank].T.copy(), scale=scale)
 
 
 def ranks_along(system, result):
