@@ -48,6 +48,8 @@ def pytest_collection_modifyitems(config, items):
     """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``), every test that
     needs the CI-size notebook runs goes to one worker, so the runs are made once
     (`tests/notebook_runs.py`) while the other worker takes the rest of the suite."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
     for item in items:
         if item.get_closest_marker("notebook") is not None:
             item.add_marker(pytest.mark.xdist_group("notebooks"))

@@ -9,6 +9,7 @@ import copy
 import pickle
 import re
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -458,3 +459,15 @@ def test_the_bounds_table_of_the_docstring_is_the_code():
     assert len(rows) == 22
     for name, value in rows:
         assert getattr(vslib.config, name) == ast.literal_eval(value), name
+
+
+def test_a_long_vector_gain_is_refused_without_forming_its_matrix(config):
+    # the diagonal matrix of 10,000 entries would take 800 MB
+    tracemalloc.start()
+    try:
+        with pytest.raises(ConfigError, match="gains.Gamma"):
+            config.replace(**{"gains.Gamma": [5000.0] * 10_000})
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6

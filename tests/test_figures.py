@@ -187,7 +187,11 @@ def test_every_figure_keeps_the_rules(run, line_run, terms, name):
 
 @pytest.mark.parametrize("columns", [1, 2])
 @pytest.mark.parametrize("name", BUILDERS)
-def test_paper_style_builds_at_the_column_width(run, line_run, terms, name, columns, tmp_path):
+def test_paper_style_builds_at_the_column_width(
+    run, line_run, terms, name, columns, tmp_path, monkeypatch
+):
+    # PNG only: the layout is the point here (test_figures_style checks the PDF fonts)
+    monkeypatch.setenv(figures.FIGURE_FORMATS_VARIABLE, "png")
     with figures.paper_style(columns=columns):
         fig = _builders(run, line_run, terms)[name]()
         width = fig.get_size_inches()[0]
@@ -224,6 +228,31 @@ def test_save_figure_writes_pdf_and_png(tmp_path):
     assert png == tmp_path / "new" / "fig99_test.png"
     assert pdf.stat().st_size > 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_in_a_notebook_the_saved_png_is_the_figure_shown(tmp_path, monkeypatch):
+    # with the inline backend the cell shows the saved PNG once and the figure is closed,
+    # so the backend does not render it again at the end of the cell
+    import IPython.display
+
+    shown = []
+    monkeypatch.setattr(IPython.display, "display", shown.append)
+    monkeypatch.setattr(plt, "get_backend", lambda: "module://matplotlib_inline.backend_inline")
+    fig, ax = plt.subplots(figsize=(4, 3), dpi=100)
+    ax.plot([0, 1], [0, 1])
+    saved = figures.save_figure(fig, "fig99_inline", output_dir=tmp_path)
+    (image,) = shown
+    assert image.data == saved.png.read_bytes()
+    width = int.from_bytes(image.data[16:20], "big")
+    assert image.width == round(width * 100 / figures.PNG_DPI)
+    assert fig.number not in plt.get_fignums()
+
+
+def test_outside_a_notebook_the_figure_stays_open(tmp_path):
+    fig, ax = plt.subplots()
+    figures.save_figure(fig, "fig99_open", output_dir=tmp_path)
+    assert fig.number in plt.get_fignums()
+    plt.close(fig)
 
 
 # -- image points (Figs. 5, 6, 9, 10) ---------------------------------------------------

@@ -66,6 +66,7 @@ LAZY_ALLOWED = {
     "playwright",
     "dask",
     "distributed",
+    "IPython",
 }
 
 

@@ -120,7 +120,7 @@ from pydantic_core import PydanticCustomError
 
 from .errors import ConfigError, GainError
 from .estimation import FRAME_POLICIES, WHEN_FULL_POLICIES
-from .gains import as_gain
+from .gains import as_gain, check_diagonal
 from .lines import DEFAULT_FIXED, LINE_PARAMETERIZATIONS, PARAMETERIZATIONS
 from .plant_pybullet.sensing import (
     SENSING_FEATURES,
@@ -413,7 +413,10 @@ def _gain(value):
             " square matrix"
         )
     try:
-        as_gain(array, array.shape[0], "gain")
+        if array.ndim == 1:  # checked as entries: the matrix of a long one is large
+            check_diagonal(array, "gain")
+        else:
+            as_gain(array, array.shape[0], "gain")
     except GainError as exc:
         _fail(str(exc).removeprefix("gain: "))
     array.flags.writeable = False

@@ -120,6 +120,8 @@ class SavedFigure(NamedTuple):
 #: PDFs are for papers, and writing them was about a third of the smoke runs' time.
 FIGURE_FORMATS_VARIABLE = "VSLIB_FIGURE_FORMATS"
 FIGURE_FORMATS = ("pdf", "png")
+#: Resolution of the PNG files.
+PNG_DPI = 150
 
 
 def figure_formats():
@@ -137,11 +139,29 @@ def figure_formats():
     return formats
 
 
+def _shown_inline():
+    """True in a Jupyter kernel with the inline backend (the notebooks' runs)."""
+    return "inline" in plt.get_backend()
+
+
+def _show_png(fig, png_path):
+    """Show the saved PNG as the cell's figure and close ``fig``, so the inline backend
+    does not draw it a second time; displayed at the size the inline backend would use."""
+    from IPython.display import Image, display
+
+    data = Path(png_path).read_bytes()
+    pixels = int.from_bytes(data[16:20], "big")  # the PNG header's width
+    display(Image(data=data, format="png", width=max(1, round(pixels * fig.dpi / PNG_DPI))))
+    plt.close(fig)
+
+
 def save_figure(fig, name, output_dir="figures"):
-    """Save ``fig`` as ``name.pdf`` and ``name.png`` (150 dpi) into ``output_dir``.
+    """Save ``fig`` as ``name.pdf`` and ``name.png`` (`PNG_DPI`) into ``output_dir``.
 
     Inside `paper_style` the figure is first scaled to the journal column width, its
-    aspect ratio kept. `FIGURE_FORMATS_VARIABLE` can restrict the formats.
+    aspect ratio kept. `FIGURE_FORMATS_VARIABLE` can restrict the formats. In a notebook
+    with the inline backend the saved PNG is what the cell shows (the figure is then
+    closed): one rendering serves the file and the notebook, instead of two.
 
     Parameters
     ----------
@@ -167,7 +187,9 @@ def save_figure(fig, name, output_dir="figures"):
     if "pdf" in formats:
         fig.savefig(pdf_path, bbox_inches="tight")
     if "png" in formats:
-        fig.savefig(png_path, dpi=150, bbox_inches="tight")
+        fig.savefig(png_path, dpi=PNG_DPI, bbox_inches="tight")
+        if _shown_inline():
+            _show_png(fig, png_path)
     return SavedFigure(
         pdf_path if "pdf" in formats else None, png_path if "png" in formats else None
     )

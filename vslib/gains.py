@@ -7,7 +7,7 @@ import numpy as np
 
 from .errors import GainError
 
-__all__ = ["as_gain"]
+__all__ = ["as_gain", "check_diagonal"]
 
 #: Relative asymmetry tolerated in a matrix gain before it is refused.
 SYMMETRY_RTOL = 1e-12
@@ -52,9 +52,7 @@ def as_gain(value, size, name):
             raise GainError(f"{name}: must be positive, got {float(array):g}")
         return float(array) * np.eye(size)
     if array.shape == (size,):
-        bad = np.flatnonzero(array <= 0)
-        if bad.size:
-            raise GainError(f"{name}: must be positive, got {array[bad[0]]:g} at index {bad[0]}")
+        check_diagonal(array, name)
         return np.diag(array)
     if array.shape == (size, size):
         asymmetry = float(np.max(np.abs(array - array.T)))
@@ -72,3 +70,14 @@ def as_gain(value, size, name):
     raise GainError(
         f"{name}: wrong shape (got {array.shape}, expected scalar, ({size},) or ({size}, {size}))"
     )
+
+
+def check_diagonal(array, name):
+    """Refuse a vector gain (a diagonal) with an entry that is not finite and positive,
+    without forming the matrix."""
+    array = np.asarray(array, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise GainError(f"{name}: must be finite, got {array}")
+    bad = np.flatnonzero(array <= 0)
+    if bad.size:
+        raise GainError(f"{name}: must be positive, got {array[bad[0]]:g} at index {bad[0]}")
