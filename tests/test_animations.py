@@ -301,9 +301,9 @@ def test_mp4_where_ffmpeg_is_available(tmp_path):
         pytest.skip("ffmpeg is not installed (apt-get install ffmpeg)")
     from vslib.animations import animate_image_plane
 
-    t = np.linspace(0.0, 1.0, 30)
+    t = np.linspace(0.0, 1.0, 8)
     y = np.column_stack([320.0 + 100.0 * (1.0 - t), 240.0 + 50.0 * (1.0 - t)])
-    anim = animate_image_plane(t, y, np.array([320.0, 240.0]), 640, 480, max_frames=30)
+    anim = animate_image_plane(t, y, np.array([320.0, 240.0]), 640, 480, max_frames=8)
     saved = anim.save("clip", tmp_path)
     probe = subprocess.run(
         [

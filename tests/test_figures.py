@@ -248,6 +248,20 @@ def test_in_a_notebook_the_saved_png_is_the_figure_shown(tmp_path, monkeypatch):
     assert fig.number not in plt.get_fignums()
 
 
+def test_saving_lays_the_figure_out_once_and_keeps_its_layout_engine(tmp_path):
+    fig, axes = plt.subplots(2, 2, layout="constrained")
+    for ax in axes.flat:
+        ax.set_title("a title that takes room")
+    engine = fig.get_layout_engine()
+    calls = []
+    execute = engine.execute
+    engine.execute = lambda figure: calls.append(1) or execute(figure)
+    figures.save_figure(fig, "fig99_layout", output_dir=tmp_path)
+    assert len(calls) == 1  # not once per draw of the two files
+    assert fig.get_layout_engine() is engine
+    plt.close(fig)
+
+
 def test_outside_a_notebook_the_figure_stays_open(tmp_path):
     fig, ax = plt.subplots()
     figures.save_figure(fig, "fig99_open", output_dir=tmp_path)

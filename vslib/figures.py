@@ -155,6 +155,23 @@ def _show_png(fig, png_path):
     plt.close(fig)
 
 
+@contextlib.contextmanager
+def _layout_once(fig):
+    """Run ``fig``'s layout engine (constrained layout) once and keep its result for the
+    files written inside the block: each ``savefig`` with a tight bounding box draws the
+    figure twice, and the layout is about half of every draw."""
+    engine = fig.get_layout_engine()
+    if engine is None:
+        yield
+        return
+    fig.draw_without_rendering()
+    fig.set_layout_engine("none")
+    try:
+        yield
+    finally:
+        fig.set_layout_engine(engine)
+
+
 def save_figure(fig, name, output_dir="figures"):
     """Save ``fig`` as ``name.pdf`` and ``name.png`` (`PNG_DPI`) into ``output_dir``.
 
@@ -184,12 +201,13 @@ def save_figure(fig, name, output_dir="figures"):
     if width is not None:
         old_width, old_height = fig.get_size_inches()
         fig.set_size_inches(width, old_height * width / old_width)
-    if "pdf" in formats:
-        fig.savefig(pdf_path, bbox_inches="tight")
-    if "png" in formats:
-        fig.savefig(png_path, dpi=PNG_DPI, bbox_inches="tight")
-        if _shown_inline():
-            _show_png(fig, png_path)
+    with _layout_once(fig):
+        if "pdf" in formats:
+            fig.savefig(pdf_path, bbox_inches="tight")
+        if "png" in formats:
+            fig.savefig(png_path, dpi=PNG_DPI, bbox_inches="tight")
+    if "png" in formats and _shown_inline():
+        _show_png(fig, png_path)
     return SavedFigure(
         pdf_path if "pdf" in formats else None, png_path if "png" in formats else None
     )
