@@ -332,8 +332,19 @@ def test_identifiable_subspace_has_the_generic_rank_and_ignores_unseen_direction
     subspace = vslib.checks.identifiable_subspace(system)
     assert subspace.rank == rank
     assert subspace.relative_error(system.theta, system.theta) == 0.0
-    # a change along a direction the frames never see leaves the identifiable error at 0
-    null = np.linalg.svd(subspace.basis.T)[2][-1] * subspace.scale
-    moved = system.theta + 0.1 * np.linalg.norm(system.theta) * null / np.linalg.norm(null)
-    assert subspace.relative_error(system.theta, moved) < 1e-10
+    # the frames of the subspace (the same seed), their stacked regressor in theta's units
+    frame_q, frame_y = vslib.checks.random_frames(
+        system, system.feature.n_params, np.random.default_rng(0), spread=0.5
+    )
+    pairs = zip(frame_q, frame_y, strict=True)
+    W = np.vstack([system.feature.estimation_terms(q, np.atleast_2d(y))[0] for q, y in pairs])
+    _, values, vt = np.linalg.svd(W)
+    size = 0.1 * np.linalg.norm(system.theta)
+    # a change that no frame sees (W delta = 0) leaves the identifiable error at 0 ...
+    unseen = vt[-1]
+    assert np.linalg.norm(W @ unseen) < 1e-9 * values[0]
+    assert subspace.relative_error(system.theta, system.theta + size * unseen) < 1e-9
+    # ... and one that the frames see does not
+    seen = vt[0]
+    assert subspace.relative_error(system.theta, system.theta + size * seen) > 1e-3
     assert subspace.relative_error(system.theta, system.theta_hat0) > 0.1

@@ -158,10 +158,12 @@ class IdentifiableSubspace:
     """The parameter directions that generic frames determine (Prop. 3, Eq. (43)).
 
     ``basis`` (``n_params x r``) is an orthonormal basis of the row space of the stacked
-    regressors ``W_j`` of many generic frames, in the column-equilibrated coordinates
-    ``psi = theta / scale`` of `vslib.linalg.singular_values` (the parameters differ in size
-    by orders of magnitude); ``r`` is the generic rank (32 for experiment A). Projection
-    errors ``e_j = W_j (theta_hat - theta)`` see only this component of the error.
+    regressors ``W_j`` of many generic frames, column-equilibrated as in
+    `vslib.linalg.singular_values` (the parameters differ in size by orders of magnitude):
+    with ``scale`` the column norms of the stacked ``W``, ``W theta = (W / scale) psi`` in
+    the coordinates ``psi = theta * scale``, and the basis spans the row space of
+    ``W / scale``; ``r`` is the generic rank (32 for experiment A). Projection errors
+    ``e_j = W_j (theta_hat - theta)`` see only this component of the error.
     """
 
     basis: np.ndarray
@@ -173,7 +175,7 @@ class IdentifiableSubspace:
 
     def coordinates(self, theta):
         """Coordinates of ``theta`` (``(n_params,)`` or ``(T, n_params)``) in the basis."""
-        return (np.asarray(theta, dtype=float) / self.scale) @ self.basis
+        return (np.asarray(theta, dtype=float) * self.scale) @ self.basis
 
     def relative_error(self, theta, theta_hat):
         """``|P (theta_hat - theta)| / |P theta|``, ``P`` the projection on the subspace;
