@@ -201,9 +201,12 @@ def test_result_does_not_alias_input(raw):
 def test_facts_come_from_the_model_modules(config):
     assert set(ROBOT_MODELS) == set(ROBOT_DOF)
     assert ROBOT_MODELS["paper_arm"]().n == ROBOT_DOF["paper_arm"]
-    with pytest.raises(ConfigError, match=r"frames\.policy: must be one of 'time' or 'motion'"):
+    with pytest.raises(
+        ConfigError, match=r"frames\.policy: must be one of 'time', 'motion' or 'information'"
+    ):
         config.replace(**{"frames.policy": "random"})
-    assert FRAME_POLICIES == ("time", "motion") and "minimal" in LINE_PARAMETERIZATIONS
+    assert FRAME_POLICIES == ("time", "motion", "information")
+    assert "minimal" in LINE_PARAMETERIZATIONS
 
 
 def test_config_imports_only_model_level_modules():

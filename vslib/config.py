@@ -54,6 +54,15 @@ Units are SI (m, rad, s) and pixels. "≤ X" is an upper bound of this module (b
     0.05), ``threshold`` rad (default 0.01), ``when_full`` one of
     `vslib.estimation.WHEN_FULL_POLICIES` (default ``keep``).
 ``image_margin`` px ≥ 0 (default 0), less than half the smaller image side.
+``estimator`` (optional; default the paper's law (46) with ``gains.Gamma``): ``kind`` one
+    of `vslib.estimation.ESTIMATOR_KINDS` (default ``gradient``), ``scaling`` one of
+    `vslib.estimation.GAMMA_SCALINGS` (default ``none``; not for ``gradient``), ``gamma``
+    > 0 (the scale of `vslib.estimation.problem_gamma`; default ``gains.Gamma``, which
+    must then be a scalar), ``rate`` 1/s in (0, MAX_ESTIMATOR_RATE] (default 5) and
+    ``rcond`` in (0, 1) (default 1e-6) of `vslib.estimation.LeastSquaresLaw`.
+``excitation`` (optional; default none): ``amplitude`` rad/s in [0, MAX_JOINT_SPEED],
+    ``frequency`` Hz in (0, MAX_EXCITATION_FREQUENCY], ``fade_out`` s > 0
+    (`vslib.excitation.NullSpaceExcitation`).
 ``sensing`` (optional, the pybullet plant only; defaults `SENSING_DEFAULTS`):
     ``features`` one of `vslib.plant_pybullet.sensing.SENSING_FEATURES`; ``gear_ratios``
     (n, 2) motor:joint turns, entries in (0, MAX_GEAR]; ``encoder`` {``enabled``,
@@ -119,7 +128,7 @@ from pydantic import model_validator as _model_validator
 from pydantic_core import PydanticCustomError
 
 from .errors import ConfigError, GainError
-from .estimation import FRAME_POLICIES, WHEN_FULL_POLICIES
+from .estimation import ESTIMATOR_KINDS, FRAME_POLICIES, GAMMA_SCALINGS, WHEN_FULL_POLICIES
 from .gains import as_gain
 from .lines import DEFAULT_FIXED, LINE_PARAMETERIZATIONS, PARAMETERIZATIONS
 from .plant_pybullet.sensing import (
@@ -175,6 +184,9 @@ NO_LOAD_SPEED_RPM = (1.0, 1.0e6)
 MAX_TORQUE_LIMIT = 1.0e5
 MAX_PIXEL_NOISE = 1.0e3
 MAX_TIME_CONSTANT = 1.0e3
+#: Largest rate (1/s) of the least-squares frame term and largest excitation frequency.
+MAX_ESTIMATOR_RATE = 1.0e4
+MAX_EXCITATION_FREQUENCY = 1.0e3
 #: The YAML reader's bounds.
 MAX_FILE_BYTES = 1_000_000
 MAX_YAML_NODES = 100_000
@@ -668,6 +680,37 @@ class FramesConfig(_Section):
         return section
 
 
+class EstimatorConfig(_Section):
+    """Which adaptive law (`vslib.estimation`); the default is the paper's (46)."""
+
+    kind: Literal[ESTIMATOR_KINDS] = "gradient"
+    scaling: Literal[GAMMA_SCALINGS] = "none"
+    gamma: _number(0.0, low_open=True) | None = None
+    rate: _number(0.0, MAX_ESTIMATOR_RATE, low_open=True) = 5.0
+    rcond: _number(0.0, 1.0, low_open=True) = 1.0e-6
+
+    @_model_validator(mode="after")
+    def _consistent(self):
+        if self.kind == "gradient" and self.scaling != "none":
+            _fail(
+                f"{_show(self.scaling)} needs kind 'preconditioned' or 'least_squares' (the"
+                " gradient law uses gains.Gamma as written)",
+                "scaling",
+            )
+        if self.rcond >= 1.0:
+            _fail(f"must be less than 1, got {_show(self.rcond)}", "rcond")
+        return self
+
+
+class ExcitationConfig(_Section):
+    """Null-space excitation (`vslib.excitation`): ``amplitude`` rad/s (peak joint speed
+    of the velocity reference), ``frequency`` Hz, ``fade_out`` s."""
+
+    amplitude: _number(0.0, MAX_JOINT_SPEED)
+    frequency: _number(0.0, MAX_EXCITATION_FREQUENCY, low_open=True)
+    fade_out: _number(0.0, low_open=True)
+
+
 class EncoderConfig(_Section):
     enabled: bool
     pulses_per_turn: _integer(1, MAX_PULSES) = 2000
@@ -720,6 +763,8 @@ class ExperimentConfig(_Section):
     frames: FramesConfig
     image_margin: _number(0.0) = 0.0
     sensing: SensingConfig
+    estimator: EstimatorConfig = EstimatorConfig()
+    excitation: ExcitationConfig | None = None
 
     _source: str = PrivateAttr(default="<config>")
 
@@ -768,6 +813,13 @@ class ExperimentConfig(_Section):
         _sized_gain(self.gains.K1, dof, "gains.K1", f"{self.robot} has {dof} joints")
         n_params, why = self._parameter_count()
         _sized_gain(self.gains.Gamma, n_params, "gains.Gamma", why)
+        if self.estimator.kind != "gradient" and self.estimator.gamma is None:
+            if np.ndim(self.gains.Gamma) != 0:
+                _fail(
+                    "missing required key (required when kind is not 'gradient' and"
+                    " gains.Gamma is not a scalar)",
+                    "estimator.gamma",
+                )
         for key, length in (
             ("duration", self.duration),
             ("sampled.duration", self.sampled.duration),

@@ -49,8 +49,9 @@ class AdaptiveServoController:
         Image-error gain, positive definite, of the size of one feature's error.
     K3 : float or array_like
         Weight of the stored frames' errors (one feature's size, repeated, or full).
-    Gamma : float or array_like
-        Estimator gain, positive definite ``n_params x n_params``.
+    Gamma : float, array_like or AdaptiveLaw
+        Estimator gain, positive definite ``n_params x n_params``, or an adaptive law of
+        `vslib.estimation` (`AdaptiveLaw`, `LeastSquaresLaw`) with its own ``Gamma``.
     gravity : callable, optional
         ``G(q)``; default the arm's own model (the paper assumes ``G`` is known).
     """
@@ -66,7 +67,15 @@ class AdaptiveServoController:
         self.K1 = as_gain(K1, self.n, "K1")
         self.B = as_gain(B, feature.error_size, "B")
         self.K3 = feature_gain(K3, feature, "K3")
-        self.law = AdaptiveLaw(Gamma, feature.n_params)
+        if isinstance(Gamma, AdaptiveLaw):  # a law of vslib.estimation, Gamma included
+            if Gamma.n_params != feature.n_params:
+                raise GainError(
+                    f"Gamma: the law has {Gamma.n_params} parameters, the feature"
+                    f" {feature.n_params}"
+                )
+            self.law = Gamma
+        else:
+            self.law = AdaptiveLaw(Gamma, feature.n_params)
         self.gravity = gravity if gravity is not None else partial(self.arm.gravity, check=False)
 
     def with_gains(self, scale):
@@ -79,7 +88,7 @@ class AdaptiveServoController:
             scale * self.K1,
             scale * self.B,
             scale * self.K3,
-            scale * self.law.Gamma,
+            self.law.scaled(scale),
             gravity=self.gravity,
         )
 
@@ -97,7 +106,7 @@ class AdaptiveServoController:
             self.K1,
             scale * self.B,
             scale * self.K3,
-            scale * self.law.Gamma,
+            self.law.scaled(scale),
             gravity=self.gravity,
         )
 
@@ -156,7 +165,7 @@ class AdaptiveServoController:
             q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
         visual, regressor_qd, depth_hat = self._visual(q, qd, y, theta_hat)
         tau = self.gravity(q) - self.K1 @ qd + visual
-        theta_hat_dot = -self.law.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+        theta_hat_dot = self.law.rate(regressor_qd, frames, theta_hat, check=False)
         return tau, theta_hat_dot, depth_hat
 
 

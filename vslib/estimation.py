@@ -10,11 +10,18 @@ and ``c_j`` carries the fixed parameter). So the k-frame history term of Eq. (46
 one matrix-vector product per control step whatever ``k`` is. The sums are rebuilt from
 the stored regressors whenever the set changes (rare), so they never drift.
 
-Frame selection is not specified by the paper. Two policies are provided:
-`TimeSpacedPolicy` keeps the first ``k`` frames, one every ``spacing`` seconds, and
+Frame selection is not specified by the paper. Three policies are provided:
+`TimeSpacedPolicy` keeps the first ``k`` frames, one every ``spacing`` seconds,
 `MotionThresholdPolicy` stores a frame whenever the joints have moved by more than
-``threshold`` (Euclidean norm, rad) since the last stored one. The Lyapunov function
-(48) does not depend on the frame set, so a changing set keeps ``Vdot <= 0``.
+``threshold`` (Euclidean norm, rad) since the last stored one, and `InformationPolicy`
+(not the paper's) offers such a frame to a full set and keeps it only if it makes the
+stacked regressor better conditioned (`frame_information`). The Lyapunov function (48)
+does not depend on the frame set, so a changing set keeps ``Vdot <= 0``.
+
+Two estimators beside the paper's law (46) (`AdaptiveLaw`): the same law with a constant
+positive-definite ``Gamma`` built from the problem (`problem_gamma`), and the composite
+law `LeastSquaresLaw` (not the paper's, ``docs/equations.md#eq-E1``), whose frame term is
+the truncated Gauss-Newton step of the stored frames' least-squares fit.
 """
 
 from __future__ import annotations
@@ -31,14 +38,26 @@ __all__ = [
     "feature_gain",
     "TimeSpacedPolicy",
     "MotionThresholdPolicy",
+    "InformationPolicy",
+    "frame_information",
     "make_policy",
     "FRAME_POLICIES",
     "WHEN_FULL_POLICIES",
     "AdaptiveLaw",
+    "LeastSquaresLaw",
+    "problem_gamma",
+    "ESTIMATOR_KINDS",
+    "GAMMA_SCALINGS",
 ]
 
 #: Names of the frame-selection policies (`make_policy`).
-FRAME_POLICIES = ("time", "motion")
+FRAME_POLICIES = ("time", "motion", "information")
+#: Kinds of estimator (`vslib.config` ``estimator.kind``): the paper's law (46) with the
+#: configured ``Gamma``, law (46) with a ``Gamma`` built from the problem, and the
+#: composite least-squares law `LeastSquaresLaw`.
+ESTIMATOR_KINDS = ("gradient", "preconditioned", "least_squares")
+#: How `problem_gamma` weighs the parameters.
+GAMMA_SCALINGS = ("none", "initial_estimate", "column_norms")
 #: What `MotionThresholdPolicy` does when ``k`` frames are stored and a new one qualifies.
 WHEN_FULL_POLICIES = ("keep", "replace_oldest")
 
@@ -79,6 +98,13 @@ class FrameSet:
         self._fixed = feature.fixed_sign
         self._records = []  # dicts: t_added, q, y, W, c
         self.log = []  # every frame ever stored: (t_added, t_removed, q, y)
+        #: Joints of the last frame offered to the set (`InformationPolicy`), None before.
+        self.last_offered_q = None
+        #: Column scale of `InformationPolicy` (set when first needed).
+        self.information_scale = None
+        #: Incremented whenever the stored set changes (laws cache per version).
+        self.version = 0
+        self._root = np.linalg.cholesky(self.K3).T
         self._rebuild()
 
     def __len__(self):
@@ -105,17 +131,50 @@ class FrameSet:
         self.log.append([float(t), math.inf, q, y])
         self._rebuild()
 
+    def frame_terms(self, q, y):
+        """``(W, c)`` of a frame ``(q, y)`` that is not stored (Eq. (43))."""
+        q = np.array(q, dtype=float)
+        W, w_fixed = self.feature.estimation_terms(q, self.feature.check_measurement(y))
+        return W, w_fixed * self._fixed
+
     def remove_oldest(self, t):
         """Drop the oldest stored frame at time ``t``."""
-        oldest = self._records.pop(0)
-        for entry in self.log:
-            if entry[0] == oldest["t"] and entry[1] == math.inf:
-                entry[1] = float(t)
-                break
+        self._remove(0, t)
         self._rebuild()
 
+    def replace(self, index, t, q, y):
+        """Replace the stored frame number ``index`` (0 = oldest) by ``(q, y)`` at time ``t``."""
+        if not 0 <= index < len(self._records):
+            raise IndexError(f"no stored frame {index} (holding {len(self._records)})")
+        self._remove(index, t)
+        q = np.array(q, dtype=float)
+        y = np.array(y, dtype=float)
+        W, c = self.frame_terms(q, y)
+        self._records.append({"t": float(t), "q": q, "y": y, "W": W, "c": c})
+        self.log.append([float(t), math.inf, q, y])
+        self._rebuild()
+
+    def _remove(self, index, t):
+        removed = self._records.pop(index)
+        for entry in self.log:
+            if entry[0] == removed["t"] and entry[1] == math.inf:
+                entry[1] = float(t)
+                break
+
+    def weighted_terms(self):
+        """``(R, r)``: the stored ``L^T W_j`` and ``L^T c_j`` stacked (``K3 = L L^T``),
+        so that the weighted errors are ``R theta_hat + r`` (see `weighted_regressor`)."""
+        return self._weighted, self._weighted_offset
+
     def _rebuild(self):
+        self.version += 1
         m = self.n_params
+        if self._records:
+            self._weighted = np.vstack([self._root @ r["W"] for r in self._records])
+            self._weighted_offset = np.concatenate([self._root @ r["c"] for r in self._records])
+        else:
+            self._weighted = np.zeros((0, m))
+            self._weighted_offset = np.zeros(0)
         self.S = np.zeros((m, m))
         self.s = np.zeros(m)
         for record in self._records:
@@ -157,10 +216,7 @@ class FrameSet:
         ``S``, resolved down to about ``eps**2 * lambda_max`` where an eigensolver on ``S``
         itself stops at ``eps * lambda_max`` (and may return a small negative value).
         """
-        if not self._records:
-            return np.zeros((0, self.n_params))
-        root = np.linalg.cholesky(self.K3).T
-        return np.vstack([root @ r["W"] for r in self._records])
+        return self._weighted.copy()
 
     def log_arrays(self):
         """Every frame ever stored as arrays ``(t_added, t_removed, q, y)``."""
@@ -247,13 +303,142 @@ class MotionThresholdPolicy:
         return True
 
 
-def make_policy(name, k, spacing=0.05, threshold=0.01, when_full="keep"):
-    """Build a frame-selection policy by name (``"time"`` or ``"motion"``)."""
+#: Relative tolerance of `frame_information`'s rank (that of `vslib.linalg.RANK_RTOL`).
+INFORMATION_RTOL = 1e-9
+
+
+def frame_information(matrix, rtol=INFORMATION_RTOL):
+    """``(rank, log_det)`` of a stacked regressor: its numerical rank (singular values
+    above ``rtol`` times the largest) and ``log det`` of ``M^T M`` restricted to its row
+    space, ``2 sum_{i < rank} log sigma_i`` (the D-optimality criterion).
+
+    Sets are compared lexicographically: a higher rank first, then a larger ``log_det``.
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    if matrix.size == 0:
+        return 0, -math.inf
+    values = np.linalg.svd(matrix, compute_uv=False)
+    if not values[0] > 0:
+        return 0, -math.inf
+    rank = int(np.sum(values > rtol * values[0]))
+    return rank, float(2.0 * np.sum(np.log(values[:rank])))
+
+
+class InformationPolicy(MotionThresholdPolicy):
+    """Keep the ``k`` frames whose stacked regressor is best conditioned (not the paper's).
+
+    A frame is offered whenever the joints have moved more than ``threshold`` (rad) since
+    the last offered one (as `MotionThresholdPolicy`, so continuous mode finds the
+    instants as events). While the set is not full it is stored. Once it is full, the
+    offered frame replaces the stored frame whose swap most raises the information of the
+    stacked regressor ``M``: the rank first, then ``log det`` of ``M^T M`` restricted to
+    its row space (`frame_information`); if no swap raises it, the frame is dropped.
+
+    ``M`` is ``W`` stacked over the frames (``W_j`` of Eq. (43)), in column-equilibrated
+    coordinates ``theta / scale``, and projected on the identifiable subspace when one is
+    given (``M = (W / scale) @ basis``, `vslib.checks.IdentifiableSubspace`), so that only
+    the directions that generic frames can determine are counted.
+
+    Our choice of criterion: ``log det`` (D-optimality) rather than the smallest non-zero
+    singular value. The stored spectrum spans about nine decades; the smallest value is
+    set by the one weakest direction and jumps whenever a direction crosses the rank
+    tolerance, while ``log det`` rewards every direction, is smooth in the frames, and all
+    ``k + 1`` swaps are scored from one SVD: with ``M_all = U S V^T`` (the stored frames
+    and the offered one, rank ``d``), removing frame ``j`` (rows ``U_j``) leaves
+    ``log det = log det(M_all) + log det(I - U_j U_j^T)``, and keeps rank ``d`` iff
+    ``I - U_j U_j^T`` is non-singular (the matrix determinant lemma).
+
+    Parameters
+    ----------
+    k : int
+        Capacity.
+    threshold : float
+        Joint displacement (Euclidean norm, rad) between offered frames.
+    subspace : IdentifiableSubspace, optional
+        ``basis`` (``n_params x r``) and ``scale`` (``n_params``); default: no projection
+        and the column norms of the first full set as ``scale``.
+    """
+
+    name = "information"
+
+    def __init__(self, k, threshold, subspace=None):
+        super().__init__(k, threshold, "keep")
+        self.subspace = subspace
+
+    def accepting(self, frames):
+        """True while the policy may offer frames (always, when ``k > 0``)."""
+        return self.k > 0
+
+    def distance_margin(self, q, frames):
+        """``threshold - |q - q_offered|``: a frame is offered when it crosses zero."""
+        if frames.last_offered_q is None:
+            return -1.0
+        return self.threshold - float(np.linalg.norm(q - frames.last_offered_q))
+
+    def _coordinates(self, W, frames):
+        if self.subspace is not None:
+            return (W / self.subspace.scale) @ self.subspace.basis
+        if getattr(frames, "information_scale", None) is None:
+            scale = np.linalg.norm(frames.stacked_regressor(), axis=0)
+            positive = scale > 0
+            scale[~positive] = scale[positive].min() if positive.any() else 1.0
+            frames.information_scale = scale
+        return W / frames.information_scale
+
+    def choose(self, frames, W_new):
+        """Index of the stored frame that ``W_new`` should replace, or None to drop it."""
+        blocks = [r["W"] for r in frames._records] + [W_new]
+        rows = np.cumsum([0] + [b.shape[0] for b in blocks])
+        stacked = self._coordinates(np.vstack(blocks), frames)
+        u, values, _ = np.linalg.svd(stacked, full_matrices=False)
+        if not values[0] > 0:
+            return None
+        rank = int(np.sum(values > INFORMATION_RTOL * values[0]))
+        u = u[:, :rank]
+        change = np.full(len(blocks), -math.inf)  # log det(I - U_j U_j^T); -inf: rank lost
+        for j in range(len(blocks)):
+            block = u[rows[j] : rows[j + 1]]
+            kept = np.linalg.eigvalsh(np.eye(block.shape[0]) - block @ block.T)
+            if kept.min() > INFORMATION_RTOL:
+                change[j] = float(np.sum(np.log(kept)))
+        best = int(np.argmax(change[:-1]))
+        if not math.isfinite(change[best]):
+            return None
+        if math.isfinite(change[-1]) and change[best] <= change[-1] + 1e-9:
+            return None
+        return best
+
+    def update(self, t, q, y, frames):
+        """Offer ``(q, y)`` if the joints moved far enough; return True if stored."""
+        if self.k == 0 or self.distance_margin(q, frames) > 1e-12:
+            return False
+        q = np.array(q, dtype=float)
+        frames.last_offered_q = q
+        if not frames.full:
+            frames.add(t, q, y)
+            return True
+        W_new, _ = frames.frame_terms(q, y)
+        index = self.choose(frames, W_new)
+        if index is None:
+            return False
+        frames.replace(index, t, q, y)
+        return True
+
+
+def make_policy(name, k, spacing=0.05, threshold=0.01, when_full="keep", subspace=None):
+    """Build a frame-selection policy by name (`FRAME_POLICIES`).
+
+    ``subspace`` (an `vslib.checks.IdentifiableSubspace`) is used by ``"information"``.
+    """
     if name == "time":
         return TimeSpacedPolicy(k, spacing)
     if name == "motion":
         return MotionThresholdPolicy(k, threshold, when_full)
-    raise ValueError(f"unknown frame policy {name!r} (allowed: 'time', 'motion')")
+    if name == "information":
+        return InformationPolicy(k, threshold, subspace)
+    raise ValueError(
+        f"unknown frame policy {name!r} (allowed: {', '.join(repr(p) for p in FRAME_POLICIES)})"
+    )
 
 
 class AdaptiveLaw:
@@ -291,9 +476,194 @@ class AdaptiveLaw:
             return self._gamma_inv_diag * vectors
         return vectors @ self.Gamma_inv.T
 
-    def rate(self, regressor_qd, frames, theta_hat):
+    def rate(self, regressor_qd, frames, theta_hat, check=True):
         """``dtheta_hat/dt`` from ``Y^T qd`` (already formed) and the frame set."""
-        theta_hat = np.asarray(theta_hat, dtype=float)
-        if theta_hat.shape != (self.n_params,):
-            raise ShapeError(f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}")
+        if check:
+            theta_hat = np.asarray(theta_hat, dtype=float)
+            if theta_hat.shape != (self.n_params,):
+                raise ShapeError(
+                    f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}"
+                )
         return -self.apply_inverse(regressor_qd + frames.history_term(theta_hat))
+
+    def frame_jacobian(self, frames):
+        """``-d(dtheta_hat/dt)/d theta_hat``: ``Gamma^-1 S`` for law (46)."""
+        return self.Gamma_inv @ frames.S
+
+    def rate_batch(self, regressor_qd, history, theta_hat, groups):
+        """`rate` at every sample: ``regressor_qd`` ``(T, m)``, ``history`` ``(T, m)`` the
+        frame terms ``sum_j W_j^T K3 e_j`` (``groups``, see `LeastSquaresLaw`, unused)."""
+        return -self.apply_inverse_batch(regressor_qd + history)
+
+    def frame_dissipation_batch(self, energy, theta_hat, groups):
+        """The frame term of ``-Vdot``: ``sum_j e_j^T K3 e_j`` of Eq. (54) (``energy``)."""
+        return energy
+
+    def scaled(self, scale):
+        """The same law with ``Gamma`` multiplied by ``scale``."""
+        return AdaptiveLaw(scale * self.Gamma, self.n_params)
+
+
+def _factor(Gamma):
+    """``(F, F^-1)`` with ``Gamma = F^T F`` (the square root of a diagonal ``Gamma``)."""
+    diagonal = np.diag(Gamma)
+    if np.count_nonzero(Gamma - np.diag(diagonal)) == 0:
+        root = np.sqrt(diagonal)
+        return np.diag(root), np.diag(1.0 / root)
+    upper = np.linalg.cholesky(Gamma).T
+    return upper, np.linalg.inv(upper)
+
+
+class LeastSquaresLaw(AdaptiveLaw):
+    """Composite adaptive law with a truncated Gauss-Newton frame term (not the paper's).
+
+    ``dtheta_hat/dt = -Gamma^-1 Y^T qd - rho F^-1 (R F^-1)^+_c (R theta_hat + r)``  (E1)
+
+    ``R, r`` the stored frames' weighted regressors (`FrameSet.weighted_terms`: the
+    weighted errors are ``L^T e_j = R theta_hat + r``), ``Gamma = F^T F`` and ``(.)^+_c``
+    the pseudo-inverse truncated to the singular values above ``rcond`` times the
+    largest. The frame term is ``rho`` times the step to the least-squares fit of the
+    stored frames in the directions they determine: with exact measurements
+    ``R theta_hat + r = R dtheta`` and ``F dtheta`` relaxes along the kept right singular
+    vectors with the one rate ``rho`` (1/s), whatever their singular values. With ``V`` of
+    Eq. (48) (this ``Gamma``),
+
+    ``Vdot = -qd^T K1 qd - rho |Pi F dtheta|^2 = -qd^T K1 qd - rho |S_c^-1 U_c^T L^T e|^2``  (E2)
+
+    ``Pi`` the projector on the kept right singular vectors of ``R F^-1 = U S V^T``: the
+    frame term is ``-rho F^-1 Pi F dtheta``, and ``Gamma F^-1 Pi F = F^T Pi F`` is
+    symmetric positive semi-definite, so ``Vdot <= 0`` whatever set is stored
+    (``docs/equations.md#eq-E1``). The truncation bounds the gain: at most
+    ``rho |F^-1| / (rcond s_max)``.
+
+    Parameters
+    ----------
+    Gamma : array_like
+        Positive-definite ``n_params x n_params`` (scalar or vector: a diagonal).
+    n_params : int
+    rate : float
+        ``rho`` (1/s), the rate of the frame term.
+    rcond : float
+        Relative truncation of the singular values of ``R F^-1``.
+    """
+
+    def __init__(self, Gamma, n_params, rate, rcond):
+        super().__init__(Gamma, n_params)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate must be positive and finite, got {rate}")
+        if not 0 < rcond < 1:
+            raise ValueError(f"rcond must be in (0, 1), got {rcond}")
+        self.rho = float(rate)
+        self.rcond = float(rcond)
+        self._F, self._F_inv = _factor(self.Gamma)
+        self._cache = (None, None, None)
+
+    def solver(self, R):
+        """``(Q, Z, rank)`` for weighted regressors ``R``: the frame term is
+        ``-rho Q (R theta_hat + r)`` and its dissipation ``rho |Z (R theta_hat + r)|^2``."""
+        m = self.n_params
+        if R.shape[0] == 0:
+            return np.zeros((m, 0)), np.zeros((0, 0)), 0
+        u, values, vt = np.linalg.svd(R @ self._F_inv, full_matrices=False)
+        rank = int(np.sum(values > self.rcond * values[0])) if values[0] > 0 else 0
+        Z = u[:, :rank].T / values[:rank, None]
+        return self._F_inv @ vt[:rank].T @ Z, Z, rank
+
+    def _solved(self, frames):
+        key = (id(frames), frames.version)
+        if self._cache[0] != key:
+            R, r = frames.weighted_terms()
+            self._cache = (key, (R, r), self.solver(R))
+        return self._cache[1], self._cache[2]
+
+    def identified_rank(self, frames):
+        """Number of directions the frame term acts on (the kept singular values)."""
+        return self._solved(frames)[1][2]
+
+    def rate(self, regressor_qd, frames, theta_hat, check=True):
+        """``dtheta_hat/dt`` of Eq. (E1)."""
+        if check:
+            theta_hat = np.asarray(theta_hat, dtype=float)
+            if theta_hat.shape != (self.n_params,):
+                raise ShapeError(
+                    f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}"
+                )
+        (R, r), (Q, _, _) = self._solved(frames)
+        out = -self.apply_inverse(regressor_qd)
+        if R.shape[0]:
+            out -= self.rho * (Q @ (R @ theta_hat + r))
+        return out
+
+    def frame_jacobian(self, frames):
+        """``-d(dtheta_hat/dt)/d theta_hat`` of the frame term: ``rho Q R``."""
+        (R, _), (Q, _, _) = self._solved(frames)
+        return self.rho * (Q @ R) if R.shape[0] else np.zeros((self.n_params,) * 2)
+
+    def rate_batch(self, regressor_qd, history, theta_hat, groups):
+        """Eq. (E1) at every sample; ``groups`` lists ``(rows, R, r)``: the samples
+        (a slice) during which the weighted regressors ``R, r`` were stored."""
+        out = -self.apply_inverse_batch(regressor_qd)
+        for rows, R, r in groups:
+            Q, _, _ = self.solver(R)
+            out[rows] -= self.rho * ((theta_hat[rows] @ R.T + r) @ Q.T)
+        return out
+
+    def frame_dissipation_batch(self, energy, theta_hat, groups):
+        """``rho |S_c^-1 U_c^T L^T e|^2`` of Eq. (E2) at every sample (``energy`` unused)."""
+        out = np.zeros(len(theta_hat))
+        for rows, R, r in groups:
+            _, Z, _ = self.solver(R)
+            z = (theta_hat[rows] @ R.T + r) @ Z.T
+            out[rows] = self.rho * np.einsum("ti,ti->t", z, z)
+        return out
+
+    def scaled(self, scale):
+        """The same law with ``Gamma`` multiplied by ``scale`` (``rho``, ``rcond`` kept:
+        the frame term ``rho F^-1 (R F^-1)^+ R`` does not change when ``K3`` and ``Gamma``
+        are scaled together)."""
+        return LeastSquaresLaw(scale * self.Gamma, self.n_params, self.rho, self.rcond)
+
+
+def problem_gamma(scaling, gamma, theta_hat0=None, regressor=None):
+    """A constant diagonal ``Gamma`` built from the problem (not the paper's scalar).
+
+    Parameters
+    ----------
+    scaling : {"none", "initial_estimate", "column_norms"}
+        ``"none"``: ``gamma`` for every parameter. ``"initial_estimate"``:
+        ``Gamma_i = gamma (ref / theta_hat0_i)^2`` with ``ref`` the median of the non-zero
+        ``|theta_hat0_i|``, so that every parameter moves at the same rate relative to its
+        own size (a zero entry has no size: it gets ``gamma``, our choice).
+        ``"column_norms"``: ``Gamma_i = gamma (|W[:, i]| / ref)^2``, the column norms of
+        a regressor (e.g. ``W`` of the first frame) over their median, so that
+        ``Gamma^-1 W^T W`` has a constant diagonal (Jacobi); a zero column gets ``gamma``.
+    gamma : float
+        Positive scale.
+    theta_hat0, regressor : array_like
+        What the scaling needs.
+
+    Returns
+    -------
+    ndarray, shape (n_params,)
+        The diagonal of ``Gamma``.
+    """
+    if not (math.isfinite(gamma) and gamma > 0):
+        raise ValueError(f"gamma must be positive and finite, got {gamma}")
+    if scaling == "none":
+        size = len(theta_hat0) if theta_hat0 is not None else np.shape(regressor)[1]
+        return np.full(size, float(gamma))
+    if scaling == "initial_estimate":
+        magnitude = np.abs(np.asarray(theta_hat0, dtype=float))
+    elif scaling == "column_norms":
+        magnitude = 1.0 / np.where(
+            np.linalg.norm(regressor, axis=0) > 0, np.linalg.norm(regressor, axis=0), np.inf
+        )
+    else:
+        raise ValueError(f"unknown scaling {scaling!r} (allowed: {', '.join(GAMMA_SCALINGS)})")
+    positive = np.isfinite(magnitude) & (magnitude > 0)
+    if not positive.any():
+        return np.full(magnitude.size, float(gamma))
+    reference = float(np.median(magnitude[positive]))
+    weights = np.ones(magnitude.size)
+    weights[positive] = (reference / magnitude[positive]) ** 2
+    return gamma * weights

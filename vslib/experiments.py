@@ -28,8 +28,10 @@ import numpy as np
 from .camera import Camera, intrinsic_matrix
 from .config import ExperimentConfig, load_config, validate_config
 from .control import LineController, PointController
+from .checks import identifiable_subspace
 from .errors import ConfigError, GainError, VslibError
-from .estimation import feature_gain, make_policy
+from .estimation import AdaptiveLaw, LeastSquaresLaw, feature_gain, make_policy, problem_gamma
+from .excitation import NullSpaceExcitation
 from .gains import as_gain
 from .lines import LineFeature
 from .points import PointFeature
@@ -44,6 +46,7 @@ __all__ = [
     "build_system",
     "build_point_system",
     "build_line_system",
+    "build_law",
 ]
 
 
@@ -192,6 +195,51 @@ def _check_view(config, system, q, key, when):
         raise ConfigError(f"{config.source}: {key}: {message}")
 
 
+def build_law(config, system):
+    """The adaptive law of a configuration's ``estimator`` section for ``system``.
+
+    ``gradient``: None (the controller keeps law (46) with ``gains.Gamma``).
+    ``preconditioned``: law (46) with the diagonal ``Gamma`` of
+    `vslib.estimation.problem_gamma` (``estimator.scaling``, ``estimator.gamma`` or the
+    scalar ``gains.Gamma``; ``column_norms`` reads the regressor ``W`` of the frame at the
+    initial joints). ``least_squares``: `vslib.estimation.LeastSquaresLaw` with that
+    ``Gamma``, ``estimator.rate`` and ``estimator.rcond``.
+    """
+    estimator = config.estimator
+    if estimator.kind == "gradient":
+        return None
+    feature = system.feature
+    gamma = estimator.gamma if estimator.gamma is not None else float(config.gains.Gamma)
+    image, _ = system.measure(system.q0)
+    regressor, _ = feature.estimation_terms(system.q0, feature.check_measurement(image))
+    with _naming(config, "estimator"):
+        diagonal = problem_gamma(estimator.scaling, gamma, system.theta_hat0, regressor)
+        if estimator.kind == "preconditioned":
+            return AdaptiveLaw(diagonal, feature.n_params)
+        return LeastSquaresLaw(diagonal, feature.n_params, estimator.rate, estimator.rcond)
+
+
+def _identification(config, system):
+    """The system with the configuration's estimator, excitation and (for the
+    ``information`` policy) the identifiable subspace of the frame policy."""
+    law = build_law(config, system)
+    if law is not None:
+        system = system.with_law(law)
+    if config.excitation is not None:
+        excitation = config.excitation
+        system = system.with_excitation(
+            NullSpaceExcitation(excitation.amplitude, excitation.frequency, excitation.fade_out)
+        )
+    if system.policy.name == "information":
+        frames = config.frames
+        with _naming(config, "frames.policy"):
+            subspace = identifiable_subspace(system)
+        system = system.with_policy(
+            make_policy("information", frames.k, threshold=frames.threshold, subspace=subspace)
+        )
+    return system
+
+
 def _check_start(config, system):
     _check_view(config, system, system.q0, "joints.initial", "at the initial joints")
     _check_view(
@@ -304,6 +352,7 @@ def build_point_system(config, policy=None, gain_scale=1.0, shared=True):
         **_run_settings(config, policy),
     )
     _check_start(config, system)
+    system = _identification(config, system)
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system
 
 
@@ -384,4 +433,5 @@ def build_line_system(
         min_chord_px=lines.min_chord_px,
     )
     _check_start(config, system)
+    system = _identification(config, system)
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system

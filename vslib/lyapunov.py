@@ -26,6 +26,7 @@ from functools import partial
 
 import numpy as np
 
+from .estimation import LeastSquaresLaw
 from .robots import over_samples
 
 __all__ = [
@@ -75,6 +76,35 @@ class FrameTerms:
         errors, _ = self.errors(t, theta_hat)
         return float(np.einsum("ke,ef,kf->", errors, self.K3, errors))
 
+    def runs(self, t):
+        """``(rows, mask)`` for each run of consecutive samples of ``t`` with one non-empty
+        set of active frames: ``rows`` a slice of the samples, ``mask`` the frames."""
+        masks = self.active(t)
+        count = masks.shape[0]
+        if count == 0 or masks.shape[1] == 0:
+            return []
+        starts = np.flatnonzero(np.any(masks[1:] != masks[:-1], axis=1)) + 1
+        bounds = np.concatenate(([0], starts, [count]))
+        return [
+            (slice(first, end), masks[first])
+            for first, end in zip(bounds[:-1], bounds[1:], strict=True)
+            if masks[first].any()
+        ]
+
+    def weighted_groups(self, t):
+        """``(rows, R, r)`` per run of `runs`: the active frames' ``L^T W_j`` and
+        ``L^T c_j`` stacked (``K3 = L L^T``), as `vslib.estimation.FrameSet.weighted_terms`."""
+        root = np.linalg.cholesky(self.K3).T
+        m = self.W.shape[2]
+        return [
+            (
+                rows,
+                np.einsum("ab,kbm->kam", root, self.W[mask]).reshape(-1, m),
+                (self.c[mask] @ root.T).ravel(),
+            )
+            for rows, mask in self.runs(t)
+        ]
+
     def batch(self, t, theta_hat):
         """`history_term` and `energy` at every sample, grouped by the set of active frames.
 
@@ -97,17 +127,8 @@ class FrameTerms:
         count, m = theta_hat.shape
         history = np.zeros((count, m))
         energy = np.zeros(count)
-        masks = self.active(t)
-        if count == 0 or masks.shape[1] == 0:
-            return history, energy
-        # runs of consecutive samples with one set of active frames
-        starts = np.flatnonzero(np.any(masks[1:] != masks[:-1], axis=1)) + 1
-        bounds = np.concatenate(([0], starts, [count]))
-        for first, end in zip(bounds[:-1], bounds[1:], strict=True):
-            mask = masks[first]
-            if not mask.any():
-                continue
-            rows = slice(first, end)
+        for rows, mask in self.runs(t):
+            first, end = rows.start, rows.stop
             W = self.W[mask].reshape(-1, m)  # (k e, m)
             errors = (theta_hat[rows] @ W.T).reshape(end - first, -1, self.K3.shape[0])
             errors += self.c[mask]
@@ -250,7 +271,6 @@ def lyapunov_along(system, result, terms=None):
         + np.sum(depth * visual_energy, axis=1)
         + np.einsum("ti,ti->t", delta @ Gamma, delta)
     )
-    predicted = -np.einsum("ti,ti->t", qd @ K1, qd) - energy
     # (52): each term from the model, with the plant's acceleration under tau
     qdd = _batched(
         arm,
@@ -264,7 +284,15 @@ def lyapunov_along(system, result, terms=None):
         "tkij,tk->tij", _batched(arm, "inertia_derivatives", arm.inertia_derivatives, q), qd
     )
     feature_rate = (terms.interaction @ qd[:, None, :, None])[..., 0] / depth[..., None]
-    theta_hat_dot = -ctrl.law.apply_inverse_batch(terms.regressor_qd + history)
+    groups = frames.weighted_groups(result.t) if isinstance(ctrl.law, LeastSquaresLaw) else []
+    theta_hat_dot = ctrl.law.rate_batch(terms.regressor_qd, history, theta_hat, groups)
+    predicted = -np.einsum("ti,ti->t", qd @ K1, qd) - ctrl.law.frame_dissipation_batch(
+        energy, theta_hat, groups
+    )
+    excitation = getattr(system, "excitation", None)
+    if excitation is not None:  # its power qd^T tau_x (vslib.excitation)
+        torque = excitation.torque_batch(result.t, q, terms.measured, ctrl, theta_hat)
+        predicted = predicted + np.einsum("ti,ti->t", qd, torque)
     power = (inertia @ qdd[:, :, None] + 0.5 * inertia_dot @ qd[:, :, None])[:, :, 0]
     depth_rate = np.einsum("tsn,tn->ts", terms.depth_rate, qd)
     Vdot = (

@@ -274,6 +274,8 @@ def simulate(
     rtol=1e-7,
     atol=1e-9,
     max_evaluations=None,
+    pixel_noise_std=0.0,
+    seed=0,
 ):
     """Run the closed loop and return a `SimulationResult`.
 
@@ -294,6 +296,12 @@ def simulate(
         the run stops with ``"solver_failed"`` (a loop so stiff that the solver's steps
         shrink to nothing would otherwise run for hours). Default
         `MAX_EVALUATIONS_BASE` + `MAX_EVALUATIONS_PER_SECOND` x ``duration``.
+    pixel_noise_std : float, optional
+        Sampled mode, image points: Gaussian noise (px per coordinate) on the image the
+        controller and the frames receive (`ExactPlant`); the logged ``y`` stays the true
+        image and ``tau`` the applied torque.
+    seed : int, optional
+        Seed of that noise.
 
     Returns
     -------
@@ -311,6 +319,8 @@ def simulate(
     if mode not in MODES:
         raise SimulationInputError(f"mode: must be one of {', '.join(MODES)}; got {mode!r}")
     duration = resolve_duration(system, mode, duration)
+    if pixel_noise_std and mode != "sampled":
+        raise SimulationInputError("pixel_noise_std: pixel noise needs mode='sampled'")
     check_start(system)
     start = time.perf_counter()
     if mode == "continuous":
@@ -330,9 +340,13 @@ def simulate(
             )
     else:
         _check_samples(duration / system.sampling_period, "sampling_period")
-        # the exact plant applies the control law's torque as it is: tau is recomputed
-        # from the logged states (the same law, equal to round-off)
-        t, states, frames, status, message, _ = run_sampled(system, ExactPlant(system), duration)
+        # without noise the exact plant applies the control law's torque as it is: tau is
+        # recomputed from the logged states (the same law, equal to round-off)
+        plant = ExactPlant(system, pixel_noise_std, seed)
+        t, states, frames, status, message, applied = run_sampled(system, plant, duration)
+        wall = time.perf_counter() - start
+        applied = applied if pixel_noise_std > 0 else None
+        return assemble_result(system, frames, t, states, status, message, mode, wall, applied)
     wall = time.perf_counter() - start
     return assemble_result(system, frames, t, states, status, message, mode, wall)
 
@@ -345,10 +359,14 @@ def _split(z, n):
 def _rhs_factory(system, frames):
     arm, ctrl, n = system.arm, system.controller, system.arm.n
 
-    def rhs(_t, z):
+    excitation = system.excitation
+
+    def rhs(t, z):
         q, qd, theta_hat = _split(z, n)
         image, _ = system.measure(q)
         tau, theta_hat_dot, _ = ctrl.step(q, qd, image, theta_hat, frames, check=False)
+        if excitation is not None:
+            tau = tau + excitation.torque(t, q, image, ctrl, theta_hat)
         return np.concatenate([qd, arm.forward_dynamics(q, qd, tau, check=False), theta_hat_dot])
 
     def jac(t, z):
@@ -363,7 +381,7 @@ def _rhs_factory(system, frames):
         out[n : 2 * n, n : 2 * n] = -inertia_inv @ (ctrl.K1 + 2.0 * coriolis)
         out[n : 2 * n, 2 * n :] = inertia_inv @ regressor
         out[2 * n :, n : 2 * n] = -(ctrl.law.Gamma_inv @ regressor.T)
-        out[2 * n :, 2 * n :] = -(ctrl.law.Gamma_inv @ frames.S)
+        out[2 * n :, 2 * n :] = -ctrl.law.frame_jacobian(frames)
         base = rhs(t, z)
         for k in range(n):
             step = 1e-7 * max(1.0, abs(q[k]))
@@ -394,7 +412,7 @@ def _events_factory(system, frames):
         "estimated_depth_nonpositive": depth_hat,
     }
     policy = system.policy
-    if policy.name == "motion":
+    if callable(getattr(policy, "distance_margin", None)):  # motion, information
 
         def motion_frame(_t, z):
             if not policy.accepting(frames):
@@ -550,14 +568,30 @@ def rk4_hold(arm, q, qd, tau, period, substeps):
 
 class ExactPlant:
     """The exact model under a zero-order hold: true joint readings, the true projection,
-    and `rk4_hold` between sampling instants (``system.substeps`` substeps)."""
+    and `rk4_hold` between sampling instants (``system.substeps`` substeps).
+
+    ``pixel_noise_std`` (px, image points only) adds independent Gaussian noise to each
+    image coordinate the controller receives (drawn from ``numpy.random.default_rng(seed)``);
+    the view checks and the logged image use the true projection.
+    """
 
     mode = "sampled"
 
-    def __init__(self, system):
+    def __init__(self, system, pixel_noise_std=0.0, seed=0):
         self.system = system
         self.q = np.array(system.q0, dtype=float)
         self.qd = np.array(system.qd0, dtype=float)
+        if not (math.isfinite(pixel_noise_std) and pixel_noise_std >= 0):
+            raise SimulationInputError(
+                f"pixel_noise_std: must be finite and non-negative, got {pixel_noise_std}"
+            )
+        if pixel_noise_std > 0 and system.feature.error_size != 2:
+            raise SimulationInputError(
+                "pixel_noise_std: pixel noise applies to image points only, not to a line's"
+                " normal"
+            )
+        self.pixel_noise_std = float(pixel_noise_std)
+        self._rng = np.random.default_rng(seed)
 
     def state(self):
         return self.q, self.qd
@@ -569,6 +603,8 @@ class ExactPlant:
             stop = ("behind_camera", f"a feature is behind the camera at t = {t:.4g} s")
         elif self.system.image_clearance(image) < 0:
             stop = ("left_image", f"a feature left the image at t = {t:.4g} s")
+        if self.pixel_noise_std > 0:
+            image = image + self._rng.normal(0.0, self.pixel_noise_std, size=image.shape)
         return SensorReading(q, q, qd, image, stop)
 
     def actuate(self, tau, period):
@@ -579,11 +615,14 @@ class ExactPlant:
         return tau
 
 
-def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta_hat):
+def sampling_instant(
+    ctrl, policy, frames, t, q_frame, q, qd, measurement, theta_hat, excitation=None
+):
     """What the controller does at one sampling instant of a sampled (held) loop.
 
     Store the frame ``(q_frame, measurement)`` if the policy wants it, then evaluate the
-    control law (38)/(62) and the adaptive law (46)/(66) on the readings ``(q, qd)``.
+    control law (38)/(62) and the adaptive law (46)/(66) on the readings ``(q, qd)``, plus
+    the ``excitation`` torque if one is given (`vslib.excitation`).
 
     Returns
     -------
@@ -597,6 +636,8 @@ def sampling_instant(ctrl, policy, frames, t, q_frame, q, qd, measurement, theta
         tau, theta_hat_dot, depth_hat = ctrl.step(
             q, qd, measurement, theta_hat, frames, check=False
         )
+        if excitation is not None:
+            tau = tau + excitation.torque(t, q, measurement, ctrl, theta_hat)
     if np.any(depth_hat <= 0):
         message = f"an estimated depth is not positive at t = {t:.4g} s"
         return tau, theta_hat_dot, ("estimated_depth_nonpositive", message)
@@ -656,6 +697,7 @@ def run_sampled(system, plant, duration):
             reading.qd,
             reading.measurement,
             theta_hat,
+            system.excitation,
         )
         if stop is not None:
             status, message = stop
@@ -701,6 +743,8 @@ def assemble_result(system, frames, t, states, status, message, mode, wall, appl
             terms = sample_terms(system, q, qd, theta_hat)
             gravity = controller_gravity(ctrl, system.arm, q)
             tau = gravity - qd @ ctrl.K1.T + terms.visual
+            if system.excitation is not None:
+                tau += system.excitation.torque_batch(t, q, terms.measured, ctrl, theta_hat)
         image = terms.measured.reshape(count, feature.n_errors)
         depth, depth_hat = terms.depth, terms.depth_hat
     else:

@@ -50,6 +50,8 @@ class ServoSystem:
     duration: float = 3.0
     #: Simulated time (s) of a sampled-mode run when none is given (None: ``duration``).
     sampled_duration: float | None = None
+    #: Optional excitation torque added to the control law (`vslib.excitation`).
+    excitation: object | None = None
 
     @property
     def feature(self):
@@ -76,6 +78,18 @@ class ServoSystem:
     def with_policy(self, policy):
         """A copy with another frame-selection policy."""
         return replace(self, policy=policy)
+
+    def with_excitation(self, excitation):
+        """A copy with another excitation (`vslib.excitation`; None: none)."""
+        return replace(self, excitation=excitation)
+
+    def with_law(self, law):
+        """A copy whose controller uses another adaptive law (`vslib.estimation`)."""
+        ctrl = self.controller
+        controller = type(ctrl)(
+            ctrl.feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, law, gravity=ctrl.gravity
+        )
+        return replace(self, controller=controller)
 
 
 @dataclass(kw_only=True)

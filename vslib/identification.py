@@ -1,0 +1,174 @@
+"""Identifiability of a run: rank certificates of the stored frames and the model's
+quality against time (Prop. 3, Eq. (43); beyond the paper: notebook 08).
+
+Prop. 3 promises that "a sufficient number" of frames determines the parameters up to a
+scale. What the frames of a run actually determine is the rank of their stacked
+regressor ``W`` (Eq. (43)); `rank_certificate` reports it beside the generic rank (what
+frames spread over the workspace reach, `vslib.checks.identifiable_subspace`) and the
+rank of every sample of the trajectory (what any policy could have kept from this run).
+`reprojection_along` and `identifiable_error_along` measure the estimated model against
+time on held-out poses (`vslib.checks.held_out_poses`).
+
+Checks read arrays and return numbers; they never plot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .checks import RANK_RTOL, reprojection_errors, time_below
+
+__all__ = [
+    "RankCertificate",
+    "rank_certificate",
+    "stored_frames",
+    "stacked_regressor",
+    "subspace_singular_values",
+    "reprojection_along",
+    "identifiable_error_along",
+    "TRAJECTORY_SAMPLES",
+]
+
+#: Largest number of logged samples stacked for the trajectory's rank (evenly spaced,
+#: our choice: more than enough rows for 119 parameters).
+TRAJECTORY_SAMPLES = 400
+
+
+def stored_frames(result, t=None):
+    """``(frame_q, frame_y)`` of the frames stored at time ``t`` (default: the end)."""
+    t = result.t[-1] if t is None else float(t)
+    active = (result.frame_t <= t + 1e-12) & (result.frame_t_removed > t + 1e-12)
+    return result.frame_q[active], result.frame_y[active]
+
+
+def stacked_regressor(feature, frame_q, frame_y):
+    """``W_j`` of Eq. (43) stacked over the frames, ``(rows, n_params)``."""
+    if len(frame_q) == 0:
+        return np.zeros((0, feature.n_params))
+    return np.vstack(
+        [
+            feature.estimation_terms(np.asarray(q, float), feature.check_measurement(y))[0]
+            for q, y in zip(frame_q, frame_y, strict=True)
+        ]
+    )
+
+
+def subspace_singular_values(subspace, W):
+    """Singular values of ``W`` restricted to the identifiable subspace: of
+    ``(W / scale) @ basis`` (`vslib.checks.IdentifiableSubspace`), ``(r,)`` (zeros pad
+    a ``W`` with fewer rows)."""
+    values = np.zeros(subspace.rank)
+    if W.shape[0]:
+        found = np.linalg.svd((W / subspace.scale) @ subspace.basis, compute_uv=False)
+        values[: found.size] = found[: subspace.rank]
+    return values
+
+
+def _rank(W, rtol):
+    if W.shape[0] == 0:
+        return 0
+    norms = np.linalg.norm(W, axis=0)
+    zero = norms <= 1e-12 * norms.max()
+    norms[zero] = 1.0
+    values = np.linalg.svd(np.where(zero, 0.0, W / norms), compute_uv=False)
+    return int(np.sum(values > rtol * values[0])) if values[0] > 0 else 0
+
+
+@dataclass(frozen=True)
+class RankCertificate:
+    """What a run's frames determine (`rank_certificate`).
+
+    ``rank_stored``: rank of the frames stored at the end; ``rank_generic``: the generic
+    rank (many random frames); ``rank_trajectory``: rank of the regressors of the run's
+    logged samples (up to `TRAJECTORY_SAMPLES` of them), the most any policy could keep
+    from this trajectory; ``n_frames`` the stored frames; ``condition_stored``: ratio of
+    the largest to the smallest singular value of the stored frames in the identifiable
+    subspace (``inf`` when they do not span it); ``log_det_stored``: ``2 sum log sigma``
+    over the non-zero ones (the criterion of `vslib.estimation.InformationPolicy`).
+    """
+
+    rank_stored: int
+    rank_generic: int
+    rank_trajectory: int
+    n_params: int
+    n_frames: int
+    condition_stored: float
+    log_det_stored: float
+
+    @property
+    def trajectory_could_reach_more(self):
+        """True when the trajectory's samples reach a higher rank than the stored frames."""
+        return self.rank_trajectory > self.rank_stored
+
+    def record(self):
+        """The certificate as a plain dict (for a summary)."""
+        return {
+            "rank_stored": self.rank_stored,
+            "rank_generic": self.rank_generic,
+            "rank_trajectory": self.rank_trajectory,
+            "n_params": self.n_params,
+            "n_frames": self.n_frames,
+            "condition_stored": self.condition_stored,
+            "log_det_stored": self.log_det_stored,
+        }
+
+
+def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
+    """The `RankCertificate` of a run: stored, generic and trajectory ranks (Prop. 3).
+
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+    result : SimulationResult
+    subspace : IdentifiableSubspace
+        Of ``system`` (`vslib.checks.identifiable_subspace`): its rank is the generic one.
+    rtol : float
+        Relative tolerance of the ranks (after column equilibration, as
+        `vslib.checks.identifiability_rank`).
+    """
+    feature = system.feature
+    frame_q, frame_y = stored_frames(result)
+    W = stacked_regressor(feature, frame_q, frame_y)
+    count = result.t.size
+    picks = np.unique(np.linspace(0, count - 1, min(count, TRAJECTORY_SAMPLES)).astype(int))
+    measured = result.y.reshape(count, -1, feature.error_size)
+    trajectory = stacked_regressor(feature, result.q[picks], measured[picks])
+    values = subspace_singular_values(subspace, W)
+    positive = values > rtol * values.max() if values.size and values.max() > 0 else values > 0
+    full = bool(positive.all()) and values.size > 0
+    return RankCertificate(
+        rank_stored=_rank(W, rtol),
+        rank_generic=subspace.rank,
+        rank_trajectory=_rank(trajectory, rtol),
+        n_params=feature.n_params,
+        n_frames=len(frame_q),
+        condition_stored=float(values.max() / values.min()) if full else math.inf,
+        log_det_stored=float(2.0 * np.sum(np.log(values[positive]))) if positive.any() else -math.inf,
+    )
+
+
+def reprojection_along(system, result, poses, count=40):
+    """Reprojection error (px) of the estimate on held-out ``poses`` against time.
+
+    At ``count`` evenly spaced logged samples: ``(t, median, worst)``, each ``(count,)``,
+    the median and the largest of `vslib.checks.reprojection_errors` over the poses (a pose
+    where the model puts a feature behind its camera counts as ``inf``).
+    """
+    picks = np.unique(np.linspace(0, result.t.size - 1, min(count, result.t.size)).astype(int))
+    errors = np.array([reprojection_errors(system, result.theta_hat[i], poses) for i in picks])
+    return result.t[picks], np.median(errors, axis=1), np.max(errors, axis=1)
+
+
+def identifiable_error_along(system, result, subspace):
+    """``|P (theta_hat - theta)| / |P theta|`` at every logged sample
+    (`vslib.checks.IdentifiableSubspace.relative_error`)."""
+    return subspace.relative_error(system.theta, result.theta_hat)
+
+
+def time_to_reprojection(t, worst, threshold=1.0):
+    """First time after which the worst reprojection error stays below ``threshold`` px
+    (None if it never does), as `vslib.checks.time_below`."""
+    return time_below(np.asarray(t), np.asarray(worst), threshold)
