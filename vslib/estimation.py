@@ -403,7 +403,17 @@ class InformationPolicy(MotionThresholdPolicy):
                 change[j] = float(np.sum(np.log(kept)))
         best = int(np.argmax(change[:-1]))
         if not math.isfinite(change[best]):
-            return None
+            # every swap loses a direction of the stored set and the offered frame
+            # together: score each swap directly (rare)
+            current = frame_information(stacked[: rows[-2]])
+            scores = [
+                frame_information(np.vstack([stacked[: rows[j]], stacked[rows[j + 1] :]]))
+                for j in range(len(blocks) - 1)
+            ]
+            best = max(range(len(scores)), key=lambda j: scores[j])
+            rank, log_det = scores[best]
+            better = rank > current[0] or (rank == current[0] and log_det > current[1] + 1e-9)
+            return best if better else None
         if math.isfinite(change[-1]) and change[best] <= change[-1] + 1e-9:
             return None
         return best

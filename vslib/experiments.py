@@ -26,9 +26,9 @@ from contextlib import contextmanager
 import numpy as np
 
 from .camera import Camera, intrinsic_matrix
+from .checks import identifiable_subspace
 from .config import ExperimentConfig, load_config, validate_config
 from .control import LineController, PointController
-from .checks import identifiable_subspace
 from .errors import ConfigError, GainError, VslibError
 from .estimation import AdaptiveLaw, LeastSquaresLaw, feature_gain, make_policy, problem_gamma
 from .excitation import NullSpaceExcitation

@@ -139,6 +139,7 @@ def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
     values = subspace_singular_values(subspace, W)
     positive = values > rtol * values.max() if values.size and values.max() > 0 else values > 0
     full = bool(positive.all()) and values.size > 0
+    log_det = float(2.0 * np.sum(np.log(values[positive]))) if positive.any() else -math.inf
     return RankCertificate(
         rank_stored=_rank(W, rtol),
         rank_generic=subspace.rank,
@@ -146,7 +147,7 @@ def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
         n_params=feature.n_params,
         n_frames=len(frame_q),
         condition_stored=float(values.max() / values.min()) if full else math.inf,
-        log_det_stored=float(2.0 * np.sum(np.log(values[positive]))) if positive.any() else -math.inf,
+        log_det_stored=log_det,
     )
 
 

@@ -587,8 +587,7 @@ class ExactPlant:
             )
         if pixel_noise_std > 0 and system.feature.error_size != 2:
             raise SimulationInputError(
-                "pixel_noise_std: pixel noise applies to image points only, not to a line's"
-                " normal"
+                "pixel_noise_std: pixel noise applies to image points only, not to a line's normal"
             )
         self.pixel_noise_std = float(pixel_noise_std)
         self._rng = np.random.default_rng(seed)
