@@ -36,3 +36,14 @@
   # 5 s run): the run completes above the 1 px tolerance, so summarize_line reports
   # "not_converged".
   expected_status: not_converged
+08_identifiability:
+  # The rank study on A and C only (B and the PUMA cost seconds at any size), 0.3 s runs:
+  # the least-squares model is still ~40 px off (median; below 1 px from about 1.4 s at
+  # full size) and the image error far above 1 px: summary status "not_converged".
+  duration: 0.3
+  rank_duration: 0.3
+  puma_duration: 0.15
+  rank_experiments: ["A", "C"]
+  n_poses: 12
+  mode: "continuous"
+  expected_status: not_converged

@@ -27,6 +27,9 @@ from vslib.estimation import (
 from vslib.excitation import NullSpaceExcitation, null_direction
 from vslib.experiments import build_point_system
 from vslib.identification import (
+    assess_run,
+    generic_regressor,
+    identifiable_error_along,
     rank_certificate,
     reprojection_along,
     stacked_regressor,
@@ -356,3 +359,30 @@ def test_rank_certificate_of_experiment_a(system, subspace):
     t, median, worst = reprojection_along(system, run, poses, count=5)
     assert t.shape == median.shape == worst.shape == (5,)
     assert np.all(median <= worst)
+
+
+def test_identifiable_error_sees_only_what_the_images_see(system):
+    generic = generic_regressor(system, n_frames=30, seed=4)
+    assert generic.shape == (60, 38)
+    theta = system.theta
+    assert identifiable_error_along(system, theta, generic)[0] == 0.0
+    _, values, vt = np.linalg.svd(generic)
+    invisible = vt[-1] * np.linalg.norm(theta)  # a direction no generic frame sees
+    assert identifiable_error_along(system, theta + invisible, generic)[0] < 1e-9
+    both = identifiable_error_along(system, np.array([theta, system.theta_hat0]), generic)
+    assert both.shape == (2,) and both[1] > 0.1
+
+
+def test_assess_run_reports_the_contract_numbers(system):
+    run = simulate(system, "continuous", 0.5)
+    poses = held_out_poses(system, 8)
+    generic = generic_regressor(system, n_frames=25)
+    report = assess_run(system, run, poses, generic, count=6)
+    assert report["V_max_rise_rel"] == lyapunov_checks(run)[0]
+    assert report["reprojection_error_px_end"] == pytest.approx(
+        report["reprojection_median_px"][-1]
+    )
+    assert report["time_to_reprojection_1px_s"] is None  # the paper's law stays ~200 px off
+    assert report["reprojection_error_px_end"] > 50
+    assert report["identifiable_error"].shape == run.t.shape
+    assert report["status"] == "completed"

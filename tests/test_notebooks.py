@@ -96,6 +96,15 @@ REQUIRED_KEYS = {
         "rank_minimal",
     ],
     "04_six_dof": POINT_KEYS,
+    "08_identifiability": [
+        "status",
+        "rank_stored",
+        "rank_generic",
+        "time_to_reprojection_1px_s",
+        "reprojection_error_px_end",
+        "time_to_1px_s",
+        "V_max_rise_rel",
+    ],
     "05_pybullet": [
         *POINT_KEYS,
         "render_ms_median",

@@ -45,9 +45,10 @@ def null_direction(interaction):
     interaction = np.asarray(interaction, dtype=float)
     rows, n = interaction.shape
     if rows == 2 and n == 3:
-        direction = np.cross(interaction[0], interaction[1])
-        size = float(np.linalg.norm(direction))
-        scale = float(np.linalg.norm(interaction[0]) * np.linalg.norm(interaction[1]))
+        (a0, a1, a2), (b0, b1, b2) = interaction  # the cross product (np.cross is slow)
+        direction = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+        size = math.sqrt(direction @ direction)
+        scale = math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b0 * b0 + b1 * b1 + b2 * b2))
         return direction / size if size > NULL_RTOL * scale else np.zeros(3)
     _, values, vt = np.linalg.svd(interaction)
     rank = int(np.sum(values > NULL_RTOL * values[0])) if values.size and values[0] > 0 else 0

@@ -58,6 +58,9 @@ __all__ = [
     "LINE_EQUATIONS",
     "STATUS_WORDS",
     "status_words",
+    "plot_stored_ranks",
+    "plot_reprojection_along",
+    "plot_identifiable_error",
     "plot_initial_desired",
     "plot_image_error",
     "plot_image_trajectory",
@@ -1379,3 +1382,106 @@ def paper_style(columns=1):
             yield width
     finally:
         _PAPER_WIDTH.reset(token)
+
+
+# -- identifiability (notebook 08) -----------------------------------------------------
+def plot_stored_ranks(ranks, generic):
+    """Rank of the stored frames per frame policy and experiment, against the generic rank.
+
+    Parameters
+    ----------
+    ranks : dict of str to dict of str to int
+        Experiment to policy to the rank its stored frames reach
+        (`vslib.identification.RankCertificate.rank_stored`).
+    generic : dict of str to int
+        Experiment to its generic rank (drawn as a black bar edge).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    experiments = list(ranks)
+    policies = sorted({p for values in ranks.values() for p in values})
+    fig, ax = _subplots(size=(7.0, 3.6))
+    width = 0.8 / max(len(policies), 1)
+    for i, policy in enumerate(policies):
+        x = np.arange(len(experiments)) + (i - (len(policies) - 1) / 2) * width
+        values = [ranks[e].get(policy, 0) / generic[e] for e in experiments]
+        ax.bar(x, values, width=width, color=_colour(i), label=f"policy {policy}")
+    ax.axhline(1.0, color="0.1", lw=1.2, ls="--", label="generic rank")
+    ax.set_xticks(np.arange(len(experiments)))
+    ax.set_xticklabels([f"{e}\n(generic {generic[e]})" for e in experiments])
+    ax.set_ylabel("stored rank / generic rank")
+    ax.set_ylim(0, 1.1)
+    ax.grid(alpha=0.3, axis="y")
+    _legend_right(ax)
+    ax.set_title("Rank of the stored frames, by frame policy")
+    return fig
+
+
+def plot_reprojection_along(curves, threshold=1.0):
+    """Reprojection error (px, log scale) of the estimated model on held-out poses.
+
+    Parameters
+    ----------
+    curves : dict of str to tuple
+        Label to ``(t, median, worst)`` (`vslib.identification.reprojection_along`): the
+        median over the poses drawn solid, the worst dashed, in one colour per label.
+    threshold : float
+        The dashed reference line (px).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig, ax = _subplots(size=(7.0, 3.8))
+    for i, (label, (t, median, worst)) in enumerate(curves.items()):
+        _plot_positive(
+            ax,
+            t,
+            np.where(np.isfinite(median), median, np.nan),
+            label=label,
+            color=_colour(i),
+            lw=1.6,
+        )
+        _plot_positive(
+            ax, t, np.where(np.isfinite(worst), worst, np.nan), color=_colour(i), lw=1.0, ls="--"
+        )
+    ax.set_yscale("log")
+    _one_pixel(ax, threshold)
+    handles = ax.get_legend_handles_labels()[0]
+    handles += [
+        Line2D([], [], color="0.4", lw=1.6, label="median over poses"),
+        Line2D([], [], color="0.4", lw=1.0, ls="--", label="worst pose"),
+    ]
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("reprojection error (px)")
+    ax.grid(alpha=0.3, which="both")
+    _legend_right(ax, handles)
+    ax.set_title("Estimated camera model on held-out poses")
+    return fig
+
+
+def plot_identifiable_error(curves):
+    """Relative error of the identifiable parameter combinations against time.
+
+    Parameters
+    ----------
+    curves : dict of str to tuple
+        Label to ``(t, error)`` (`vslib.identification.identifiable_error_along`: the
+        relative projection error ``|W dtheta| / |W theta|`` on generic frames).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig, ax = _subplots(size=(7.0, 3.4))
+    for i, (label, (t, error)) in enumerate(curves.items()):
+        _plot_positive(ax, t, error, label=label, color=_colour(i), lw=1.4)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(r"$|W_g\,\delta\theta| \,/\, |W_g\,\theta|$ (generic frames)")
+    ax.grid(alpha=0.3, which="both")
+    _legend_right(ax)
+    ax.set_title("Error of the identifiable parameter combinations")
+    return fig

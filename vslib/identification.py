@@ -6,8 +6,8 @@ scale. What the frames of a run actually determine is the rank of their stacked
 regressor ``W`` (Eq. (43)); `rank_certificate` reports it beside the generic rank (what
 frames spread over the workspace reach, `vslib.checks.identifiable_subspace`) and the
 rank of every sample of the trajectory (what any policy could have kept from this run).
-`reprojection_along` and `identifiable_error_along` measure the estimated model against
-time on held-out poses (`vslib.checks.held_out_poses`).
+`reprojection_along` (on held-out poses, `vslib.checks.held_out_poses`) and
+`identifiable_error_along` (on generic frames) measure the estimated model against time.
 
 Checks read arrays and return numbers; they never plot.
 """
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import RANK_RTOL, reprojection_errors, time_below
+from .checks import RANK_RTOL, lyapunov_checks, random_frames, reprojection_errors, time_below
 
 __all__ = [
     "RankCertificate",
@@ -29,6 +29,9 @@ __all__ = [
     "subspace_singular_values",
     "reprojection_along",
     "identifiable_error_along",
+    "generic_regressor",
+    "time_to_reprojection",
+    "assess_run",
     "TRAJECTORY_SAMPLES",
 ]
 
@@ -163,13 +166,72 @@ def reprojection_along(system, result, poses, count=40):
     return result.t[picks], np.median(errors, axis=1), np.max(errors, axis=1)
 
 
-def identifiable_error_along(system, result, subspace):
-    """``|P (theta_hat - theta)| / |P theta|`` at every logged sample
-    (`vslib.checks.IdentifiableSubspace.relative_error`)."""
-    return subspace.relative_error(system.theta, result.theta_hat)
+def generic_regressor(system, n_frames=None, seed=0, spread=0.3):
+    """``W`` of Eq. (43) stacked over ``n_frames`` random frames (`vslib.checks.random_frames`,
+    default ``n_params`` of them): the images a camera model must predict away from a run."""
+    feature = system.feature
+    n_frames = feature.n_params if n_frames is None else int(n_frames)
+    frame_q, frame_y = random_frames(system, n_frames, np.random.default_rng(seed), spread)
+    return stacked_regressor(feature, frame_q, frame_y)
+
+
+def identifiable_error_along(system, theta_hat, generic):
+    """Relative error of the identifiable parameter combinations, weighted by the images
+    they make: ``|W (theta_hat - theta)| / |W theta|`` for the generic regressor ``W``
+    (`generic_regressor`), at each row of ``theta_hat`` (``(T, n_params)``).
+
+    ``W (theta_hat - theta)`` are the projection errors (43) of the estimate at the
+    generic frames: only the identifiable combinations enter, each with the weight the
+    images give it (an unweighted norm over the identifiable subspace is dominated by the
+    directions that the images hardly see).
+    """
+    theta_hat = np.atleast_2d(np.asarray(theta_hat, dtype=float))
+    truth = generic @ system.theta
+    return np.linalg.norm((theta_hat - system.theta) @ generic.T, axis=1) / np.linalg.norm(truth)
 
 
 def time_to_reprojection(t, worst, threshold=1.0):
     """First time after which the worst reprojection error stays below ``threshold`` px
     (None if it never does), as `vslib.checks.time_below`."""
     return time_below(np.asarray(t), np.asarray(worst), threshold)
+
+
+def assess_run(system, result, poses, generic, count=40, threshold=1.0):
+    """What notebook 08 reports of one run: the model's quality against time and the
+    servo's and Lyapunov checks.
+
+    Returns
+    -------
+    dict
+        ``t_model`` ``(count,)`` with ``reprojection_median_px`` and
+        ``reprojection_worst_px`` (`reprojection_along`); ``identifiable_error`` per logged
+        sample (`identifiable_error_along` with the generic regressor ``generic``);
+        scalars ``time_to_reprojection_1px_s`` (the median over the poses stays below
+        ``threshold`` px from then on, None if never),
+        ``time_to_reprojection_1px_worst_s`` (the same for the worst pose),
+        ``reprojection_error_px_end`` and ``reprojection_error_worst_px_end``,
+        ``time_to_1px_s`` of the image error (the largest over the points,
+        `vslib.checks.time_below`), ``final_error_px``, ``V_max_rise_rel`` and
+        ``vdot_identity_max_rel_error`` (`vslib.checks.lyapunov_checks`),
+        ``identifiable_error_end``, and the run's ``status``.
+    """
+    t_model, median, worst = reprojection_along(system, result, poses, count)
+    error = np.max(result.image_error, axis=1)
+    rise, identity = lyapunov_checks(result)
+    identifiable = identifiable_error_along(system, result.theta_hat, generic)
+    return {
+        "t_model": t_model,
+        "reprojection_median_px": median,
+        "reprojection_worst_px": worst,
+        "identifiable_error": identifiable,
+        "time_to_reprojection_1px_s": time_below(t_model, median, threshold),
+        "time_to_reprojection_1px_worst_s": time_below(t_model, worst, threshold),
+        "reprojection_error_px_end": float(median[-1]),
+        "reprojection_error_worst_px_end": float(worst[-1]),
+        "time_to_1px_s": time_below(result.t, error, threshold),
+        "final_error_px": float(error[-1]),
+        "V_max_rise_rel": rise,
+        "vdot_identity_max_rel_error": identity,
+        "identifiable_error_end": float(identifiable[-1]),
+        "status": result.status,
+    }
