@@ -153,6 +153,19 @@ def _builders(run, line_run, terms):
         "normal_error": lambda: figures.plot_normal_error(tl, n, nd, angle, offset),
         "normal_error_alone": lambda: figures.plot_normal_error(tl, n, nd),
         "line_trajectory": lambda: figures.plot_line_trajectory(n, nd, 640, 480),
+        "stored_ranks": lambda: figures.plot_stored_ranks(
+            {"A": {"time": 15, "information": 18}, "PUMA": {"time": 93, "information": 118}},
+            {"A": 32, "PUMA": 119},
+        ),
+        "reprojection_along": lambda: figures.plot_reprojection_along(
+            {
+                "paper": (t, 200.0 + 0 * t, 300.0 + 0 * t),
+                "least squares": (t, 100.0 * np.exp(-5 * t), np.where(t > 0.5, np.inf, 50.0)),
+            }
+        ),
+        "identifiable_error": lambda: figures.plot_identifiable_error(
+            {"paper": (t, 0.5 + 0 * t), "least squares": (t, np.exp(-5 * t))}
+        ),
     }
 
 
@@ -170,6 +183,9 @@ BUILDERS = [
     "normal_error",
     "normal_error_alone",
     "line_trajectory",
+    "stored_ranks",
+    "reprojection_along",
+    "identifiable_error",
 ]
 
 

@@ -340,9 +340,9 @@ class InformationPolicy(MotionThresholdPolicy):
     the directions that generic frames can determine are counted.
 
     Our choice of criterion: ``log det`` (D-optimality) rather than the smallest non-zero
-    singular value. The stored spectrum spans about nine decades; the smallest value is
-    set by the one weakest direction and jumps whenever a direction crosses the rank
-    tolerance, while ``log det`` rewards every direction, is smooth in the frames, and all
+    singular value. The stored spectrum spans many decades (notebook 08 draws it); the
+    smallest value is set by the one weakest direction and jumps whenever a direction
+    crosses the rank tolerance, while ``log det`` rewards every direction, is smooth in the frames, and all
     ``k + 1`` swaps are scored from one SVD: with ``M_all = U S V^T`` (the stored frames
     and the offered one, rank ``d``), removing frame ``j`` (rows ``U_j``) leaves
     ``log det = log det(M_all) + log det(I - U_j U_j^T)``, and keeps rank ``d`` iff

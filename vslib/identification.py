@@ -90,7 +90,9 @@ class RankCertificate:
     from this trajectory; ``n_frames`` the stored frames; ``condition_stored``: ratio of
     the largest to the smallest singular value of the stored frames in the identifiable
     subspace (``inf`` when they do not span it); ``log_det_stored``: ``2 sum log sigma``
-    over the non-zero ones (the criterion of `vslib.estimation.InformationPolicy`).
+    over the non-zero ones (the criterion of `vslib.estimation.InformationPolicy`);
+    ``condition_nonzero``: the same ratio over the non-zero singular values only (the
+    conditioning of the directions the stored frames do determine).
     """
 
     rank_stored: int
@@ -100,6 +102,7 @@ class RankCertificate:
     n_frames: int
     condition_stored: float
     log_det_stored: float
+    condition_nonzero: float
 
     @property
     def trajectory_could_reach_more(self):
@@ -116,6 +119,7 @@ class RankCertificate:
             "n_frames": self.n_frames,
             "condition_stored": self.condition_stored,
             "log_det_stored": self.log_det_stored,
+            "condition_nonzero": self.condition_nonzero,
         }
 
 
@@ -151,6 +155,9 @@ def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
         n_frames=len(frame_q),
         condition_stored=float(values.max() / values.min()) if full else math.inf,
         log_det_stored=log_det,
+        condition_nonzero=(
+            float(values[positive].max() / values[positive].min()) if positive.any() else math.inf
+        ),
     )
 
 
