@@ -334,19 +334,20 @@ class InformationPolicy(MotionThresholdPolicy):
     stacked regressor ``M``: the rank first, then ``log det`` of ``M^T M`` restricted to
     its row space (`frame_information`); if no swap raises it, the frame is dropped.
 
-    ``M`` is ``W`` stacked over the frames (``W_j`` of Eq. (43)), in column-equilibrated
-    coordinates ``theta / scale``, and projected on the identifiable subspace when one is
+    ``M`` is ``W`` stacked over the frames (``W_j`` of Eq. (43)), column-equilibrated
+    (``W / scale``), and projected on the identifiable subspace when one is
     given (``M = (W / scale) @ basis``, `vslib.checks.IdentifiableSubspace`), so that only
     the directions that generic frames can determine are counted.
 
     Our choice of criterion: ``log det`` (D-optimality) rather than the smallest non-zero
     singular value. The stored spectrum spans many decades (notebook 08 draws it); the
     smallest value is set by the one weakest direction and jumps whenever a direction
-    crosses the rank tolerance, while ``log det`` rewards every direction, is smooth in the frames, and all
-    ``k + 1`` swaps are scored from one SVD: with ``M_all = U S V^T`` (the stored frames
-    and the offered one, rank ``d``), removing frame ``j`` (rows ``U_j``) leaves
-    ``log det = log det(M_all) + log det(I - U_j U_j^T)``, and keeps rank ``d`` iff
-    ``I - U_j U_j^T`` is non-singular (the matrix determinant lemma).
+    crosses the rank tolerance, while ``log det`` rewards every direction, is smooth in
+    the frames, and all ``k + 1`` swaps are scored from one SVD: with
+    ``M_all = U S V^T`` (the stored frames and the offered one, rank ``d``), removing
+    frame ``j`` (rows ``U_j``) leaves ``log det = log det(M_all) + log det(I - U_j U_j^T)``
+    and keeps rank ``d`` iff ``I - U_j U_j^T`` is non-singular (the matrix determinant
+    lemma).
 
     Parameters
     ----------
