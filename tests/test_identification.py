@@ -28,6 +28,7 @@ from vslib.excitation import NullSpaceExcitation, null_direction
 from vslib.experiments import build_point_system
 from vslib.identification import (
     assess_run,
+    distance_to_trajectory,
     generic_regressor,
     identifiable_error_along,
     rank_certificate,
@@ -386,3 +387,9 @@ def test_assess_run_reports_the_contract_numbers(system):
     assert report["reprojection_error_px_end"] > 50
     assert report["identifiable_error"].shape == run.t.shape
     assert report["status"] == "completed"
+
+
+def test_distance_to_trajectory():
+    q = np.array([[0.0, 0.0], [1.0, 0.0]])
+    poses = np.array([[0.0, 0.5], [2.0, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(distance_to_trajectory(poses, q), [0.5, 1.0, 0.0])

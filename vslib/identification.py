@@ -31,6 +31,7 @@ __all__ = [
     "identifiable_error_along",
     "generic_regressor",
     "time_to_reprojection",
+    "distance_to_trajectory",
     "assess_run",
     "TRAJECTORY_SAMPLES",
 ]
@@ -195,6 +196,14 @@ def identifiable_error_along(system, theta_hat, generic):
     theta_hat = np.atleast_2d(np.asarray(theta_hat, dtype=float))
     truth = generic @ system.theta
     return np.linalg.norm((theta_hat - system.theta) @ generic.T, axis=1) / np.linalg.norm(truth)
+
+
+def distance_to_trajectory(poses, q):
+    """Joint-space distance (rad, Euclidean) of each pose ``(P, n)`` to the nearest
+    logged configuration ``q`` ``(T, n)`` of a run: how far the model extrapolates there."""
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    q = np.asarray(q, dtype=float)
+    return np.array([float(np.min(np.linalg.norm(q - pose, axis=1))) for pose in poses])
 
 
 def time_to_reprojection(t, worst, threshold=1.0):
