@@ -25,7 +25,7 @@ from vslib.estimation import (
     problem_gamma,
 )
 from vslib.excitation import NullSpaceExcitation, null_direction
-from vslib.experiments import build_point_system
+from vslib.experiments import build_point_system, build_system
 from vslib.identification import (
     assess_run,
     distance_to_trajectory,
@@ -393,3 +393,26 @@ def test_distance_to_trajectory():
     q = np.array([[0.0, 0.0], [1.0, 0.0]])
     poses = np.array([[0.0, 0.5], [2.0, 0.0], [1.0, 0.0]])
     np.testing.assert_allclose(distance_to_trajectory(poses, q), [0.5, 1.0, 0.0])
+
+
+def test_least_squares_and_excitation_on_the_line():
+    """The line (Eqs. (62), (66)): the least-squares law keeps its identity (E2) and the
+    excitation moves along the null space of the estimated 3 x 3 L (rank 2)."""
+    line = load_config("data/experiments/line.yaml")
+    system = build_system(
+        line.replace(
+            estimator=LEAST_SQUARES,
+            excitation={"amplitude": 0.5, "frequency": 1.0, "fade_out": 0.5},
+            **{"frames.policy": "information"},
+        )
+    )
+    y = system.measure(system.q0)[0]
+    L_hat = system.feature.interaction_matrix(system.q0, y, system.theta_hat0)
+    direction = null_direction(L_hat)
+    assert np.linalg.norm(L_hat @ direction) < 1e-9 * np.linalg.norm(L_hat)
+    run = simulate(system, "continuous", 1.0)
+    assert run.status == "completed"
+    rise, identity = lyapunov_checks(run)
+    assert identity < 1e-6
+    after = run.t >= 0.5
+    assert np.max(np.diff(run.V[after])) <= 1e-12 * run.V[0]
