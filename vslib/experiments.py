@@ -221,7 +221,9 @@ def build_law(config, system):
 
 def _identification(config, system):
     """The system with the configuration's estimator, excitation and (for the
-    ``information`` policy) the identifiable subspace of the frame policy."""
+    ``information`` policy) the identifiable subspace of the frame policy
+    (`vslib.checks.identifiable_subspace`: random frames, under 0.1 s for experiment A and
+    seconds for the PUMA, whose random poses often leave the image)."""
     law = build_law(config, system)
     if law is not None:
         system = system.with_law(law)
