@@ -32,6 +32,7 @@ from vslib.identification import (
     generic_regressor,
     identifiable_error_along,
     rank_certificate,
+    replay_policy,
     reprojection_along,
     stacked_regressor,
     stored_frames,
@@ -416,3 +417,19 @@ def test_least_squares_and_excitation_on_the_line():
     assert identity < 1e-6
     after = run.t >= 0.5
     assert np.max(np.diff(run.V[after])) <= 1e-12 * run.V[0]
+
+
+def test_replay_reproduces_the_stored_frames_and_compares_policies(system, subspace):
+    """Replaying the run's own time policy along its samples stores the same frames;
+    the information policy along the same trajectory reaches at least its rank."""
+    run = simulate(system.with_gains(5e-4), "sampled", 1.5)
+    scaled = system.with_gains(5e-4)
+    same = replay_policy(scaled, run, make_policy("time", 19, spacing=0.05))
+    np.testing.assert_allclose(same[0], stored_frames(run)[0], rtol=0, atol=1e-12)
+    informed = replay_policy(
+        scaled, run, make_policy("information", 19, threshold=1e-3, subspace=subspace)
+    )
+    by_time = rank_certificate(scaled, run, subspace).rank_stored
+    by_information = rank_certificate(scaled, run, subspace, frames=informed).rank_stored
+    assert by_information >= by_time
+    assert by_information <= rank_certificate(scaled, run, subspace).rank_trajectory

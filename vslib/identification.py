@@ -20,10 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import RANK_RTOL, lyapunov_checks, random_frames, reprojection_errors, time_below
+from .estimation import FrameSet
 
 __all__ = [
     "RankCertificate",
     "rank_certificate",
+    "replay_policy",
     "stored_frames",
     "stacked_regressor",
     "subspace_singular_values",
@@ -124,7 +126,27 @@ class RankCertificate:
         }
 
 
-def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
+def replay_policy(system, result, policy):
+    """The frames that ``policy`` would store along a logged run (without re-running it).
+
+    The policy sees the logged samples ``(t, q, y)`` in order, as the sampled loop's
+    instants (a continuous run's logging grid stands in for its events). The trajectory is
+    the run's own, so policies compare on one trajectory. Returns
+    ``(frame_q, frame_y)`` of the frames stored at the end.
+    """
+    feature = system.feature
+    frames = FrameSet(feature, system.controller.K3, policy.k)
+    measured = result.y.reshape(result.t.size, -1, feature.error_size)
+    for t, q, y in zip(result.t, result.q, measured, strict=True):
+        policy.update(float(t), q, y, frames)
+    if not len(frames):
+        return np.zeros((0, feature.n)), np.zeros((0, feature.n_errors))
+    _, t_removed, frame_q, frame_y = frames.log_arrays()
+    kept = np.isinf(t_removed)
+    return frame_q[kept], frame_y[kept]
+
+
+def rank_certificate(system, result, subspace, rtol=RANK_RTOL, frames=None):
     """The `RankCertificate` of a run: stored, generic and trajectory ranks (Prop. 3).
 
     Parameters
@@ -136,9 +158,12 @@ def rank_certificate(system, result, subspace, rtol=RANK_RTOL):
     rtol : float
         Relative tolerance of the ranks (after column equilibration, as
         `vslib.checks.identifiability_rank`).
+    frames : tuple, optional
+        ``(frame_q, frame_y)`` to certify instead of the frames the run stored (e.g.
+        `replay_policy` of another policy along the same trajectory).
     """
     feature = system.feature
-    frame_q, frame_y = stored_frames(result)
+    frame_q, frame_y = stored_frames(result) if frames is None else frames
     W = stacked_regressor(feature, frame_q, frame_y)
     count = result.t.size
     picks = np.unique(np.linspace(0, count - 1, min(count, TRAJECTORY_SAMPLES)).astype(int))
