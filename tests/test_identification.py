@@ -433,3 +433,18 @@ def test_replay_reproduces_the_stored_frames_and_compares_policies(system, subsp
     by_information = rank_certificate(scaled, run, subspace, frames=informed).rank_stored
     assert by_information >= by_time
     assert by_information <= rank_certificate(scaled, run, subspace).rank_trajectory
+
+
+def test_frame_set_versions_never_repeat(system):
+    """The least-squares law caches its solve per version: two sets with the same history
+    must not share one (a freed set's id may be reused)."""
+    first = FrameSet(system.feature, system.controller.K3, 3)
+    second = FrameSet(system.feature, system.controller.K3, 3)
+    y = system.measure(system.q0)[0]
+    first.add(0.0, system.q0, y)
+    second.add(0.0, system.q0, y)
+    assert first.version != second.version
+    law = LeastSquaresLaw(np.ones(38), 38, 1.0, 1e-6)
+    law.rate(np.zeros(38), first, system.theta_hat0)
+    empty = FrameSet(system.feature, system.controller.K3, 3)
+    np.testing.assert_array_equal(law.rate(np.zeros(38), empty, system.theta_hat0), 0.0)

@@ -26,6 +26,7 @@ the truncated Gauss-Newton step of the stored frames' least-squares fit.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -60,6 +61,11 @@ ESTIMATOR_KINDS = ("gradient", "preconditioned", "least_squares")
 GAMMA_SCALINGS = ("none", "initial_estimate", "column_norms")
 #: What `MotionThresholdPolicy` does when ``k`` frames are stored and a new one qualifies.
 WHEN_FULL_POLICIES = ("keep", "replace_oldest")
+
+
+#: Source of `FrameSet.version`: one counter for every frame set, so that a version never
+#: names two different sets (a set's ``id`` may be reused once it is freed).
+_FRAME_SET_VERSIONS = itertools.count(1)
 
 
 def feature_gain(value, feature, name):
@@ -102,7 +108,8 @@ class FrameSet:
         self.last_offered_q = None
         #: Column scale of `InformationPolicy` (set when first needed).
         self.information_scale = None
-        #: Incremented whenever the stored set changes (laws cache per version).
+        #: A new value whenever the stored set changes, unique across frame sets (the
+        #: laws cache per version).
         self.version = 0
         self._root = np.linalg.cholesky(self.K3).T
         self._rebuild()
@@ -167,7 +174,7 @@ class FrameSet:
         return self._weighted, self._weighted_offset
 
     def _rebuild(self):
-        self.version += 1
+        self.version = next(_FRAME_SET_VERSIONS)
         m = self.n_params
         if self._records:
             self._weighted = np.vstack([self._root @ r["W"] for r in self._records])
@@ -581,7 +588,7 @@ class LeastSquaresLaw(AdaptiveLaw):
         return self._F_inv @ vt[:rank].T @ Z, Z, rank
 
     def _solved(self, frames):
-        key = (id(frames), frames.version)
+        key = frames.version
         if self._cache[0] != key:
             R, r = frames.weighted_terms()
             self._cache = (key, (R, r), self.solver(R))
@@ -646,8 +653,9 @@ def problem_gamma(scaling, gamma, theta_hat0=None, regressor=None):
         ``|theta_hat0_i|``, so that every parameter moves at the same rate relative to its
         own size (a zero entry has no size: it gets ``gamma``, our choice).
         ``"column_norms"``: ``Gamma_i = gamma (|W[:, i]| / ref)^2``, the column norms of
-        a regressor (e.g. ``W`` of the first frame) over their median, so that
-        ``Gamma^-1 W^T W`` has a constant diagonal (Jacobi); a zero column gets ``gamma``.
+        a regressor (e.g. ``W`` of the first frame) over ``ref``, the median of the
+        non-zero ones, so that ``Gamma^-1 W^T W`` has a constant diagonal (Jacobi); a zero
+        column gets ``gamma``.
     gamma : float
         Positive scale.
     theta_hat0, regressor : array_like
@@ -664,17 +672,15 @@ def problem_gamma(scaling, gamma, theta_hat0=None, regressor=None):
         size = len(theta_hat0) if theta_hat0 is not None else np.shape(regressor)[1]
         return np.full(size, float(gamma))
     if scaling == "initial_estimate":
-        magnitude = np.abs(np.asarray(theta_hat0, dtype=float))
+        size = np.abs(np.asarray(theta_hat0, dtype=float))
+        power = -2.0  # Gamma_i ~ 1 / theta_hat0_i^2
     elif scaling == "column_norms":
-        magnitude = 1.0 / np.where(
-            np.linalg.norm(regressor, axis=0) > 0, np.linalg.norm(regressor, axis=0), np.inf
-        )
+        size = np.linalg.norm(np.asarray(regressor, dtype=float), axis=0)
+        power = 2.0  # Gamma_i ~ |W[:, i]|^2
     else:
         raise ValueError(f"unknown scaling {scaling!r} (allowed: {', '.join(GAMMA_SCALINGS)})")
-    positive = np.isfinite(magnitude) & (magnitude > 0)
-    if not positive.any():
-        return np.full(magnitude.size, float(gamma))
-    reference = float(np.median(magnitude[positive]))
-    weights = np.ones(magnitude.size)
-    weights[positive] = (reference / magnitude[positive]) ** 2
+    positive = np.isfinite(size) & (size > 0)
+    weights = np.ones(size.size)
+    if positive.any():
+        weights[positive] = (size[positive] / np.median(size[positive])) ** power
     return gamma * weights
