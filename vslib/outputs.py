@@ -50,6 +50,7 @@ __all__ = [
     "describe_run",
     "require_completed",
     "run_experiment",
+    "seconds",
     "write_summary",
 ]
 
@@ -305,6 +306,18 @@ def _check_run_name(name):
             f"write_summary: runs: {name!r} is not a plain folder name for a run (no '/', not"
             f" hidden, none of {sorted(_RESERVED_RUN_NAMES)})"
         )
+
+
+def seconds(value, digits=4):
+    """``"3.245 s"`` for a time in seconds, ``"never"`` for None or NaN (a summary's
+    ``time_to_1px_s`` of a run that never got there).
+
+    >>> seconds(3.1950000000000003), seconds(None)
+    ('3.195 s', 'never')
+    """
+    if value is None or not math.isfinite(value):
+        return "never"
+    return f"{value:.{digits}g} s"
 
 
 def write_summary(output_dir, summary, *, runs=None, **extra):
