@@ -16,6 +16,10 @@ dependencies:
   - papermill=2.7.0
   - ipykernel=7.4.0
   - nbformat=5.11.1
+  - dask=2026.8.0
+  - distributed=2026.8.0
+  - pyarrow=26.0.1
+  - tqdm=4.70.1
   - pip
   - pip:
-      - -e .[test,notebooks,book,lab,pybullet]
+      - -e .[test,notebooks,book,lab,pybullet,sweeps]

@@ -43,6 +43,7 @@ ORDER = [
     "config",
     "experiments",
     "outputs",
+    "sweeps",
     "runner",
     "cli",
     "__main__",
@@ -66,6 +67,8 @@ LAZY_ALLOWED = {
     "playwright",
     "dask",
     "distributed",
+    "pyarrow",
+    "tqdm",
 }
 
 

@@ -16,8 +16,9 @@ import scipy.linalg
 from .errors import GainError, ShapeError, SimulationInputError
 from .imagelines import image_line_segment, line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
-from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose
+from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose, lift_line_pose_batch
 from .lyapunov import FrameTerms
+from .points import lift_pose_batch
 from .simulate import STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
@@ -31,6 +32,7 @@ __all__ = [
     "random_frames",
     "held_out_poses",
     "reprojection_errors",
+    "reprojection_errors_batch",
     "IdentifiableSubspace",
     "identifiable_subspace",
     "ranks_along",
@@ -151,6 +153,98 @@ def reprojection_errors(system, theta_hat, poses):
                     errors[i] = float(np.max(np.linalg.norm(predicted - truth, axis=1)))
     errors[~np.isfinite(errors)] = np.inf
     return errors
+
+
+def reprojection_errors_batch(system, theta_hat, poses, theta=None):
+    """`reprojection_errors` of many camera models at once: ``(N, P)`` px.
+
+    Row ``i`` is the error of ``theta_hat[i]`` at each of ``poses`` against the truth
+    ``theta[i]`` (default ``system.theta`` for every row): the true image is the one the
+    true parameters give (``Theta(theta) h(q)``, Eqs. (7)-(9); for a line the chord of
+    ``Theta(theta) h(q)``, Eq. (20)), which is what ``system.measure`` gives, so each row
+    equals `reprojection_errors` of a system with that truth to round-off. The same rules:
+    ``inf`` where the model puts a point behind its camera, predicts no line, or the true
+    line misses the image. For sweeps (`vslib.sweeps`), where every run has its own truth
+    and estimate.
+
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+        Gives the feature model, the arm and the image size.
+    theta_hat : array_like, shape (N, n_params)
+    poses : array_like, shape (P, n)
+    theta : array_like, shape (N, n_params), optional
+
+    Returns
+    -------
+    ndarray, shape (N, P)
+    """
+    feature = system.feature
+    theta_hat = np.atleast_2d(np.asarray(theta_hat, dtype=float))
+    truth = system.theta if theta is None else np.asarray(theta, dtype=float)
+    truth = np.broadcast_to(truth, theta_hat.shape)
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    if theta_hat.shape[1] != feature.n_params:
+        raise ShapeError(
+            f"theta_hat: expected shape (N, {feature.n_params}), got {theta_hat.shape}"
+        )
+    lines = isinstance(system, LineServoSystem)
+    with np.errstate(all="ignore"):
+        if lines:
+            lifted, _ = lift_line_pose_batch(system.arm, poses)
+            predicted = _line_images(feature, theta_hat, lifted)
+            true = _line_images(feature, truth, lifted)
+            ends, seen = _line_chords(true, system.camera.width, system.camera.height)
+            size = np.hypot(predicted[..., 0], predicted[..., 1])
+            homogeneous = np.concatenate([ends, np.ones((*ends.shape[:-1], 1))], axis=-1)
+            distance = np.abs(np.einsum("npkc,npc->npk", homogeneous, predicted))
+            errors = distance.max(axis=-1) / size
+            errors[~seen | ~(size > 0)] = np.inf
+        else:
+            lifted, _ = lift_pose_batch(system.arm, poses)
+            predicted = _point_images(feature, theta_hat, lifted)
+            true = _point_images(feature, truth, lifted)
+            errors = np.linalg.norm(predicted[..., :2] - true[..., :2], axis=-1).max(axis=-1)
+            errors[~np.all(predicted[..., 2] > 0, axis=-1)] = np.inf
+    errors[~np.isfinite(errors)] = np.inf
+    return errors
+
+
+def _point_images(feature, thetas, lifted):
+    """``(N, P, S, 3)``: the image points ``y`` (first two) and the depths ``Theta_3 h``."""
+    matrices = np.stack([feature.theta_matrices(theta) for theta in thetas])  # (N, S, 3, 13)
+    homogeneous = np.einsum("nsrc,pc->npsr", matrices, lifted)
+    depth = homogeneous[..., 2:]
+    return np.concatenate([homogeneous[..., :2] / depth, depth], axis=-1)
+
+
+def _line_images(feature, thetas, lifted):
+    """``(N, P, 3)``: the image lines ``b = Theta h(q)`` (Eq. (20)), not normalized."""
+    matrices = np.stack([feature.theta_matrix(theta) for theta in thetas])  # (N, 3, 18)
+    return np.einsum("nrc,pc->npr", matrices, lifted)
+
+
+def _line_chords(normals, width, height):
+    """End points ``(..., 2, 2)`` of the image lines ``normals`` (..., 3) inside the image
+    and whether the line crosses it: `vslib.imagelines.image_line_segment`, vectorized."""
+    n1, n2, n3 = normals[..., 0], normals[..., 1], normals[..., 2]
+    size = np.hypot(n1, n2)
+    start = -n3[..., None] * np.stack([n1, n2], axis=-1) / (size**2)[..., None]
+    direction = np.stack([-n2, n1], axis=-1) / size[..., None]
+    low = np.full(size.shape, -np.inf)
+    high = np.full(size.shape, np.inf)
+    seen = size > 0
+    for axis, top in enumerate((width, height)):
+        along, origin = direction[..., axis], start[..., axis]
+        flat = np.abs(along) < 1e-15
+        seen &= ~flat | ((origin >= 0.0) & (origin <= top))
+        t1 = np.where(flat, -np.inf, (0.0 - origin) / np.where(flat, 1.0, along))
+        t2 = np.where(flat, np.inf, (top - origin) / np.where(flat, 1.0, along))
+        low = np.maximum(low, np.minimum(t1, t2))
+        high = np.minimum(high, np.maximum(t1, t2))
+    seen &= high > low
+    ends = start[..., None, :] + np.stack([low, high], axis=-1)[..., None] * direction[..., None, :]
+    return ends, seen
 
 
 @dataclass(frozen=True)

@@ -7,13 +7,18 @@ and sets ``func``, the function that runs it and returns the exit code:
 * ``vslib run CONFIG [--mode continuous|sampled|pybullet] [--duration S] [--out DIR]``:
   run one experiment and write ``summary.json``, ``arrays.npz`` and its figures into
   ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
+* ``vslib sweep SPEC [--runs N] [--scheduler ADDRESS] [--out DIR] [--workers N]
+  [--chunk-size N]``: a Monte-Carlo sweep (`vslib.sweeps`) on Dask, its table written as
+  Parquet with ``summary.json`` into ``DIR`` (atomically);
 * ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR] [-j N]``: run the
   notebooks of a checkout through papermill (``make figures``).
 
 Exit codes: 0 success (``run``: the run completed, converged or not); 1 a notebook
 failed; 2 bad input (a `VslibError` raised before anything ran: a bad file, key, mode or
 duration); 3 ``run``: the run stopped before its duration with a status of
-`vslib.simulate.STOP_STATUSES` (left the image, non-finite state, ...).
+`vslib.simulate.STOP_STATUSES` (left the image, non-finite state, ...). ``sweep``: 0 when
+every task finished (whatever the runs' statuses: see the table), 2 for a bad spec,
+experiment, count or scheduler address.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import sys
 import threading
 import time
 
-from . import runner
+from . import runner, sweeps
 from .config import load_config
 from .errors import VslibError
 from .experiments import build_system
@@ -120,6 +125,71 @@ def run(args) -> int:
     return EXIT_STOPPED if outcome.stopped else EXIT_OK
 
 
+def add_sweep(subparsers) -> None:
+    """``vslib sweep``: a Monte-Carlo sweep on Dask."""
+    parser = subparsers.add_parser(
+        "sweep",
+        help="run a Monte-Carlo sweep (data/sweeps/*.yaml) on Dask",
+        description="Run a sweep: chunks of runs handed to the batched engine on an "
+        "embedded Dask LocalCluster (default) or on an existing cluster (--scheduler). "
+        "Writes results.parquet, the spec and summary.json into DIR (atomically) and prints "
+        "the summary's main numbers. Exit 0 when the sweep finished, 2 for bad input.",
+    )
+    parser.add_argument("spec", metavar="SPEC", help="a sweep YAML file")
+    parser.add_argument("--runs", type=int, metavar="N", help="number of runs (default the spec's)")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="address of an existing Dask scheduler (tcp://host:port); 'synchronous' runs "
+        "the chunks in this process; default an embedded LocalCluster",
+    )
+    parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
+    parser.add_argument(
+        "--workers", type=int, default=2, metavar="N", help="LocalCluster workers (default 2)"
+    )
+    parser.add_argument(
+        "--chunk-size", type=int, metavar="N", help="runs per task (default the spec's)"
+    )
+    parser.add_argument(
+        "--no-progress", action="store_false", dest="progress", help="no progress bar"
+    )
+    parser.set_defaults(func=sweep)
+
+
+def sweep(args) -> int:
+    """Run ``vslib sweep``; see `add_sweep`."""
+    result = sweeps.run_sweep(
+        args.spec,
+        runs=args.runs,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        chunk_size=args.chunk_size,
+        out=args.out,
+        progress=args.progress,
+    )
+    summary = result.summary
+    print(
+        f"sweep: {summary['sweep']}, {summary['n_runs']} runs x {len(summary['variants'])}"
+        f" controllers on {summary['workers']} workers ({summary['scheduler']})"
+    )
+    for label in summary["variants"]:
+        rate = summary["success_rate"][label]
+        median = summary["time_to_1px_s_median"][label]
+        rate_text = "n/a" if rate is None else f"{rate:.3f}"
+        median_text = "n/a" if median is None else f"{median:.3g} s"
+        print(
+            f"  {label}: success rate {rate_text}, median time to 1 px {median_text},"
+            f" statuses {summary['status_counts'][label]}"
+        )
+    print(
+        f"wall time {summary['wall_time_s']:.2f} s, {summary['runs_per_s']:.1f} runs/s"
+        f" (start-up {summary['startup_s']:.2f} s)"
+    )
+    if result.out_dir is not None:
+        print(f"written: {result.out_dir}")
+    return EXIT_OK
+
+
 def add_notebooks(subparsers) -> None:
     """``vslib notebooks``: run notebooks with papermill, outputs moved in atomically."""
     parser = subparsers.add_parser(
@@ -202,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_check(subparsers)
     add_run(subparsers)
+    add_sweep(subparsers)
     add_notebooks(subparsers)
     return parser
 

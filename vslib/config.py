@@ -134,6 +134,11 @@ __all__ = [
     "ExperimentConfig",
     "load_config",
     "validate_config",
+    "read_yaml",
+    "config_error",
+    "Section",
+    "number",
+    "integer",
     "check_rotation",
     "check_run_length",
     "ROTATION_TOL",
@@ -269,6 +274,13 @@ def _to_config_error(error, source):
         more = ", ".join(others) + (", ..." if len(problems) > 4 else "")
         text += f" (and {len(problems) - 1} more: {more})"
     return ConfigError(text)
+
+
+def config_error(error, source):
+    """The `ConfigError` ``"<source>: <dotted.key>: <message>"`` of a pydantic
+    ``ValidationError`` raised by a model built on `Section` (for other validated files,
+    e.g. `vslib.sweeps`; `validate_config` uses it too)."""
+    return _to_config_error(error, source)
 
 
 def _show(value, limit=60):
@@ -700,6 +712,15 @@ class SensingConfig(_Section):
     torque_limits: TorqueLimitsConfig
 
 
+#: For other validated files (`vslib.sweeps`): the base of a frozen section that refuses
+#: unknown keys and coerces no type (`Section.to_dict` gives plain dicts), and the bounded
+#: number types of this module's fields (``number(low, high, low_open)``: a finite float;
+#: ``integer(low, high)``).
+Section = _Section
+number = _number
+integer = _integer
+
+
 class ExperimentConfig(_Section):
     """One experiment file, validated (see the module docstring for the format).
 
@@ -989,7 +1010,7 @@ def validate_config(raw, source="<dict>"):
     try:
         config = ExperimentConfig.model_validate(raw)
     except ValidationError as error:
-        raise _to_config_error(error, source) from None
+        raise config_error(error, source) from None
     config._source = source
     return config
 
@@ -1013,6 +1034,34 @@ def load_config(path):
     """
     if isinstance(path, ExperimentConfig):
         return path
+    raw, source = read_yaml(path, what="an experiment file")
+    return validate_config(raw, source=source)
+
+
+def read_yaml(path, what="a configuration file"):
+    """Read a YAML file with this module's bounded, safe reader (see "The YAML reader").
+
+    For other validated files (`vslib.sweeps`) as for experiment files.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    what : str
+        What the file should be, for the message when it is too large.
+
+    Returns
+    -------
+    raw : object
+        The parsed document (plain dicts, lists, numbers and strings).
+    source : str
+        ``os.fspath(path)``, the name used in error messages.
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read, is larger than MAX_FILE_BYTES, is not UTF-8 or not
+        YAML within the reader's bounds; the message starts with the file name.
+    """
     source = os.fspath(path)
     try:
         with open(path, "rb") as stream:
@@ -1020,7 +1069,7 @@ def load_config(path):
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read the file: {exc.strerror or exc}") from None
     if len(data) > MAX_FILE_BYTES:
-        raise ConfigError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not an experiment file")
+        raise ConfigError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not {what}")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -1028,7 +1077,7 @@ def load_config(path):
             f"{source}: not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start}"
             " cannot be decoded (save the file as UTF-8)"
         ) from None
-    return validate_config(_parse_yaml(text, source), source=source)
+    return _parse_yaml(text, source), source
 
 
 def _parse_yaml(text, source):

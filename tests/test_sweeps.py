@@ -1,0 +1,437 @@
+"""Sweeps (vslib.sweeps, ``vslib sweep``): the spec, the draws, the perturbed systems, the
+batched reprojection errors, and the Dask engine on an embedded LocalCluster and on a
+scheduler process started here on the loopback address.
+
+The sweeps are tiny (0.3 s simulated, a dozen runs): the engine's agreement with the
+single-run simulator is tests/test_batched.py's; here what matters is that the same runs
+give the same table whatever the chunks and the workers.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vslib import cli, sweeps
+from vslib.checks import held_out_poses, reprojection_errors, reprojection_errors_batch
+from vslib.config import load_config
+from vslib.errors import ConfigError
+from vslib.experiments import build_system
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = REPO_ROOT / "data" / "experiments"
+SWEEPS = REPO_ROOT / "data" / "sweeps"
+CONTRACT_KEYS = (
+    "n_runs",
+    "success_rate",
+    "time_to_1px_s_median",
+    "time_to_1px_s_p90",
+    "status_counts",
+    "wall_time_s",
+    "runs_per_s",
+)
+
+#: A tiny sweep of experiment A: every quantity perturbed at once, every controller.
+TINY = {
+    "sweep": "tiny",
+    "experiment": str(EXPERIMENTS / "one_point.yaml"),
+    "runs": 12,
+    "seed": 3,
+    "design": "joint",
+    "controllers": ["adaptive", "frozen", "calibrated"],
+    "Gamma_variants": {"small": 50.0},
+    "duration": 0.3,
+    "chunk_size": 5,
+    "success": {"tolerance_px": 150.0},
+    "reprojection": {"poses": 8},
+    "uncertainty": {
+        "intrinsics_pct": {"low": 0.0, "high": 20.0},
+        "T_hat_rotation_deg": {"low": 0.0, "high": 10.0, "axis": "optical"},
+        "x_hat_offset_m": {"low": 0.0, "high": 0.2},
+        "mount_rotation_deg": {"high": 2.0},
+        "mount_translation_m": {"high": 0.01},
+        "feature_offset_m": {"high": 0.01},
+        "joint_offset_rad": {"high": 0.03},
+    },
+}
+
+
+def write_spec(folder, name="tiny.yaml", **changes):
+    path = Path(folder) / name
+    path.write_text(yaml.safe_dump({**TINY, **changes}), encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_spec(tmp_path_factory):
+    return write_spec(tmp_path_factory.mktemp("spec"))
+
+
+@pytest.fixture(scope="module")
+def synchronous(tiny_spec):
+    """The tiny sweep, one chunk after the other in this process (one worker)."""
+    return sweeps.run_sweep(tiny_spec, scheduler="synchronous", chunk_size=5, progress=False)
+
+
+def assert_same_tables(first, second):
+    assert list(first) == list(second) == list(sweeps.COLUMNS)
+    for name in sweeps.COLUMNS:
+        a, b = np.asarray(first[name]), np.asarray(second[name])
+        if a.dtype == object or b.dtype == object:
+            assert a.tolist() == b.tolist(), name
+        else:
+            assert np.array_equal(a, b, equal_nan=True), name
+
+
+# -- the spec ---------------------------------------------------------------------------
+@pytest.mark.parametrize("path", sorted(SWEEPS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_specs_load(path):
+    spec = sweeps.load_sweep(path)
+    assert spec.experiment_path.is_file()
+    assert set(spec.controllers) == set(sweeps.CONTROLLERS)
+    assert spec.uncertainty.active
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"runz": 3}, "tiny.yaml: runz: unknown key 'runz'"),
+        ({"runs": 0}, "tiny.yaml: runs: must be >= 1, got 0"),
+        ({"runs": 2.5}, "tiny.yaml: runs: must be an integer"),
+        ({"controllers": ["adaptive", "greedy"]}, "tiny.yaml: controllers[1]: must be one of"),
+        ({"controllers": ["frozen", "frozen"]}, "controllers: frozen given more than once"),
+        ({"controllers": []}, "tiny.yaml: controllers:"),
+        (
+            {"controllers": ["frozen"]},
+            "Gamma_variants: Gamma variants are adaptive runs: add adaptive to controllers",
+        ),
+        ({"Gamma_variants": {"small": -1.0}}, "tiny.yaml: Gamma_variants.small: must be positive"),
+        ({"Gamma_variants": {"a b": 1.0}}, "Gamma_variants.a b: 'a b' is not a plain name"),
+        ({"uncertainty": {}}, "tiny.yaml: perturbs nothing"),
+        (
+            {"uncertainty": {"intrinsics_pct": {"low": 5.0, "high": 1.0}}},
+            "tiny.yaml: uncertainty.intrinsics_pct.low: must be at most high = 1",
+        ),
+        (
+            {"uncertainty": {"intrinsics_pct": {"high": 150.0}}},
+            "tiny.yaml: uncertainty.intrinsics_pct.high: must be at most 99, got 150",
+        ),
+        (
+            {"uncertainty": {"T_hat_rotation_deg": {"high": 5.0, "axis": "z"}}},
+            "uncertainty.T_hat_rotation_deg.axis: must be one of",
+        ),
+        ({"uncertainty": {"mount_shift": {"high": 1.0}}}, "uncertainty.mount_shift: unknown key"),
+        ({"success": {"tolerance_px": 0.0}}, "tiny.yaml: success.tolerance_px: must be positive"),
+        ({"duration": "1e-1"}, "tiny.yaml: duration: must be a number"),
+    ],
+)
+def test_bad_specs_are_named(tmp_path, changes, message):
+    path = write_spec(tmp_path, **changes)
+    with pytest.raises(ConfigError) as error:
+        sweeps.load_sweep(path)
+    assert message in str(error.value)
+
+
+def test_bad_experiment_and_duration_are_named(tmp_path):
+    spec = sweeps.load_sweep(write_spec(tmp_path, experiment="missing.yaml"))
+    with pytest.raises(ConfigError, match="missing.yaml: cannot read the file"):
+        sweeps.make_job(spec)
+    spec = sweeps.load_sweep(write_spec(tmp_path, duration=1.0e6))
+    with pytest.raises(ConfigError, match="tiny.yaml: duration: .* at most 100000"):
+        sweeps.make_job(spec)
+    with pytest.raises(ConfigError, match="runs: must be an integer in 1..1000000, got 0"):
+        sweeps.run_sweep(spec, runs=0, scheduler="synchronous")
+
+
+# -- the draws and the perturbed systems ------------------------------------------------
+def test_a_draw_depends_on_seed_and_index_only(tiny_spec):
+    spec = sweeps.load_sweep(tiny_spec)
+    first, again = sweeps.draw_run(spec, 7), sweeps.draw_run(spec, 7)
+    assert first.sizes == again.sizes
+    assert np.array_equal(first.mount_axis, again.mount_axis)
+    assert first.sizes != sweeps.draw_run(spec, 8).sizes
+    other_seed = sweeps.validate_sweep({**TINY, "seed": 4})
+    assert first.sizes != sweeps.draw_run(other_seed, 7).sizes
+    assert np.array_equal(first.T_hat_axis, [0.0, 0.0, 1.0])  # about the optical axis
+    assert all(0.0 < first.sizes[name] for name in sweeps.UNCERTAINTIES)
+
+
+def test_the_axes_design_perturbs_one_quantity_per_run():
+    spec = sweeps.validate_sweep({**TINY, "design": "axes"})
+    axes = set()
+    for index in range(40):
+        draw = sweeps.draw_run(spec, index)
+        nonzero = [name for name, size in draw.sizes.items() if size != 0.0]
+        assert nonzero == [draw.axis]
+        axes.add(draw.axis)
+    assert axes == set(sweeps.UNCERTAINTIES)
+
+
+def test_rotation_about_is_a_rotation_by_the_angle():
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    R = sweeps.rotation_about(axis, 30.0)
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-15)
+    assert np.allclose(R @ axis, axis)
+    assert np.isclose(np.degrees(np.arccos((np.trace(R) - 1.0) / 2.0)), 30.0)
+
+
+def only(spec, **sizes):
+    """A draw of run 0 with the given sizes and every other size 0."""
+    draw = sweeps.draw_run(spec, 0)
+    return type(draw)(**{**draw.__dict__, "sizes": {n: sizes.get(n, 0.0) for n in draw.sizes}})
+
+
+@pytest.mark.parametrize("name", ["one_point", "three_points", "line"])
+def test_perturbed_systems_equal_the_builders_on_changed_configs(name):
+    """A perturbation applied to the base system gives what the builder gives for the
+    configuration changed the same way (truth, estimate, goal, start)."""
+    config = load_config(EXPERIMENTS / f"{name}.yaml")
+    scale = config.sampled.gain_scale
+    base = build_system(config, gain_scale=scale)
+    spec = sweeps.validate_sweep(TINY)
+    draw = only(spec, intrinsics_pct=10.0, T_hat_rotation_deg=3.0, x_hat_offset_m=0.05,
+                mount_rotation_deg=0.2, mount_translation_m=0.002, feature_offset_m=0.002,
+                joint_offset_rad=0.005)  # fmt: skip
+    system, problem = sweeps.perturbed_system(config, base, draw)
+    assert problem is None
+    estimate = config.camera.initial_estimate
+    factors = 1.0 + draw.intrinsics_signs * 0.10
+    T_hat = np.array(estimate.T_ce)
+    T_hat[:3] = sweeps.rotation_about(draw.T_hat_axis, 3.0) @ T_hat[:3]
+    T_ec = config.camera.true.T_ec
+    rotation = T_ec.rotation @ sweeps.rotation_about(draw.mount_axis, 0.2)
+    # a rotation read back from a file is checked to 1e-6: round-off passes
+    changes = {
+        "camera.initial_estimate.intrinsics": {
+            key: getattr(estimate.intrinsics, key) * factor
+            for key, factor in zip(("au", "av", "u0", "v0"), factors, strict=True)
+        },
+        "camera.initial_estimate.T_ce": T_hat,
+        "camera.true.T_ec": {
+            "rotation": rotation,
+            "translation": T_ec.translation + 0.002 * draw.mount_direction,
+        },
+        "joints.initial": config.joints.initial + 0.005 * draw.joint_direction,
+    }
+    if config.kind == "points":
+        points = config.features.points
+        changes["features.points.true"] = points.true + 0.002 * draw.feature_directions
+        changes["features.points.initial_estimate"] = (
+            points.initial_estimate + 0.05 * draw.x_hat_directions
+        )
+    else:
+        lines = config.features.lines
+        changes["features.lines.true.point"] = lines.true.point + 0.002 * draw.feature_directions[0]
+        changes["features.lines.initial_estimate.point"] = (
+            lines.initial_estimate.point + 0.05 * draw.x_hat_directions[0]
+        )
+    expected = build_system(config.replace(changes), gain_scale=scale)
+    for field in ("theta", "theta_hat0", "q0", "yd"):
+        assert np.allclose(getattr(system, field), getattr(expected, field), rtol=1e-12, atol=1e-12)
+    assert np.allclose(system.camera.M, expected.camera.M, rtol=1e-12)
+
+
+def test_a_draw_out_of_view_is_not_started():
+    config = load_config(EXPERIMENTS / "one_point.yaml")
+    base = build_system(config, gain_scale=config.sampled.gain_scale)
+    draw = only(sweeps.validate_sweep(TINY), feature_offset_m=0.5)
+    system, problem = sweeps.perturbed_system(config, base, draw)
+    assert problem is not None and "not in view" in problem
+
+
+@pytest.mark.parametrize("name", ["one_point", "three_points", "line"])
+def test_batched_reprojection_errors_equal_the_loop(name):
+    system = build_system(EXPERIMENTS / f"{name}.yaml")
+    poses = held_out_poses(system, count=12, seed=1)
+    rng = np.random.default_rng(0)
+    scale = np.abs(system.theta_hat0) + 1e-3
+    estimates = system.theta_hat0 + 0.3 * scale * rng.standard_normal((6, system.feature.n_params))
+    estimates = np.vstack([estimates, system.theta_hat0, system.theta])
+    loop = np.array([reprojection_errors(system, theta_hat, poses) for theta_hat in estimates])
+    batch = reprojection_errors_batch(system, estimates, poses)
+    assert np.array_equal(np.isinf(loop), np.isinf(batch))
+    finite = np.isfinite(loop)
+    assert finite.mean() > 0.5
+    assert np.allclose(batch[finite], loop[finite], rtol=1e-9, atol=1e-9)
+    assert np.all(batch[-1] < 1e-9)  # the truth reprojects exactly
+
+
+# -- the Dask engine --------------------------------------------------------------------
+def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path):
+    """The default engine (an embedded LocalCluster of 2 worker processes), other chunks."""
+    result = sweeps.run_sweep(tiny_spec, chunk_size=4, out=tmp_path / "out", progress=False)
+    assert result.summary["workers"] == 2 and result.summary["scheduler"] == "local"
+    assert result.summary["n_chunks"] == 3 and synchronous.summary["n_chunks"] == 3
+    assert_same_tables(result.table, synchronous.table)
+    assert_same_tables(sweeps.read_table(tmp_path / "out"), synchronous.table)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text(encoding="utf-8"))
+    assert all(key in summary for key in CONTRACT_KEYS)
+    assert summary["n_runs"] == 12
+    variants = ["adaptive", "frozen", "calibrated", "adaptive_small"]
+    assert summary["variants"] == variants
+    for key in ("success_rate", "time_to_1px_s_median", "time_to_1px_s_p90", "status_counts"):
+        assert list(summary[key]) == variants
+    assert (tmp_path / "out" / sweeps.SPEC_FILE).read_text() == tiny_spec.read_text()
+
+
+def test_table_rows_and_columns(synchronous):
+    table = synchronous.table
+    assert len(table["run"]) == 12 * 4
+    assert table["run"].tolist() == [i for i in range(12) for _ in range(4)]
+    assert set(table["status"]) <= set(sweeps.SWEEP_STATUSES)
+    calibrated = table["variant"] == "calibrated"
+    frozen = table["variant"] == "frozen"
+    started = table["status"] != sweeps.NOT_STARTED
+    assert np.all(table["reprojection_error_px_end"][calibrated & started] < 1e-6)
+    # a frozen estimate ends where it started
+    assert np.allclose(
+        table["reprojection_error_px_end"][frozen & started],
+        table["reprojection_error_px_start"][frozen & started],
+    )
+    assert np.all(table["Gamma"][table["variant"] == "adaptive_small"] == 50.0)
+    success = table["success"]
+    assert np.all(table["status"][success] == "completed")
+    assert np.all(table["final_error_px"][success] < 150.0)
+
+
+def test_a_chunk_is_the_same_alone(tiny_spec, synchronous):
+    job = sweeps.make_job(sweeps.load_sweep(tiny_spec))
+    part = sweeps.run_chunk(job, 7, 9)["columns"]
+    rows = (synchronous.table["run"] >= 7) & (synchronous.table["run"] < 9)
+    assert_same_tables(part, {name: values[rows] for name, values in synchronous.table.items()})
+
+
+@pytest.fixture(scope="module")
+def scheduler_address(tmp_path_factory):
+    """A Dask scheduler and one worker, real processes on 127.0.0.1, started here."""
+    folder = tmp_path_factory.mktemp("dask")
+    scheduler_file = folder / "scheduler.json"
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")])),
+    }
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    logs = [open(folder / name, "w") for name in ("scheduler.log", "worker.log")]  # noqa: SIM115
+    processes = [
+        subprocess.Popen(
+            [
+                *dask,
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(scheduler_file),
+            ],
+            env=env,
+            stdout=logs[0],
+            stderr=subprocess.STDOUT,
+            cwd=folder,
+        )  # fmt: skip
+    ]
+    try:
+        deadline = time.monotonic() + 60.0
+        while not scheduler_file.exists() or not scheduler_file.read_text().strip():
+            assert processes[0].poll() is None, (folder / "scheduler.log").read_text()
+            assert time.monotonic() < deadline, "the scheduler did not start in 60 s"
+            time.sleep(0.05)
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        processes.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                ],
+                env=env,
+                stdout=logs[1],
+                stderr=subprocess.STDOUT,
+                cwd=folder,
+            )  # fmt: skip
+        )
+        yield address
+    finally:
+        stop_processes(processes, scheduler_file)
+        for log in logs:
+            log.close()
+
+
+def stop_processes(processes, scheduler_file):
+    """Ask the scheduler to shut its cluster down, then end what is left, by pid."""
+    from distributed import Client
+
+    if len(processes) > 1:
+        try:
+            with Client(scheduler_file=str(scheduler_file), timeout="5s") as client:
+                client.shutdown()
+        except (OSError, TimeoutError):
+            pass
+    for process in processes:
+        try:
+            process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def test_cli_against_a_scheduler_process(tiny_spec, synchronous, scheduler_address, tmp_path):
+    out = tmp_path / "cli"
+    argv = ["sweep", str(tiny_spec), "--runs", "20", "--scheduler", scheduler_address]
+    code = cli.main([*argv, "--out", str(out), "--chunk-size", "6", "--no-progress"])
+    assert code == cli.EXIT_OK
+    table = sweeps.read_table(out / sweeps.TABLE_FILE)
+    assert sorted(set(table["run"].tolist())) == list(range(20))
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["scheduler"] == scheduler_address and summary["n_runs"] == 20
+    assert all(key in summary for key in CONTRACT_KEYS)
+    # the first 12 runs are the synchronous sweep's, whatever the runs around them
+    first = table["run"] < 12
+    assert_same_tables({name: values[first] for name, values in table.items()}, synchronous.table)
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    path = write_spec(tmp_path, controllers=["adaptive", "greedy"])
+    assert cli.main(["sweep", str(path)]) == cli.EXIT_BAD_INPUT
+    assert "tiny.yaml: controllers[1]: must be one of" in capsys.readouterr().err
+    good = write_spec(tmp_path, name="good.yaml")
+    argv = ["sweep", str(good), "--runs", "0", "--scheduler", "synchronous"]
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    assert "runs: must be an integer" in capsys.readouterr().err
+
+
+def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
+    """A sweep that fails while writing leaves the previous output as it was."""
+    out = tmp_path / "out"
+    sweeps.run_sweep(tiny_spec, runs=3, scheduler="synchronous", out=out, progress=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def broken(table, path):
+        Path(path).write_bytes(b"PAR1 half a table")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(sweeps, "write_table", broken)
+    with pytest.raises(OSError, match="disk full"):
+        sweeps.run_sweep(tiny_spec, runs=4, scheduler="synchronous", out=out, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no partial folder left

@@ -1,0 +1,992 @@
+"""Monte-Carlo sweeps over the uncertainties the paper claims to handle, run on Dask.
+
+A sweep (a YAML file of ``data/sweeps``, read by `load_sweep` into a `SweepSpec`) names a
+base experiment of ``data/experiments``, the distribution of each uncertain quantity, the
+number of runs, the seed, the controllers and the success criterion. Run ``i`` draws its
+perturbations from ``numpy.random.default_rng([seed, i])`` alone (`draw_run`), so a table
+does not depend on how the runs are chunked or on how many workers run them. Each run
+perturbs the experiment's initial estimates (the paper's ``K_hat``, ``T_hat``, ``x_hat``:
+a new ``theta_hat(0)`` by `vslib.points.PointFeature.initial_estimate`, Eq. (9)), the
+true camera mount, the true features and the initial joints (`perturbed_system`), and is
+run in sampled mode (the experiment's ``sampled.gain_scale``) by the batched engine
+`vslib.batched.simulate_batch` with each controller of the spec:
+
+``adaptive``
+    the controller (38)/(62) with the adaptive law (46)/(66);
+``frozen``
+    the same controller whose estimate is never updated (``theta_hat = theta_hat(0)``);
+``calibrated``
+    the same controller with the true parameters, never updated.
+
+``Gamma_variants`` adds adaptive runs with other estimator gains (``adaptive_<name>``).
+
+`run_sweep` cuts the runs into chunks and hands each chunk to a Dask worker: by default on
+an embedded ``LocalCluster`` (processes, one thread each), with ``scheduler`` an address
+(``tcp://host:port``) on an existing cluster, with ``scheduler="synchronous"`` one chunk
+after the other in this process (no Dask). The result is a table, one row per run and
+controller (`COLUMNS`), written as ``results.parquet`` beside a copy of the spec and the
+experiment file and a ``summary.json`` (`summarize_sweep`), all at once
+(`vslib.outputs.atomic_directory`). ``vslib sweep SPEC`` is the command.
+
+Statuses
+--------
+A row's ``status`` is the batched engine's (`vslib.simulate.STATUSES`) or
+``"not_started"``: the draw gives no valid experiment (a true feature behind the camera or
+outside the image at the initial or the desired joints, or truth and estimate disagreeing
+on the sign of the fixed parameter, Eq. (9)). Such rows are counted in ``status_counts``
+and left out of the success rates. A draw whose estimate gives a non-positive depth at the
+start is the controller's failure: ``"estimated_depth_nonpositive"``, at ``t = 0``.
+
+The file format
+---------------
+``sweep`` (str), ``description`` (str, default ""), ``experiment`` (path of the base
+experiment file, relative to the sweep file), ``runs`` (int, 1..MAX_RUNS), ``seed`` (int
+>= 0), ``design`` (``axes``: each run perturbs one quantity, drawn per run, so that the
+success rate along each axis is the region of attraction along it; ``joint``: every
+quantity at once), ``controllers`` (a non-empty list of `CONTROLLERS`, no repeats),
+``Gamma_variants`` (name -> positive ``Gamma`` as written in the experiment file, before
+``gain_scale``; default none), ``duration`` (s, default the experiment's
+``sampled.duration``), ``trace_dt`` (s, the error trace's grid, default 0.1),
+``chunk_size`` (runs per task, default 500), ``success`` {``tolerance_px`` > 0 (default
+1), ``by_time_s`` (default the duration)}: a run succeeds when it completed and its error
+is below ``tolerance_px`` from some time no later than ``by_time_s`` to the end;
+``reprojection`` {``poses`` (default 50), ``seed`` (default 0), ``spread`` rad (default
+0.3)}: the held-out poses of `vslib.checks.held_out_poses`, the same for every run;
+``uncertainty``: any of `UNCERTAINTIES`, each ``{low, high}`` (the size is drawn uniformly
+in ``[low, high]``, our choice) and, for ``T_hat_rotation_deg``, ``axis`` (``random`` or
+``optical``). Absent quantities are not perturbed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+import shutil
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, PrivateAttr, ValidationError, field_validator
+from pydantic import model_validator as _model_validator
+from pydantic_core import PydanticCustomError
+from threadpoolctl import threadpool_limits
+
+from . import batched
+from .camera import Camera, intrinsic_matrix
+from .checks import held_out_poses, reprojection_errors_batch
+from .config import (
+    ExperimentConfig,
+    Section,
+    check_run_length,
+    config_error,
+    integer,
+    load_config,
+    number,
+    read_yaml,
+    validate_config,
+)
+from .errors import ConfigError, SingularEstimateError, VslibError
+from .experiments import build_system, estimated_intrinsics
+from .linalg import skew
+from .outputs import atomic_directory, write_summary
+from .simulate import STATUSES, check_start
+from .systems import LineServoSystem
+
+__all__ = [
+    "CONTROLLERS",
+    "UNCERTAINTIES",
+    "COLUMNS",
+    "NOT_STARTED",
+    "SWEEP_STATUSES",
+    "MAX_RUNS",
+    "SweepSpec",
+    "load_sweep",
+    "validate_sweep",
+    "RunDraw",
+    "draw_run",
+    "perturbed_system",
+    "rotation_about",
+    "SweepJob",
+    "make_job",
+    "run_chunk",
+    "SweepResult",
+    "run_sweep",
+    "summarize_sweep",
+    "read_table",
+    "write_table",
+    "TABLE_FILE",
+]
+
+#: Controllers a sweep can run (module docstring).
+CONTROLLERS = ("adaptive", "frozen", "calibrated")
+#: The uncertain quantities, in the order their sizes are drawn (module docstring).
+UNCERTAINTIES = (
+    "intrinsics_pct",
+    "T_hat_rotation_deg",
+    "x_hat_offset_m",
+    "mount_rotation_deg",
+    "mount_translation_m",
+    "feature_offset_m",
+    "joint_offset_rad",
+)
+#: Status of a draw that gives no valid experiment (module docstring).
+NOT_STARTED = "not_started"
+SWEEP_STATUSES = (*STATUSES, NOT_STARTED)
+#: Bounds (our choices: they catch typos and keep a sweep finite).
+MAX_RUNS = 1_000_000
+MAX_CHUNK = 100_000
+MAX_POSES = 10_000
+#: Columns of the table, in order: the run, its draw (one size column per quantity of
+#: `UNCERTAINTIES`; ``axis`` the quantity perturbed in the ``axes`` design, ``"all"`` in
+#: the ``joint`` one), the controller, and the outcome.
+COLUMNS = (
+    "run",
+    "variant",
+    "controller",
+    "Gamma",
+    "axis",
+    *UNCERTAINTIES,
+    "status",
+    "stop_time_s",
+    "time_to_1px_s",
+    "final_error_px",
+    "joint_error_rad",
+    "reprojection_error_px_start",
+    "reprojection_error_px_end",
+    "success",
+)
+_NAME = re.compile(r"[A-Za-z0-9_]+")
+#: Upper bounds of each quantity's size.
+_LIMITS = {
+    "intrinsics_pct": 99.0,
+    "T_hat_rotation_deg": 180.0,
+    "x_hat_offset_m": 10.0,
+    "mount_rotation_deg": 180.0,
+    "mount_translation_m": 10.0,
+    "feature_offset_m": 10.0,
+    "joint_offset_rad": math.pi,
+}
+
+
+def _fail(message, key=""):
+    """Raise inside a validator; `vslib.config.config_error` names ``key`` under the field."""
+    raise PydanticCustomError("vslib", "{message}", {"message": message, "key": key})
+
+
+# -- the file ---------------------------------------------------------------------------
+class Range(Section):
+    """The size of one quantity: drawn uniformly in ``[low, high]`` (``low = high``: fixed)."""
+
+    low: number(0.0) = 0.0
+    high: number(0.0)
+
+    @_model_validator(mode="after")
+    def _ordered(self):
+        if self.low > self.high:
+            _fail(f"must be at most high = {self.high:g}, got {self.low:g}", "low")
+        return self
+
+
+class RotationRange(Range):
+    """A rotation angle (deg) about a random axis or about the camera's optical axis."""
+
+    axis: Literal["random", "optical"] = "random"
+
+
+class Uncertainty(Section):
+    """The quantities a sweep perturbs; absent ones are not."""
+
+    intrinsics_pct: Range | None = None
+    T_hat_rotation_deg: RotationRange | None = None
+    x_hat_offset_m: Range | None = None
+    mount_rotation_deg: Range | None = None
+    mount_translation_m: Range | None = None
+    feature_offset_m: Range | None = None
+    joint_offset_rad: Range | None = None
+
+    @_model_validator(mode="after")
+    def _limits(self):
+        for name, limit in _LIMITS.items():
+            value = getattr(self, name)
+            if value is not None and value.high > limit:
+                _fail(f"must be at most {limit:g}, got {value.high:g}", f"{name}.high")
+        return self
+
+    @property
+    def active(self):
+        """The names of the perturbed quantities, in the order of `UNCERTAINTIES`."""
+        return tuple(name for name in UNCERTAINTIES if getattr(self, name) is not None)
+
+
+class Success(Section):
+    """A run succeeds when it completed with its error below ``tolerance_px`` from a time
+    no later than ``by_time_s`` (default: the sweep's duration) to its end."""
+
+    tolerance_px: number(0.0, low_open=True) = 1.0
+    by_time_s: number(0.0, low_open=True) | None = None
+
+
+class Reprojection(Section):
+    """The held-out poses (`vslib.checks.held_out_poses`) of the reprojection errors."""
+
+    poses: integer(1, MAX_POSES) = 50
+    seed: integer(0, 2**63 - 1) = 0
+    spread: number(0.0, math.pi, low_open=True) = 0.3
+
+
+class SweepSpec(Section):
+    """One sweep file, validated (see the module docstring for the format)."""
+
+    sweep: str
+    description: str = ""
+    experiment: str
+    runs: integer(1, MAX_RUNS)
+    seed: integer(0, 2**63 - 1)
+    design: Literal["axes", "joint"] = "axes"
+    controllers: Annotated[list[Literal[CONTROLLERS]], Field(min_length=1)]
+    Gamma_variants: dict[str, number(0.0, low_open=True)] = {}
+    duration: number(0.0, low_open=True) | None = None
+    trace_dt: number(0.0, low_open=True) = 0.1
+    chunk_size: integer(1, MAX_CHUNK) = 500
+    success: Success = Success()
+    reprojection: Reprojection = Reprojection()
+    uncertainty: Uncertainty
+
+    _source: str = PrivateAttr(default="<sweep>")
+    _base_dir: str = PrivateAttr(default=".")
+
+    @field_validator("controllers")
+    @classmethod
+    def _distinct(cls, value):
+        repeated = sorted({name for name in value if value.count(name) > 1})
+        if repeated:
+            _fail(f"{', '.join(repeated)} given more than once")
+        return value
+
+    @field_validator("Gamma_variants")
+    @classmethod
+    def _variant_names(cls, value):
+        for name in value:
+            if not _NAME.fullmatch(name):
+                _fail(f"{name!r} is not a plain name (letters, digits, _)", name)
+        return value
+
+    @_model_validator(mode="after")
+    def _consistent(self):
+        if self.Gamma_variants and "adaptive" not in self.controllers:
+            _fail("Gamma variants are adaptive runs: add adaptive to controllers", "Gamma_variants")
+        if not self.uncertainty.active:
+            _fail("perturbs nothing: give at least one of " + ", ".join(UNCERTAINTIES))
+        return self
+
+    @property
+    def source(self):
+        """The file this spec was read from (used in error messages)."""
+        return self._source
+
+    @property
+    def experiment_path(self):
+        """The base experiment file, resolved against the sweep file's folder."""
+        return Path(self._base_dir, self.experiment)
+
+    @property
+    def variants(self):
+        """``(label, controller, Gamma or None)`` of each row kind: the controllers, then the
+        ``Gamma_variants`` (``adaptive_<name>``); ``None`` is the experiment's ``Gamma``."""
+        out = [(name, name, None) for name in self.controllers]
+        out += [
+            (f"adaptive_{name}", "adaptive", value) for name, value in self.Gamma_variants.items()
+        ]
+        return tuple(out)
+
+
+def validate_sweep(raw, source="<dict>", base_dir="."):
+    """Validate an already-parsed sweep (a mapping) and return a `SweepSpec`.
+
+    Raises
+    ------
+    ConfigError
+        ``"<source>: <dotted.key>: <what is wrong>"``.
+    """
+    try:
+        spec = SweepSpec.model_validate(raw)
+    except ValidationError as error:
+        raise config_error(error, source) from None
+    spec._source = source
+    spec._base_dir = os.fspath(base_dir)
+    return spec
+
+
+def load_sweep(path):
+    """Read and validate a sweep YAML file (or return a `SweepSpec` as is).
+
+    Raises
+    ------
+    ConfigError
+        As `vslib.config.load_config`: the message names the file and the dotted key.
+    """
+    if isinstance(path, SweepSpec):
+        return path
+    raw, source = read_yaml(path, what="a sweep file")
+    return validate_sweep(raw, source, base_dir=Path(path).parent)
+
+
+# -- the draws --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunDraw:
+    """What run ``index`` of a sweep perturbs: ``sizes`` (one per `UNCERTAINTIES`, 0 for
+    a quantity left as it is), ``axis`` (the perturbed quantity, ``"all"`` in the joint
+    design) and the random directions that go with the sizes."""
+
+    index: int
+    axis: str
+    sizes: dict
+    intrinsics_signs: np.ndarray  # (4,) +-1 for au, av, u0, v0
+    T_hat_axis: np.ndarray  # (3,) unit, camera frame
+    x_hat_directions: np.ndarray  # (S, 3) unit, one per point (a line: its point)
+    mount_axis: np.ndarray  # (3,) unit, camera frame
+    mount_direction: np.ndarray  # (3,) unit, end-effector frame
+    feature_directions: np.ndarray  # (S, 3) unit
+    joint_direction: np.ndarray  # (n,) unit
+
+
+def _unit(rng, shape):
+    vectors = rng.standard_normal(shape)
+    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+
+
+def draw_run(spec, index, n_points=1, n_joints=3):
+    """The perturbations of run ``index``, from ``default_rng([spec.seed, index])`` only.
+
+    Every quantity's size and direction is drawn, in a fixed order, whether it is
+    perturbed or not; in the ``axes`` design one of the perturbed quantities is picked
+    first and the others' sizes are set to 0.
+    """
+    rng = np.random.default_rng([spec.seed, int(index)])
+    active = spec.uncertainty.active
+    pick = int(rng.integers(len(active)))
+    sizes = {}
+    for name in UNCERTAINTIES:
+        bounds = getattr(spec.uncertainty, name)
+        value = rng.uniform(bounds.low, bounds.high) if bounds is not None else rng.uniform()
+        sizes[name] = float(value) if bounds is not None else 0.0
+    if spec.design == "axes":
+        sizes = {name: (value if name == active[pick] else 0.0) for name, value in sizes.items()}
+    optical = spec.uncertainty.T_hat_rotation_deg
+    T_hat_axis = _unit(rng, 3)
+    if optical is not None and optical.axis == "optical":
+        T_hat_axis = np.array([0.0, 0.0, 1.0])
+    return RunDraw(
+        index=int(index),
+        axis=active[pick] if spec.design == "axes" else "all",
+        sizes=sizes,
+        intrinsics_signs=rng.choice([-1.0, 1.0], size=4),
+        T_hat_axis=T_hat_axis,
+        x_hat_directions=_unit(rng, (n_points, 3)),
+        mount_axis=_unit(rng, 3),
+        mount_direction=_unit(rng, 3),
+        feature_directions=_unit(rng, (n_points, 3)),
+        joint_direction=_unit(rng, n_joints),
+    )
+
+
+def rotation_about(axis, angle_deg):
+    """The rotation by ``angle_deg`` about the unit ``axis`` (Rodrigues' formula)."""
+    k = skew(np.asarray(axis, dtype=float))
+    angle = math.radians(angle_deg)
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def perturbed_system(config, base, draw):
+    """The servo system of one run: ``base`` (built from ``config`` with its sampled gains)
+    with the draw's perturbations.
+
+    * ``K_hat``: each of ``au, av, u0, v0`` of ``camera.initial_estimate`` times
+      ``1 +- intrinsics_pct / 100``;
+    * ``T_hat``: the estimate's camera frame turned by ``T_hat_rotation_deg`` about the
+      draw's axis (``[R t] -> R_d [R t]``), ``x_hat`` (each point; a line: its point)
+      moved by ``x_hat_offset_m``: a new ``theta_hat(0)`` (Eq. (9));
+    * the true mount ``T_ec``: its rotation turned by ``mount_rotation_deg`` about an axis
+      of the camera frame, its origin moved by ``mount_translation_m``; the true points (a
+      line: its point) moved by ``feature_offset_m``: new ``theta`` and a new goal (the
+      projection at the desired joints, as the builders make it);
+    * ``q(0)`` moved by ``joint_offset_rad`` (the norm of the offset).
+
+    Returns
+    -------
+    system : PointServoSystem or LineServoSystem
+    problem : str or None
+        Why the draw gives no valid experiment (module docstring), or None.
+    """
+    sizes = draw.sizes
+    estimate = config.camera.initial_estimate
+    K_hat = estimated_intrinsics(estimate)
+    if sizes["intrinsics_pct"]:
+        factors = 1.0 + draw.intrinsics_signs * sizes["intrinsics_pct"] / 100.0
+        intrinsics = estimate.intrinsics
+        K_hat = intrinsic_matrix(
+            intrinsics.au * factors[0],
+            intrinsics.av * factors[1],
+            intrinsics.u0 * factors[2],
+            intrinsics.v0 * factors[3],
+            intrinsics.skew,
+        )
+    T_hat = np.array(estimate.T_ce)
+    if sizes["T_hat_rotation_deg"]:
+        T_hat[:3] = rotation_about(draw.T_hat_axis, sizes["T_hat_rotation_deg"]) @ T_hat[:3]
+    camera = base.camera
+    if sizes["mount_rotation_deg"] or sizes["mount_translation_m"]:
+        T_ec = np.array(camera.T_ec)
+        T_ec[:3, :3] = T_ec[:3, :3] @ rotation_about(draw.mount_axis, sizes["mount_rotation_deg"])
+        T_ec[:3, 3] += sizes["mount_translation_m"] * draw.mount_direction
+        camera = Camera(
+            camera.au,
+            camera.av,
+            camera.u0,
+            camera.v0,
+            T_ec,
+            camera.width,
+            camera.height,
+            camera.skew,
+        )
+    q0 = np.array(base.q0) + sizes["joint_offset_rad"] * draw.joint_direction
+    desired = np.array(config.joints.desired)
+    feature, ctrl = base.feature, base.controller
+    try:
+        if isinstance(base, LineServoSystem):
+            system = _perturbed_line(config, base, draw, K_hat, T_hat, camera, q0, desired)
+        else:
+            x_hat = np.array(config.features.points.initial_estimate)
+            x_hat = x_hat + sizes["x_hat_offset_m"] * draw.x_hat_directions
+            points = np.array(base.points) + sizes["feature_offset_m"] * draw.feature_directions
+            theta_hat0 = feature.initial_estimate(K_hat, T_hat, x_hat)
+            theta = feature.true_parameters(camera.M, points)
+            system = replace(
+                base, camera=camera, points=points, theta=theta, theta_hat0=theta_hat0, q0=q0
+            )
+            if camera is not base.camera or sizes["feature_offset_m"]:
+                goal, _ = system.measure(desired)
+                controller = type(ctrl)(feature, goal, ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
+                system = replace(system, controller=controller)
+    except SingularEstimateError as error:
+        return base, f"{error}"
+    with np.errstate(all="ignore"):
+        image, depth = system.measure(desired)
+    if not (np.all(depth > 0) and system.image_clearance(image) >= 0):
+        return system, "the true feature is not in view at the desired joints"
+    return system, None
+
+
+def _perturbed_line(config, base, draw, K_hat, T_hat, camera, q0, desired):
+    """The line twin of `perturbed_system`'s point branch (the sign rule of
+    `vslib.experiments.build_line_system`)."""
+    sizes, feature, ctrl = draw.sizes, base.feature, base.controller
+    lines = config.features.lines
+    point_hat = (
+        np.array(lines.initial_estimate.point) + sizes["x_hat_offset_m"] * draw.x_hat_directions[0]
+    )
+    theta_hat0 = feature.initial_estimate(
+        K_hat, T_hat, point_hat, np.array(lines.initial_estimate.direction)
+    )
+    point = np.array(base.line_point) + sizes["feature_offset_m"] * draw.feature_directions[0]
+    direction = np.array(base.line_direction)
+    with np.errstate(all="ignore"):
+        b_hat0 = feature.b(q0, theta_hat0)
+        if camera.project_line(base.arm.fkine(q0), point, direction) @ b_hat0 < 0:
+            direction = -direction
+    theta = feature.true_parameters(camera.M, point, direction)
+    nd = camera.project_line(base.arm.fkine(desired), point, direction)
+    controller = type(ctrl)(feature, nd, ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
+    return replace(
+        base,
+        camera=camera,
+        line_point=point,
+        line_direction=direction,
+        controller=controller,
+        theta=theta,
+        theta_hat0=theta_hat0,
+        q0=q0,
+    )
+
+
+def _with_Gamma(system, Gamma):
+    ctrl = system.controller
+    controller = type(ctrl)(ctrl.feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, Gamma)
+    return replace(system, controller=controller)
+
+
+# -- the work of one task ---------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepJob:
+    """What every task of a sweep needs, sent once to each worker: the spec, the base
+    experiment (validated again on the worker: a remote worker needs no file) and the
+    duration. ``key`` names the job in the workers' cache of built base systems."""
+
+    spec: SweepSpec
+    experiment: dict
+    experiment_source: str
+    duration: float
+    key: str
+
+
+def make_job(spec):
+    """The `SweepJob` of ``spec``: its experiment read and checked, the duration fixed.
+
+    Raises
+    ------
+    ConfigError
+        For a bad experiment file or duration (named by file and key).
+    """
+    config = load_config(spec.experiment_path)
+    duration = spec.duration if spec.duration is not None else config.sampled.duration
+    check_run_length(duration, config.sampling_period, key=f"{spec.source}: duration")
+    base = build_system(config, gain_scale=config.sampled.gain_scale)
+    try:
+        check_start(base)
+    except VslibError as error:
+        raise ConfigError(
+            f"{spec.source}: experiment: the base experiment cannot start: {error}"
+        ) from None
+    text = repr((spec.model_dump(mode="json"), config.source, duration)).encode()
+    key = hashlib.sha256(text + Path(spec.experiment_path).read_bytes()).hexdigest()[:16]
+    return SweepJob(spec, config.to_dict(), config.source, float(duration), key)
+
+
+@dataclass
+class _Prepared:
+    config: ExperimentConfig
+    base: object
+    poses: np.ndarray
+
+
+_PREPARED: dict = {}
+
+
+def _prepare(job):
+    """The base system and held-out poses of ``job``, built once per process."""
+    if job.key not in _PREPARED:
+        config = validate_config(job.experiment, source=job.experiment_source)
+        base = build_system(config, gain_scale=config.sampled.gain_scale)
+        poses = held_out_poses(
+            base,
+            job.spec.reprojection.poses,
+            job.spec.reprojection.seed,
+            job.spec.reprojection.spread,
+        )
+        if len(_PREPARED) >= 4:
+            _PREPARED.clear()
+        _PREPARED[job.key] = _Prepared(config, base, poses)
+    return _PREPARED[job.key]
+
+
+def _median_rows(errors):
+    return np.median(errors, axis=1) if errors.size else np.zeros(len(errors))
+
+
+def run_chunk(job, start, stop):
+    """Runs ``start .. stop - 1`` of a sweep, every variant: the columns of their rows
+    (`COLUMNS`, ordered by run then variant) and the time spent, ``timing`` (s):
+    ``build`` (draws and systems), ``engine`` (`vslib.batched.simulate_batch`),
+    ``reprojection``. What a Dask task runs; the same on any worker."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run_chunk(job, int(start), int(stop))
+
+
+def _run_chunk(job, start, stop):
+    clock = time.perf_counter()
+    spec, prepared = job.spec, _prepare(job)
+    base, config = prepared.base, prepared.config
+    n_points = getattr(base.feature, "n_points", 1)
+    runs, draws, systems, notes = [], [], [], []
+    for index in range(start, stop):
+        draw = draw_run(spec, index, n_points, base.arm.n)
+        system, problem = perturbed_system(config, base, draw)
+        status = None
+        if problem is None:
+            try:
+                check_start(system)
+            except SingularEstimateError:
+                status = "estimated_depth_nonpositive"
+            except VslibError:
+                status = NOT_STARTED
+        else:
+            status = NOT_STARTED
+        runs.append(index)
+        draws.append(draw)
+        systems.append(system)
+        notes.append(status)
+    timing = {"build": time.perf_counter() - clock, "engine": 0.0, "reprojection": 0.0}
+    live = [i for i, note in enumerate(notes) if note is None]
+    count = len(runs)
+    theta = np.array([s.theta for s in systems])
+    theta_hat0 = np.array([s.theta_hat0 for s in systems])
+    clock = time.perf_counter()
+    start_error = np.full(count, np.nan)
+    if live:
+        start_error[live] = _median_rows(
+            reprojection_errors_batch(base, theta_hat0[live], prepared.poses, theta[live])
+        )
+    timing["reprojection"] += time.perf_counter() - clock
+    gain_scale = config.sampled.gain_scale
+    by_time = spec.success.by_time_s if spec.success.by_time_s is not None else job.duration
+    parts = []
+    for label, controller, Gamma in spec.variants:
+        part = {
+            "status": np.array([note or "completed" for note in notes], dtype=object),
+            **{
+                name: np.full(count, np.nan)
+                for name in (
+                    "stop_time_s",
+                    "time_to_1px_s",
+                    "final_error_px",
+                    "joint_error_rad",
+                    "reprojection_error_px_end",
+                )
+            },
+        }
+        part["reprojection_error_px_start"] = (
+            np.zeros(count) if controller == "calibrated" else start_error.copy()
+        )
+        part["reprojection_error_px_start"][[i for i in range(count) if i not in set(live)]] = (
+            np.nan
+        )
+        for i, note in enumerate(notes):
+            if note == "estimated_depth_nonpositive":
+                part["stop_time_s"][i] = 0.0
+        if live:
+            chosen = [
+                systems[i] if Gamma is None else _with_Gamma(systems[i], Gamma * gain_scale)
+                for i in live
+            ]
+            clock = time.perf_counter()
+            result = batched.simulate_batch(
+                chosen,
+                duration=job.duration,
+                controller=controller,
+                trace_dt=spec.trace_dt,
+                tolerance_px=spec.success.tolerance_px,
+            )
+            timing["engine"] += time.perf_counter() - clock
+            part["status"][live] = np.asarray(result.status, dtype=object)
+            for name in ("stop_time_s", "time_to_1px_s", "final_error_px", "joint_error_rad"):
+                part[name][live] = np.asarray(getattr(result, name), dtype=float)
+            clock = time.perf_counter()
+            end = reprojection_errors_batch(
+                base, np.asarray(result.theta_hat_end, dtype=float), prepared.poses, theta[live]
+            )
+            part["reprojection_error_px_end"][live] = _median_rows(end)
+            timing["reprojection"] += time.perf_counter() - clock
+        first = part["time_to_1px_s"]
+        part["success"] = (
+            (part["status"] == "completed")
+            & (np.nan_to_num(first, nan=np.inf) <= by_time)
+            & (np.nan_to_num(part["final_error_px"], nan=np.inf) < spec.success.tolerance_px)
+        )
+        part["variant"] = np.full(count, label, dtype=object)
+        part["controller"] = np.full(count, controller, dtype=object)
+        base_Gamma = config.gains.Gamma
+        part["Gamma"] = np.full(
+            count,
+            float(Gamma)
+            if Gamma is not None
+            else (float(base_Gamma) if np.ndim(base_Gamma) == 0 else np.nan),
+        )
+        part["run"] = np.array(runs, dtype=np.int64)
+        part["axis"] = np.array([d.axis for d in draws], dtype=object)
+        for name in UNCERTAINTIES:
+            part[name] = np.array([d.sizes[name] for d in draws], dtype=float)
+        parts.append(part)
+    # rows ordered by run, then variant
+    columns = {}
+    n_variants = len(parts)
+    for name in COLUMNS:
+        stacked = np.stack([part[name] for part in parts], axis=1)  # (count, variants)
+        columns[name] = stacked.reshape(count * n_variants)
+    return {"columns": columns, "timing": timing, "rows": count * n_variants, "runs": count}
+
+
+# -- the sweep --------------------------------------------------------------------------
+#: Files of a sweep's output folder.
+TABLE_FILE = "results.parquet"
+SPEC_FILE = "sweep.yaml"
+EXPERIMENT_FILE = "experiment.yaml"
+
+
+@dataclass
+class SweepResult:
+    """What `run_sweep` did: ``table`` (column name -> array, `COLUMNS`, one row per run
+    and variant, ordered by run then variant), ``summary`` (`summarize_sweep`) and the
+    output folder (None when nothing was written)."""
+
+    table: dict
+    summary: dict
+    out_dir: Path | None
+
+
+def _chunks(runs, size):
+    return [(start, min(start + size, runs)) for start in range(0, runs, size)]
+
+
+def _missing(error):
+    """The error for a missing optional package (the ``sweeps`` extra)."""
+    return VslibError(
+        f"vslib.sweeps needs {error.name or 'an optional package'}: install the sweeps extra"
+        " (pip install -e '.[sweeps]'; make installs it)"
+    )
+
+
+def _progress(total, enabled):
+    try:
+        from tqdm.auto import tqdm
+    except ImportError as error:
+        raise _missing(error) from None
+
+    return tqdm(total=total, unit="run", desc="sweep", disable=not enabled, file=sys.stderr)
+
+
+def _run_synchronous(job, chunks, bar):
+    parts = []
+    for start, stop in chunks:
+        parts.append(run_chunk(job, start, stop))
+        bar.update(stop - start)
+    return parts
+
+
+def _run_dask(job, chunks, bar, client):
+    from distributed import as_completed  # imported by _open_client already
+
+    shared = client.scatter(job, broadcast=True, hash=False)
+    futures = [client.submit(run_chunk, shared, start, stop, pure=False) for start, stop in chunks]
+    parts = []
+    for future in as_completed(futures):
+        part = future.result()
+        parts.append(part)
+        bar.update(part["runs"])
+    return parts
+
+
+def _open_client(scheduler, workers):
+    """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
+    import logging
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as error:
+        raise _missing(error) from None
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as error:
+            raise ConfigError(f"scheduler: cannot connect to {scheduler!r}: {error}") from None
+        return client, [client]
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        silence_logs=logging.ERROR,
+    )
+    client = Client(cluster)
+    return client, [client, cluster]
+
+
+def run_sweep(
+    spec,
+    runs=None,
+    scheduler=None,
+    workers=2,
+    chunk_size=None,
+    out=None,
+    progress=True,
+    client=None,
+):
+    """Run a sweep and return its `SweepResult` (and write it into ``out``).
+
+    Parameters
+    ----------
+    spec : str, Path or SweepSpec
+        A sweep file (`load_sweep`).
+    runs : int, optional
+        Number of runs (default the spec's); runs ``0 .. runs - 1``, whatever the chunks.
+    scheduler : str, optional
+        None: an embedded Dask ``LocalCluster`` of ``workers`` processes, one thread each;
+        an address (``tcp://127.0.0.1:8786``): an existing cluster, the same tasks;
+        ``"synchronous"``: the chunks one after the other in this process, no Dask.
+    workers : int
+        Worker processes of the embedded cluster.
+    chunk_size : int, optional
+        Runs per task (default the spec's ``chunk_size``).
+    out : str or Path, optional
+        Output folder: ``results.parquet``, ``sweep.yaml``, ``experiment.yaml`` and
+        ``summary.json``, moved into place when all are written
+        (`vslib.outputs.atomic_directory`).
+    progress : bool
+        A progress bar of the runs done (tqdm, on stderr).
+    client : distributed.Client, optional
+        Use this client (not closed here) instead of ``scheduler``.
+
+    Raises
+    ------
+    ConfigError
+        For a bad spec, experiment, run count, chunk size or scheduler address.
+    """
+    started = time.perf_counter()
+    spec = load_sweep(spec)
+    runs = spec.runs if runs is None else runs
+    chunk_size = spec.chunk_size if chunk_size is None else chunk_size
+    for key, value, high in (("runs", runs, MAX_RUNS), ("chunk_size", chunk_size, MAX_CHUNK)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+            raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers: must be a positive integer, got {workers!r}")
+    job = make_job(spec)
+    chunks = _chunks(runs, chunk_size)
+    closing = []
+    timing = {"startup": 0.0}
+    with _progress(runs, progress) as bar:
+        try:
+            if scheduler == "synchronous" and client is None:
+                engine_started = time.perf_counter()
+                parts = _run_synchronous(job, chunks, bar)
+                where = {"scheduler": "synchronous", "workers": 1}
+            else:
+                clock = time.perf_counter()
+                if client is None:
+                    client, closing = _open_client(scheduler, workers)
+                timing["startup"] = time.perf_counter() - clock
+                engine_started = time.perf_counter()
+                parts = _run_dask(job, chunks, bar, client)
+                info = client.scheduler_info()
+                where = {
+                    "scheduler": "local" if scheduler is None else str(scheduler),
+                    "workers": len(info.get("workers", {})),
+                }
+        finally:
+            for item in closing:
+                item.close()
+    timing["tasks"] = time.perf_counter() - engine_started
+    parts.sort(key=lambda part: int(part["columns"]["run"][0]))
+    table = {name: np.concatenate([part["columns"][name] for part in parts]) for name in COLUMNS}
+    for name in ("build", "engine", "reprojection"):
+        timing[name] = float(sum(part["timing"][name] for part in parts))
+    wall = time.perf_counter() - started
+    summary = summarize_sweep(spec, table, runs=runs)
+    summary.update(
+        sweep=spec.sweep,
+        experiment=job.experiment_source,
+        seed=spec.seed,
+        design=spec.design,
+        duration_s=job.duration,
+        chunk_size=chunk_size,
+        n_chunks=len(chunks),
+        **where,
+        wall_time_s=wall,
+        runs_per_s=runs / wall,
+        simulations_per_s=len(table["run"]) / wall,
+        startup_s=timing["startup"],
+        tasks_s=timing["tasks"],
+        worker_build_s=timing["build"],
+        worker_engine_s=timing["engine"],
+        worker_reprojection_s=timing["reprojection"],
+    )
+    out_dir = None
+    if out is not None:
+        out_dir = Path(out).resolve()
+        with atomic_directory(out_dir) as folder:
+            write_table(table, folder / TABLE_FILE)
+            if Path(spec.source).is_file():
+                shutil.copyfile(spec.source, folder / SPEC_FILE)
+            shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
+            summary = write_summary(folder, summary)
+    return SweepResult(table=table, summary=summary, out_dir=out_dir)
+
+
+def summarize_sweep(spec, table, runs=None):
+    """The numbers of a sweep's table, per variant (`SweepSpec.variants`).
+
+    ``n_runs``; ``success_rate`` (successes over the rows that started, i.e. all but
+    ``"not_started"``), ``time_to_1px_s_median`` and ``time_to_1px_s_p90`` (over the rows
+    whose error got below the tolerance; None when none did), ``status_counts``,
+    ``n_not_started``, and the medians of ``reprojection_error_px_start`` and ``_end``
+    over the rows that started: a dict of plain numbers, ready for
+    `vslib.outputs.write_summary`.
+    """
+    labels = [label for label, _, _ in spec.variants]
+    variant = np.asarray(table["variant"])
+    status = np.asarray(table["status"])
+    record = {
+        "n_runs": int(runs if runs is not None else len(np.unique(table["run"]))),
+        "n_rows": int(variant.size),
+        "variants": labels,
+        "tolerance_px": spec.success.tolerance_px,
+    }
+    keys = (
+        "success_rate",
+        "time_to_1px_s_median",
+        "time_to_1px_s_p90",
+        "status_counts",
+        "n_not_started",
+        "reprojection_error_px_start_median",
+        "reprojection_error_px_end_median",
+    )
+    for key in keys:
+        record[key] = {}
+    for label in labels:
+        rows = variant == label
+        started = rows & (status != NOT_STARTED)
+        reached = started & np.isfinite(np.asarray(table["time_to_1px_s"], dtype=float))
+        times = np.asarray(table["time_to_1px_s"], dtype=float)[reached]
+        record["success_rate"][label] = (
+            float(np.mean(np.asarray(table["success"])[started])) if started.any() else None
+        )
+        record["time_to_1px_s_median"][label] = float(np.median(times)) if times.size else None
+        record["time_to_1px_s_p90"][label] = float(np.quantile(times, 0.9)) if times.size else None
+        names, counts = np.unique(status[rows], return_counts=True)
+        record["status_counts"][label] = {
+            str(n): int(c) for n, c in zip(names, counts, strict=True)
+        }
+        record["n_not_started"][label] = int(np.sum(rows & (status == NOT_STARTED)))
+        for which in ("start", "end"):
+            values = np.asarray(table[f"reprojection_error_px_{which}"], dtype=float)[started]
+            values = values[~np.isnan(values)]
+            record[f"reprojection_error_px_{which}_median"][label] = (
+                float(np.median(values)) if values.size else None
+            )
+    return record
+
+
+def write_table(table, path):
+    """Write a sweep table (column -> array) as Parquet (pyarrow)."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as error:
+        raise _missing(error) from None
+
+    arrays = {}
+    for name in COLUMNS:
+        values = np.asarray(table[name])
+        arrays[name] = pa.array(values.tolist() if values.dtype == object else values)
+    pq.write_table(pa.table(arrays), path)
+
+
+def read_table(path):
+    """A sweep table from ``results.parquet`` (a file or the output folder): column ->
+    numpy array (strings as object arrays)."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / TABLE_FILE
+    table = pq.read_table(path)
+    out = {}
+    for name in table.column_names:
+        column = table.column(name).to_numpy(zero_copy_only=False)
+        out[name] = column.astype(object) if column.dtype.kind in "OUS" else column
+    return out
