@@ -31,6 +31,7 @@ ORDER = [
     "systems",
     "lyapunov",
     "simulate",
+    "batched",
     "vision",
     "plant_pybullet.sensing",
     "plant_pybullet.scene",

@@ -563,10 +563,20 @@ class PaperArm(DHArm):
             self._check_batch(Qd, "Qd"),
             self._check_batch(Tau, "Tau"),
         )
-        terms, _, coriolis, gravity = self._dynamics_batch(Q, Qd)
-        residual = Tau - (coriolis @ Qd[:, :, None])[:, :, 0] - gravity
-        entries = self._solve_entries(terms, residual[:, 0], residual[:, 1], residual[:, 2])
-        return _stack_entries(entries, Tau.shape[0], (3,))
+        # entry by entry, without forming H, C or G (the batched simulator's hot path)
+        q23 = Q[:, 1] + Q[:, 2]
+        c2, c23 = np.cos(Q[:, 1]), np.cos(q23)
+        terms = self._inertia_entries(
+            c2, np.sin(Q[:, 1]), np.cos(Q[:, 2]), np.sin(Q[:, 2]), c23, np.sin(q23)
+        )
+        w1, w2, w3 = Qd[:, 0], Qd[:, 1], Qd[:, 2]
+        c = self._coriolis_entries(terms, w1, w2, w3)  # 2 C, row-major
+        g = self._gravity_entries(c2, c23)
+        r1, r2, r3 = (
+            Tau[:, i] - 0.5 * (c[3 * i] * w1 + c[3 * i + 1] * w2 + c[3 * i + 2] * w3) - g[i]
+            for i in range(3)
+        )
+        return _stack_entries(self._solve_entries(terms, r1, r2, r3), Tau.shape[0], (3,))
 
     def forward_dynamics(self, q, qd, tau, check=True):
         """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``; ``check`` as in `kinematics`."""
