@@ -23,6 +23,7 @@ from vslib.checks import held_out_poses, reprojection_errors, reprojection_error
 from vslib.config import load_config
 from vslib.errors import ConfigError
 from vslib.experiments import build_system
+from vslib.simulate import simulate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = REPO_ROOT / "data" / "experiments"
@@ -242,7 +243,7 @@ def test_a_draw_out_of_view_is_not_started():
     base = build_system(config, gain_scale=config.sampled.gain_scale)
     draw = only(sweeps.validate_sweep(TINY), feature_offset_m=0.5)
     system, problem = sweeps.perturbed_system(config, base, draw)
-    assert problem is not None and "not in view" in problem
+    assert problem is not None and "image" in problem  # it leaves the image at the start
 
 
 @pytest.mark.parametrize("name", ["one_point", "three_points", "line"])
@@ -435,3 +436,19 @@ def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
         sweeps.run_sweep(tiny_spec, runs=4, scheduler="synchronous", out=out, progress=False)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no partial folder left
+
+
+def test_a_row_is_its_run_alone(tiny_spec, synchronous):
+    """Run 5 of the sweep, rebuilt as a servo system and run by the single-run simulator,
+    ends where its adaptive row says (the batch is made from arrays, not from systems)."""
+    spec = sweeps.load_sweep(tiny_spec)
+    config = load_config(spec.experiment_path)
+    base = build_system(config, gain_scale=config.sampled.gain_scale)
+    system, problem = sweeps.perturbed_system(config, base, sweeps.draw_run(spec, 5))
+    assert problem is None
+    result = simulate(system, mode="sampled", duration=spec.duration)
+    error = np.linalg.norm(result.y[-1] - result.yd, axis=-1).max()
+    row = (synchronous.table["run"] == 5) & (synchronous.table["variant"] == "adaptive")
+    assert synchronous.table["status"][row][0] == result.status == "completed"
+    assert np.isclose(synchronous.table["final_error_px"][row][0], error, rtol=1e-9)
+    assert np.isclose(synchronous.table["stop_time_s"][row][0], result.t[-1])

@@ -152,6 +152,7 @@ COLUMNS = (
     "axis",
     *UNCERTAINTIES,
     "status",
+    "message",
     "stop_time_s",
     "time_to_1px_s",
     "final_error_px",
@@ -413,16 +414,33 @@ def perturbed_system(config, base, draw):
       moved by ``x_hat_offset_m``: a new ``theta_hat(0)`` (Eq. (9));
     * the true mount ``T_ec``: its rotation turned by ``mount_rotation_deg`` about an axis
       of the camera frame, its origin moved by ``mount_translation_m``; the true points (a
-      line: its point) moved by ``feature_offset_m``: new ``theta`` and a new goal (the
-      projection at the desired joints, as the builders make it);
+      line: its point) moved by ``feature_offset_m``: new ``theta`` (a line's direction
+      oriented by the sign rule of `vslib.experiments.build_line_system`) and a new goal,
+      the projection at the desired joints, as the builders make it;
     * ``q(0)`` moved by ``joint_offset_rad`` (the norm of the offset).
+
+    The batched engine gets the same runs as arrays (`BatchedSystems.from_base`); this
+    is one of them as a servo system, e.g. for `vslib.simulate.simulate`.
 
     Returns
     -------
     system : PointServoSystem or LineServoSystem
     problem : str or None
-        Why the draw gives no valid experiment (module docstring), or None.
+        Why the draw gives no valid experiment (module docstring), or None; the system
+        is then not meant to be run.
     """
+    system, problem = _perturbed_truth(config, base, draw)
+    if problem is not None:
+        return system, problem
+    ctrl = system.controller
+    goal, _ = system.measure(np.array(config.joints.desired))
+    controller = type(ctrl)(ctrl.feature, goal, ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
+    return replace(system, controller=controller), None
+
+
+def _perturbed_truth(config, base, draw):
+    """`perturbed_system` but the controller's goal, which stays the base's, and the
+    problem found by the start checks (`vslib.simulate.check_start`, the goal in view)."""
     sizes = draw.sizes
     estimate = config.camera.initial_estimate
     K_hat = estimated_intrinsics(estimate)
@@ -445,79 +463,55 @@ def perturbed_system(config, base, draw):
         T_ec[:3, :3] = T_ec[:3, :3] @ rotation_about(draw.mount_axis, sizes["mount_rotation_deg"])
         T_ec[:3, 3] += sizes["mount_translation_m"] * draw.mount_direction
         camera = Camera(
-            camera.au,
-            camera.av,
-            camera.u0,
-            camera.v0,
-            T_ec,
-            camera.width,
-            camera.height,
+            camera.au, camera.av, camera.u0, camera.v0, T_ec, camera.width, camera.height,
             camera.skew,
-        )
+        )  # fmt: skip
     q0 = np.array(base.q0) + sizes["joint_offset_rad"] * draw.joint_direction
-    desired = np.array(config.joints.desired)
-    feature, ctrl = base.feature, base.controller
+    feature = base.feature
     try:
         if isinstance(base, LineServoSystem):
-            system = _perturbed_line(config, base, draw, K_hat, T_hat, camera, q0, desired)
+            lines = config.features.lines
+            point_hat = np.array(lines.initial_estimate.point)
+            point_hat = point_hat + sizes["x_hat_offset_m"] * draw.x_hat_directions[0]
+            direction_hat = np.array(lines.initial_estimate.direction)
+            theta_hat0 = feature.initial_estimate(K_hat, T_hat, point_hat, direction_hat)
+            point = (
+                np.array(base.line_point) + sizes["feature_offset_m"] * draw.feature_directions[0]
+            )
+            direction = np.array(base.line_direction)
+            with np.errstate(all="ignore"):
+                b_hat0 = feature.b(q0, theta_hat0)
+                if camera.project_line(base.arm.fkine(q0), point, direction) @ b_hat0 < 0:
+                    direction = -direction  # rule 1 of the sign rule (vslib.lines)
+            theta = feature.true_parameters(camera.M, point, direction)
+            truth = {"line_point": point, "line_direction": direction}
         else:
             x_hat = np.array(config.features.points.initial_estimate)
             x_hat = x_hat + sizes["x_hat_offset_m"] * draw.x_hat_directions
             points = np.array(base.points) + sizes["feature_offset_m"] * draw.feature_directions
             theta_hat0 = feature.initial_estimate(K_hat, T_hat, x_hat)
             theta = feature.true_parameters(camera.M, points)
-            system = replace(
-                base, camera=camera, points=points, theta=theta, theta_hat0=theta_hat0, q0=q0
-            )
-            if camera is not base.camera or sizes["feature_offset_m"]:
-                goal, _ = system.measure(desired)
-                controller = type(ctrl)(feature, goal, ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
-                system = replace(system, controller=controller)
-    except SingularEstimateError as error:
-        return base, f"{error}"
+            truth = {"points": points}
+    except VslibError as error:
+        return base, f"the draw gives no valid parameters: {error}"
+    system = replace(base, camera=camera, theta=theta, theta_hat0=theta_hat0, q0=q0, **truth)
+    return system, _start_problem(system, np.array(config.joints.desired))
+
+
+def _start_problem(system, desired):
+    """None if the run can start (`vslib.simulate.check_start`) and its goal is in view,
+    else ``"estimated_depth_nonpositive"`` or the reason it is not a valid experiment."""
+    try:
+        check_start(system)
+    except SingularEstimateError:
+        return "estimated_depth_nonpositive"
+    except VslibError as error:
+        return f"not a valid start: {error}"
     with np.errstate(all="ignore"):
         image, depth = system.measure(desired)
     if not (np.all(depth > 0) and system.image_clearance(image) >= 0):
-        return system, "the true feature is not in view at the desired joints"
-    return system, None
-
-
-def _perturbed_line(config, base, draw, K_hat, T_hat, camera, q0, desired):
-    """The line twin of `perturbed_system`'s point branch (the sign rule of
-    `vslib.experiments.build_line_system`)."""
-    sizes, feature, ctrl = draw.sizes, base.feature, base.controller
-    lines = config.features.lines
-    point_hat = (
-        np.array(lines.initial_estimate.point) + sizes["x_hat_offset_m"] * draw.x_hat_directions[0]
-    )
-    theta_hat0 = feature.initial_estimate(
-        K_hat, T_hat, point_hat, np.array(lines.initial_estimate.direction)
-    )
-    point = np.array(base.line_point) + sizes["feature_offset_m"] * draw.feature_directions[0]
-    direction = np.array(base.line_direction)
-    with np.errstate(all="ignore"):
-        b_hat0 = feature.b(q0, theta_hat0)
-        if camera.project_line(base.arm.fkine(q0), point, direction) @ b_hat0 < 0:
-            direction = -direction
-    theta = feature.true_parameters(camera.M, point, direction)
-    nd = camera.project_line(base.arm.fkine(desired), point, direction)
-    controller = type(ctrl)(feature, nd, ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
-    return replace(
-        base,
-        camera=camera,
-        line_point=point,
-        line_direction=direction,
-        controller=controller,
-        theta=theta,
-        theta_hat0=theta_hat0,
-        q0=q0,
-    )
-
-
-def _with_Gamma(system, Gamma):
-    ctrl = system.controller
-    controller = type(ctrl)(ctrl.feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, Gamma)
-    return replace(system, controller=controller)
+        return "the true feature is not in view at the desired joints"
+    return None
 
 
 # -- the work of one task ---------------------------------------------------------------
@@ -602,70 +596,60 @@ def _run_chunk(job, start, stop):
     spec, prepared = job.spec, _prepare(job)
     base, config = prepared.base, prepared.config
     n_points = getattr(base.feature, "n_points", 1)
-    runs, draws, systems, notes = [], [], [], []
+    desired = np.array(config.joints.desired)
+    draws, systems, problems = [], [], []
     for index in range(start, stop):
         draw = draw_run(spec, index, n_points, base.arm.n)
-        system, problem = perturbed_system(config, base, draw)
-        status = None
-        if problem is None:
-            try:
-                check_start(system)
-            except SingularEstimateError:
-                status = "estimated_depth_nonpositive"
-            except VslibError:
-                status = NOT_STARTED
-        else:
-            status = NOT_STARTED
-        runs.append(index)
+        system, problem = _perturbed_truth(config, base, draw)
         draws.append(draw)
         systems.append(system)
-        notes.append(status)
+        problems.append(problem)
+    count = len(draws)
+    live = np.array([problem is None for problem in problems])
+    runs = [systems[i] for i in np.flatnonzero(live)]
+    arrays = {}
+    if runs:
+        arrays = {
+            "theta_hat0": np.array([s.theta_hat0 for s in runs]),
+            "theta": np.array([s.theta for s in runs]),
+            "M": np.array([s.camera.M for s in runs]),
+            "q0": np.array([s.q0 for s in runs]),
+            "q_desired": np.repeat(desired[None], len(runs), axis=0),
+        }
+        if isinstance(base, LineServoSystem):
+            arrays["line_point"] = np.array([s.line_point for s in runs])
+            arrays["line_direction"] = np.array([s.line_direction for s in runs])
+        else:
+            arrays["points"] = np.array([s.points for s in runs])
     timing = {"build": time.perf_counter() - clock, "engine": 0.0, "reprojection": 0.0}
-    live = [i for i, note in enumerate(notes) if note is None]
-    count = len(runs)
-    theta = np.array([s.theta for s in systems])
-    theta_hat0 = np.array([s.theta_hat0 for s in systems])
     clock = time.perf_counter()
     start_error = np.full(count, np.nan)
-    if live:
-        start_error[live] = _median_rows(
-            reprojection_errors_batch(base, theta_hat0[live], prepared.poses, theta[live])
+    if runs:
+        errors = reprojection_errors_batch(
+            base, arrays["theta_hat0"], prepared.poses, arrays["theta"]
         )
+        start_error[live] = _median_rows(errors)
     timing["reprojection"] += time.perf_counter() - clock
-    gain_scale = config.sampled.gain_scale
     by_time = spec.success.by_time_s if spec.success.by_time_s is not None else job.duration
+    base_Gamma = config.gains.Gamma
     parts = []
     for label, controller, Gamma in spec.variants:
-        part = {
-            "status": np.array([note or "completed" for note in notes], dtype=object),
-            **{
-                name: np.full(count, np.nan)
-                for name in (
-                    "stop_time_s",
-                    "time_to_1px_s",
-                    "final_error_px",
-                    "joint_error_rad",
-                    "reprojection_error_px_end",
-                )
-            },
-        }
+        part = _empty_part(problems)
         part["reprojection_error_px_start"] = (
-            np.zeros(count) if controller == "calibrated" else start_error.copy()
+            np.where(live, 0.0, np.nan) if controller == "calibrated" else start_error.copy()
         )
-        part["reprojection_error_px_start"][[i for i in range(count) if i not in set(live)]] = (
-            np.nan
-        )
-        for i, note in enumerate(notes):
-            if note == "estimated_depth_nonpositive":
-                part["stop_time_s"][i] = 0.0
-        if live:
-            chosen = [
-                systems[i] if Gamma is None else _with_Gamma(systems[i], Gamma * gain_scale)
-                for i in live
-            ]
+        if runs:
+            clock = time.perf_counter()
+            gains = (
+                {}
+                if Gamma is None
+                else {"Gamma": np.full(len(runs), Gamma * config.sampled.gain_scale)}
+            )
+            batch = batched.BatchedSystems.from_base(base, **arrays, **gains)
+            timing["build"] += time.perf_counter() - clock
             clock = time.perf_counter()
             result = batched.simulate_batch(
-                chosen,
+                batch,
                 duration=job.duration,
                 controller=controller,
                 trace_dt=spec.trace_dt,
@@ -673,41 +657,63 @@ def _run_chunk(job, start, stop):
             )
             timing["engine"] += time.perf_counter() - clock
             part["status"][live] = np.asarray(result.status, dtype=object)
+            part["message"][live] = np.asarray(result.message, dtype=object)
             for name in ("stop_time_s", "time_to_1px_s", "final_error_px", "joint_error_rad"):
                 part[name][live] = np.asarray(getattr(result, name), dtype=float)
             clock = time.perf_counter()
             end = reprojection_errors_batch(
-                base, np.asarray(result.theta_hat_end, dtype=float), prepared.poses, theta[live]
+                base, np.asarray(result.theta_hat_end, dtype=float), prepared.poses, arrays["theta"]
             )
             part["reprojection_error_px_end"][live] = _median_rows(end)
             timing["reprojection"] += time.perf_counter() - clock
-        first = part["time_to_1px_s"]
         part["success"] = (
             (part["status"] == "completed")
-            & (np.nan_to_num(first, nan=np.inf) <= by_time)
+            & (np.nan_to_num(part["time_to_1px_s"], nan=np.inf) <= by_time)
             & (np.nan_to_num(part["final_error_px"], nan=np.inf) < spec.success.tolerance_px)
         )
         part["variant"] = np.full(count, label, dtype=object)
         part["controller"] = np.full(count, controller, dtype=object)
-        base_Gamma = config.gains.Gamma
-        part["Gamma"] = np.full(
-            count,
-            float(Gamma)
-            if Gamma is not None
-            else (float(base_Gamma) if np.ndim(base_Gamma) == 0 else np.nan),
+        written = (
+            Gamma if Gamma is not None else (base_Gamma if np.ndim(base_Gamma) == 0 else np.nan)
         )
-        part["run"] = np.array(runs, dtype=np.int64)
+        part["Gamma"] = np.full(count, float(written))
+        part["run"] = np.arange(start, stop, dtype=np.int64)
         part["axis"] = np.array([d.axis for d in draws], dtype=object)
         for name in UNCERTAINTIES:
             part[name] = np.array([d.sizes[name] for d in draws], dtype=float)
         parts.append(part)
     # rows ordered by run, then variant
-    columns = {}
-    n_variants = len(parts)
-    for name in COLUMNS:
-        stacked = np.stack([part[name] for part in parts], axis=1)  # (count, variants)
-        columns[name] = stacked.reshape(count * n_variants)
-    return {"columns": columns, "timing": timing, "rows": count * n_variants, "runs": count}
+    columns = {
+        name: np.stack([part[name] for part in parts], axis=1).reshape(count * len(parts))
+        for name in COLUMNS
+    }
+    return {"columns": columns, "timing": timing, "rows": count * len(parts), "runs": count}
+
+
+def _empty_part(problems):
+    """The columns of runs that were not simulated: ``"not_started"`` (or
+    ``"estimated_depth_nonpositive"`` at ``t = 0``) with their reason; NaN numbers."""
+    count = len(problems)
+    part = {name: np.full(count, np.nan) for name in _NUMBERS}
+    status = [
+        None if p is None else (p if p == "estimated_depth_nonpositive" else NOT_STARTED)
+        for p in problems
+    ]
+    part["status"] = np.array(status, dtype=object)
+    words = {"estimated_depth_nonpositive": "an estimated depth is not positive at t = 0 s"}
+    part["message"] = np.array([None if p is None else words.get(p, p) for p in problems], object)
+    part["stop_time_s"][part["status"] == "estimated_depth_nonpositive"] = 0.0
+    return part
+
+
+_NUMBERS = (
+    "stop_time_s",
+    "time_to_1px_s",
+    "final_error_px",
+    "joint_error_rad",
+    "reprojection_error_px_start",
+    "reprojection_error_px_end",
+)
 
 
 # -- the sweep --------------------------------------------------------------------------

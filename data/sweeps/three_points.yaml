@@ -1,0 +1,35 @@
+# Sweep over experiment B (Sec. V.B, three points): the paper's initial estimates perturbed,
+# and the true mount, the true points and the initial joints perturbed, with the adaptive controller at
+# the paper's Gamma and at a small Gamma, the same controller with a frozen estimate, and
+# with the true parameters (calibrated). Each value says where it comes from: "paper"
+# (Sec. V.B of Wang, Liu, Zhou, T-RO 2008) or "our choice". Read by vslib.sweeps.load_sweep,
+# which refuses unknown keys (the format: the docstring of vslib/sweeps.py).
+
+sweep: three_points
+description: >-
+  Experiment B with perturbed initial estimates, mount, points and initial joints.
+experiment: ../experiments/three_points.yaml   # paper Sec. V.B (its base values; see that file)
+runs: 1000                       # our choice: the default size (vslib sweep --runs overrides)
+seed: 0                          # our choice
+design: axes                     # our choice: each run perturbs one quantity (region of attraction per axis)
+controllers: [adaptive, frozen, calibrated]   # paper (adaptive) and two baselines, our choice
+Gamma_variants:
+  small: 100.0                   # our choice: Gamma 100 times smaller than the paper's 10000
+duration: null                   # the experiment's sampled.duration (8 s, our choice there)
+trace_dt: 0.1                    # our choice: s between points of the error trace
+chunk_size: 500                  # our choice: runs per Dask task
+success:
+  tolerance_px: 1.0              # our choice (the paper's figures converge to ~0 px)
+  by_time_s: null                # our choice: below 1 px at some time before the end, to the end
+reprojection:
+  poses: 50                      # our choice: held-out poses for the reprojection error
+  seed: 0                        # our choice
+  spread: 0.3                    # our choice: rad around q(0), as vslib.checks.held_out_poses
+uncertainty:                     # the size of each is drawn uniformly in [low, high] (our choice)
+  intrinsics_pct: {low: 0.0, high: 50.0}        # our choice: au, av, u0, v0 of the paper's K_hat, +-%
+  T_hat_rotation_deg: {low: 0.0, high: 30.0, axis: random}   # our choice: the paper's T_hat turned
+  x_hat_offset_m: {low: 0.0, high: 0.5}         # our choice: each of the paper's x_hat moved (m)
+  mount_rotation_deg: {low: 0.0, high: 2.0}     # our choice: the true camera turned in its mount
+  mount_translation_m: {low: 0.0, high: 0.01}   # our choice: the true camera moved in its mount (m)
+  feature_offset_m: {low: 0.0, high: 0.01}      # our choice: each true point moved (m)
+  joint_offset_rad: {low: 0.0, high: 0.02}      # our choice: q(0) moved (norm, rad)
