@@ -108,10 +108,6 @@ def test_shipped_specs_load(path):
         ({"controllers": ["adaptive", "greedy"]}, "tiny.yaml: controllers[1]: must be one of"),
         ({"controllers": ["frozen", "frozen"]}, "controllers: frozen given more than once"),
         ({"controllers": []}, "tiny.yaml: controllers:"),
-        (
-            {"controllers": ["frozen"]},
-            "Gamma_variants: Gamma variants are adaptive runs: add adaptive to controllers",
-        ),
         ({"Gamma_variants": {"small": -1.0}}, "tiny.yaml: Gamma_variants.small: must be positive"),
         ({"Gamma_variants": {"a b": 1.0}}, "Gamma_variants.a b: 'a b' is not a plain name"),
         ({"uncertainty": {}}, "tiny.yaml: perturbs nothing"),

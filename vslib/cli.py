@@ -8,8 +8,8 @@ and sets ``func``, the function that runs it and returns the exit code:
   run one experiment and write ``summary.json``, ``arrays.npz`` and its figures into
   ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
 * ``vslib sweep SPEC [--runs N] [--scheduler ADDRESS] [--out DIR] [--workers N]
-  [--chunk-size N]``: a Monte-Carlo sweep (`vslib.sweeps`) on Dask, its table written as
-  Parquet with ``summary.json`` into ``DIR`` (atomically);
+  [--chunk-size N] [--controllers A,B]``: a Monte-Carlo sweep (`vslib.sweeps`) on Dask,
+  its table written as Parquet with ``summary.json`` into ``DIR`` (atomically);
 * ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR] [-j N]``: run the
   notebooks of a checkout through papermill (``make figures``).
 
@@ -151,6 +151,11 @@ def add_sweep(subparsers) -> None:
         "--chunk-size", type=int, metavar="N", help="runs per task (default the spec's)"
     )
     parser.add_argument(
+        "--controllers",
+        metavar="A,B",
+        help="only these of the spec's controllers and Gamma variants (e.g. adaptive)",
+    )
+    parser.add_argument(
         "--no-progress", action="store_false", dest="progress", help="no progress bar"
     )
     parser.set_defaults(func=sweep)
@@ -166,6 +171,7 @@ def sweep(args) -> int:
         chunk_size=args.chunk_size,
         out=args.out,
         progress=args.progress,
+        controllers=None if args.controllers is None else args.controllers.split(","),
     )
     summary = result.summary
     print(

@@ -44,22 +44,24 @@ experiment file, relative to the sweep file), ``runs`` (int, 1..MAX_RUNS), ``see
 >= 0), ``design`` (``axes``: each run perturbs one quantity, drawn per run, so that the
 success rate along each axis is the region of attraction along it; ``joint``: every
 quantity at once), ``controllers`` (a non-empty list of `CONTROLLERS`, no repeats),
-``Gamma_variants`` (name -> positive ``Gamma`` as written in the experiment file, before
-``gain_scale``; default none), ``duration`` (s, default the experiment's
-``sampled.duration``), ``trace_dt`` (s, the error trace's grid, default 0.1),
-``chunk_size`` (runs per task, default 500), ``success`` {``tolerance_px`` > 0 (default
-1), ``by_time_s`` (default the duration)}: a run succeeds when it completed and its error
-is below ``tolerance_px`` from some time no later than ``by_time_s`` to the end;
-``reprojection`` {``poses`` (default 50), ``seed`` (default 0), ``spread`` rad (default
-0.3)}: the held-out poses of `vslib.checks.held_out_poses`, the same for every run;
-``uncertainty``: any of `UNCERTAINTIES`, each ``{low, high}`` (the size is drawn uniformly
-in ``[low, high]``, our choice) and, for ``T_hat_rotation_deg``, ``axis`` (``random`` or
-``optical``). Absent quantities are not perturbed.
+``Gamma_variants`` (name -> positive scalar ``Gamma`` as written in the experiment file,
+before ``gain_scale``: adaptive runs labelled ``adaptive_<name>``; default none),
+``duration`` (s, default the experiment's ``sampled.duration``), ``trace_dt`` (s, the
+error trace's grid, default 0.1), ``chunk_size`` (runs per task, default 500),
+``success`` {``tolerance_px`` > 0 (default 1), ``by_time_s`` (default the duration)}: a
+run succeeds when it completed and its error is below ``tolerance_px`` from some time no
+later than ``by_time_s`` to the end; ``reprojection`` {``poses`` (default 50), ``seed``
+(default 0), ``spread`` rad (default 0.3)}: the held-out poses of
+`vslib.checks.held_out_poses`, the same for every run; ``uncertainty``: any of
+`UNCERTAINTIES`, each ``{low, high}`` (the size is drawn uniformly in ``[low, high]``,
+our choice) and, for ``T_hat_rotation_deg``, ``axis`` (``random`` or ``optical``).
+Absent quantities are not perturbed.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import re
@@ -279,8 +281,6 @@ class SweepSpec(Section):
 
     @_model_validator(mode="after")
     def _consistent(self):
-        if self.Gamma_variants and "adaptive" not in self.controllers:
-            _fail("Gamma variants are adaptive runs: add adaptive to controllers", "Gamma_variants")
         if not self.uncertainty.active:
             _fail("perturbs nothing: give at least one of " + ", ".join(UNCERTAINTIES))
         return self
@@ -778,8 +778,6 @@ def _run_dask(job, chunks, bar, client):
 
 def _open_client(scheduler, workers):
     """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
-    import logging
-
     try:
         from distributed import Client, LocalCluster
     except ImportError as error:
@@ -811,6 +809,7 @@ def run_sweep(
     out=None,
     progress=True,
     client=None,
+    controllers=None,
 ):
     """Run a sweep and return its `SweepResult` (and write it into ``out``).
 
@@ -836,6 +835,8 @@ def run_sweep(
         A progress bar of the runs done (tqdm, on stderr).
     client : distributed.Client, optional
         Use this client (not closed here) instead of ``scheduler``.
+    controllers : sequence of str, optional
+        Run only these of the spec's variants (labels of `SweepSpec.variants`).
 
     Raises
     ------
@@ -851,6 +852,8 @@ def run_sweep(
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers: must be a positive integer, got {workers!r}")
+    if controllers is not None:
+        spec = _only(spec, controllers)
     job = make_job(spec)
     chunks = _chunks(runs, chunk_size)
     closing = []
@@ -911,6 +914,26 @@ def run_sweep(
             shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
             summary = write_summary(folder, summary)
     return SweepResult(table=table, summary=summary, out_dir=out_dir)
+
+
+def _only(spec, labels):
+    """``spec`` with only the variants ``labels`` (a copy, validated again)."""
+    known = [label for label, _, _ in spec.variants]
+    labels = list(labels)
+    unknown = [label for label in labels if label not in known]
+    if unknown or not labels:
+        raise ConfigError(
+            f"controllers: {', '.join(unknown) or 'none given'}: not a variant of"
+            f" {spec.source} (its variants: {', '.join(known)})"
+        )
+    raw = spec.model_dump()
+    raw["controllers"] = [name for name in spec.controllers if name in labels]
+    raw["Gamma_variants"] = {
+        name: value for name, value in spec.Gamma_variants.items() if f"adaptive_{name}" in labels
+    }
+    if not raw["controllers"]:  # only Gamma variants: keep the validator's non-empty rule
+        raise ConfigError("controllers: give at least one of " + ", ".join(spec.controllers))
+    return validate_sweep(raw, spec.source, base_dir=spec._base_dir)
 
 
 def summarize_sweep(spec, table, runs=None):

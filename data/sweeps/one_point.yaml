@@ -14,7 +14,7 @@ seed: 0                          # our choice
 design: axes                     # our choice: each run perturbs one quantity (region of attraction per axis)
 controllers: [adaptive, frozen, calibrated]   # paper (adaptive) and two baselines, our choice
 Gamma_variants:
-  small: 50.0                    # our choice: Gamma 100 times smaller than the paper's 5000
+  small: 500.0                   # our choice: Gamma 10 times smaller than the paper's 5000 (50 diverges)
 duration: null                   # the experiment's sampled.duration (8 s, our choice there)
 trace_dt: 0.1                    # our choice: s between points of the error trace
 chunk_size: 500                  # our choice: runs per Dask task
