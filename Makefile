@@ -84,6 +84,7 @@ lab: $(LAB_STAMP)
 
 bench: venv
 	$(BIN)/python benchmarks/bench_control_step.py
+	$(BIN)/python benchmarks/bench_batched.py
 
 lint: venv
 	$(BIN)/ruff check .

@@ -804,8 +804,10 @@ class _Frames:
                 self.S[grow] += part @ W[~full]
                 self.s[grow] += (part @ c[~full][:, :, None])[:, :, 0]
         else:
-            self.S[rows] += weighted @ W
-            self.s[rows] += (weighted @ c[:, :, None])[:, :, 0]
+            every = rows.size == self.S.shape[0]  # every run (the time policy): no gather
+            where = slice(None) if every else rows
+            self.S[where] += weighted @ W
+            self.s[where] += (weighted @ c[:, :, None])[:, :, 0]
         self.n_records[rows] = np.minimum(self.n_records[rows] + 1, self.k)
         self.n_log[rows] += 1
         self.last_q[rows] = q
@@ -1049,9 +1051,13 @@ def _as_batch(systems):
 
 
 def _finite_rows(*arrays):
+    """Which rows (runs) of all ``arrays`` are finite."""
     finite = None
     for array in arrays:
-        rows = np.all(np.isfinite(array.reshape(array.shape[0], -1)), axis=1)
+        flat = array.reshape(array.shape[0], -1)
+        rows = np.isfinite(flat.sum(axis=1))  # a non-finite entry makes its row's sum so
+        if not rows.all():  # and so may an overflowing sum of finite entries: look closer
+            rows[~rows] = np.all(np.isfinite(flat[~rows]), axis=1)
         finite = rows if finite is None else finite & rows
     return finite
 

@@ -332,6 +332,34 @@ class PaperArm(DHArm):
         entries = np.array(te + jac)  # one array for both (cheaper than two)
         return entries[:16].reshape(4, 4), entries[16:].reshape(6, 3)
 
+    def _inverse_pose_entries(self, c1, s1, c3, s3, c23, s23):
+        """Entries of ``R`` (9, row-major), ``xi`` (3), ``dR`` (27: entry by joint) and
+        ``dxi`` (9: entry by joint) from the cosines and sines of ``q1``, ``q3`` and
+        ``q2 + q3``: floats for one sample, ``(T,)`` arrays for many; one formula for both."""
+        l2, l3 = self.lengths
+        h = self.shoulder_height
+        c1c23, s1c23, c1s23, s1s23 = c1 * c23, s1 * c23, c1 * s23, s1 * s23
+        along = l2 * s3 - h * c23  # xi_2, and dxi_1/dq3
+        across = l2 * c3 + h * s23  # -(xi_1 + l3), and dxi_2/dq3
+        return (
+            c1c23, s1c23, s23, -c1s23, -s1s23, c23, s1, -c1, 0.0,  # R, row-major
+            -(across + l3), along, 0.0,  # xi
+            # dR: entry (row-major) by joint
+            -s1c23, -c1s23, -c1s23,
+            c1c23, -s1s23, -s1s23,
+            0.0, c23, c23,
+            s1s23, -c1c23, -c1c23,
+            -c1s23, -s1c23, -s1c23,
+            0.0, -s23, -s23,
+            c1, 0.0, 0.0,
+            s1, 0.0, 0.0,
+            0.0, 0.0, 0.0,
+            # dxi: entry by joint
+            0.0, -h * c23, along,
+            0.0, h * s23, across,
+            0.0, 0.0, 0.0,
+        )  # fmt: skip
+
     def inverse_pose_columns(self, q):
         """`vslib.robots.inverse_pose_columns` in closed form: ``Te^-1 = [[R, xi], [0, 1]]``
         (Eq. (2)) and its derivatives, ``(R (3, 3), xi (3,), dR (9, 3), dxi (3, 3))``.
@@ -343,39 +371,44 @@ class PaperArm(DHArm):
         """
         q1, q2, q3 = q
         q23 = q2 + q3
-        c1, s1 = math.cos(q1), math.sin(q1)
-        c3, s3 = math.cos(q3), math.sin(q3)
-        c23, s23 = math.cos(q23), math.sin(q23)
-        l2, l3 = self.lengths
-        h = self.shoulder_height
-        c1c23, s1c23, c1s23, s1s23 = c1 * c23, s1 * c23, c1 * s23, s1 * s23
-        along = l2 * s3 - h * c23  # xi_2, and dxi_1/dq3
-        across = l2 * c3 + h * s23  # -(xi_1 + l3), and dxi_2/dq3
         entries = np.array(
-            (
-                c1c23, s1c23, s23, -c1s23, -s1s23, c23, s1, -c1, 0.0,  # R, row-major
-                -(across + l3), along, 0.0,  # xi
-                # dR: entry (row-major) by joint
-                -s1c23, -c1s23, -c1s23,
-                c1c23, -s1s23, -s1s23,
-                0.0, c23, c23,
-                s1s23, -c1c23, -c1c23,
-                -c1s23, -s1c23, -s1c23,
-                0.0, -s23, -s23,
-                c1, 0.0, 0.0,
-                s1, 0.0, 0.0,
-                0.0, 0.0, 0.0,
-                # dxi: entry by joint
-                0.0, -h * c23, along,
-                0.0, h * s23, across,
-                0.0, 0.0, 0.0,
-            )
-        )  # fmt: skip
+            self._inverse_pose_entries(
+                math.cos(q1),
+                math.sin(q1),
+                math.cos(q3),
+                math.sin(q3),
+                math.cos(q23),
+                math.sin(q23),
+            )  # fmt: skip
+        )
         return (
             entries[:9].reshape(3, 3),
             entries[9:12],
             entries[12:39].reshape(9, 3),
             entries[39:].reshape(3, 3),
+        )
+
+    def inverse_pose_derivatives_batch(self, Q):
+        """`vslib.robots.inverse_pose_derivatives_batch` in closed form (the formulas of
+        `inverse_pose_columns`, evaluated on arrays): ``R (T, 3, 3)``, ``xi (T, 3)``,
+        ``dR (T, 3, 3, 3)`` with ``dR[t, k] = dR/dq_k``, ``dxi (T, 3, 3)`` with
+        ``dxi[t, k] = dxi/dq_k``."""
+        Q = self._check_batch(Q)
+        count = Q.shape[0]
+        q23 = Q[:, 1] + Q[:, 2]
+        entries = self._inverse_pose_entries(
+            np.cos(Q[:, 0]), np.sin(Q[:, 0]), np.cos(Q[:, 2]), np.sin(Q[:, 2]),
+            np.cos(q23), np.sin(q23),
+        )  # fmt: skip
+        rows = np.empty((len(entries), count))  # entry-major: contiguous writes
+        for i, entry in enumerate(entries):
+            rows[i] = entry
+        columns = rows.T
+        return (
+            columns[:, :9].reshape(count, 3, 3),
+            columns[:, 9:12].copy(),
+            columns[:, 12:39].reshape(count, 3, 3, 3).transpose(0, 3, 1, 2),
+            columns[:, 39:].reshape(count, 3, 3).transpose(0, 2, 1),
         )
 
     def kinematics_batch(self, Q):
@@ -702,7 +735,13 @@ def inverse_pose_derivatives_batch(arm, Q):
     xi : ndarray, shape (T, 3)
     dR : ndarray, shape (T, n, 3, 3)
     dxi : ndarray, shape (T, n, 3)
+
+    An arm with a closed form of its own (`PaperArm.inverse_pose_derivatives_batch`)
+    gives it.
     """
+    closed_form = getattr(arm, "inverse_pose_derivatives_batch", None)
+    if closed_form is not None:
+        return closed_form(Q)
     te, jac = kinematics_batch(arm, Q)
     count, n = jac.shape[0], jac.shape[2]
     rotation = te[:, :3, :3].transpose(0, 2, 1)
