@@ -274,7 +274,11 @@ def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_p
     assert summary["variants"] == variants
     for key in ("success_rate", "time_to_1px_s_median", "time_to_1px_s_p90", "status_counts"):
         assert list(summary[key]) == variants
-    assert (tmp_path / "out" / sweeps.SPEC_FILE).read_text() == tiny_spec.read_text()
+    written = sweeps.load_sweep(tmp_path / "out" / sweeps.SPEC_FILE)
+    assert written.experiment_path == tmp_path / "out" / sweeps.EXPERIMENT_FILE
+    original = sweeps.load_sweep(tiny_spec)
+    assert written.model_dump(exclude={"experiment"}) == original.model_dump(exclude={"experiment"})
+    assert sweeps.make_job(written).key  # the folder can be run again
 
 
 def test_table_rows_and_columns(synchronous):

@@ -72,6 +72,11 @@ __all__ = [
     "plot_line_initial_desired",
     "plot_normal_error",
     "plot_line_trajectory",
+    "SWEEP_AXIS_LABELS",
+    "plot_success_by_size",
+    "plot_time_to_tolerance",
+    "plot_status_counts",
+    "plot_reprojection_change",
 ]
 
 #: Column width (inches) that `save_figure` scales figures to inside `paper_style`.
@@ -1379,3 +1384,210 @@ def paper_style(columns=1):
             yield width
     finally:
         _PAPER_WIDTH.reset(token)
+
+
+# -- sweeps (notebook 07) ---------------------------------------------------------------
+#: Axis labels of the uncertain quantities of a sweep (`vslib.sweeps.UNCERTAINTIES`).
+SWEEP_AXIS_LABELS = {
+    "intrinsics_pct": "error of each intrinsic of K̂ (%)",
+    "T_hat_rotation_deg": "rotation of T̂ (deg)",
+    "x_hat_offset_m": "offset of x̂ (m)",
+    "mount_rotation_deg": "rotation of the true mount (deg)",
+    "mount_translation_m": "offset of the true mount (m)",
+    "feature_offset_m": "offset of the true feature (m)",
+    "joint_offset_rad": "offset of q(0) (rad, norm)",
+}
+
+
+#: Line styles of successive controllers of a sweep (their curves often coincide).
+_VARIANT_STYLES = (
+    {"ls": "-", "marker": "o", "lw": 2.4, "ms": 5},
+    {"ls": "--", "marker": "s", "lw": 1.8, "ms": 4},
+    {"ls": ":", "marker": "^", "lw": 1.8, "ms": 4},
+    {"ls": "-.", "marker": "v", "lw": 1.2, "ms": 3},
+)
+
+
+def _variant_style(i, markers=True):
+    style = dict(_VARIANT_STYLES[i % len(_VARIANT_STYLES)], color=_colour(i))
+    if not markers:
+        style.pop("marker")
+        style.pop("ms")
+    return style
+
+
+def _finite_pairs(x, y):
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    keep = np.isfinite(x) & np.isfinite(y)
+    return x[keep], y[keep]
+
+
+def plot_success_by_size(curves, *, title="Success rate against the size of each uncertainty"):
+    """The region of attraction along each axis: success rate against the size of one
+    uncertainty, one panel per quantity, one line per controller.
+
+    Parameters
+    ----------
+    curves : dict
+        Quantity name (`SWEEP_AXIS_LABELS`) -> controller label -> ``(centres, rate,
+        count)`` of `vslib.sweeps.success_by_size` (bins without runs, NaN, are not
+        drawn).
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    names = list(curves)
+    ncols = min(4, max(1, len(names)))
+    nrows = max(1, math.ceil(len(names) / ncols))
+    fig, axes = _subplots(nrows, ncols, size=(3.0 * ncols, 2.5 * nrows + 0.8), squeeze=False)
+    labels = []
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        for i, (label, (centres, rate, _count)) in enumerate(curves[name].items()):
+            x, y = _finite_pairs(centres, rate)
+            ax.plot(x, y, label=label, **_variant_style(i))
+            if label not in labels:
+                labels.append(label)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel(SWEEP_AXIS_LABELS.get(name, name.replace("_", " ")), fontsize=8)
+        ax.set_ylabel("success rate")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_axis_off()
+    handles = [Line2D([], [], **_variant_style(i)) for i in range(len(labels))]
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    fig.suptitle(title)
+    return fig
+
+
+def _panels(count, width, height):
+    """A row of ``count`` panels (constrained layout) and their axes, flat."""
+    fig, axes = _subplots(1, count, size=(width * count, height), squeeze=False)
+    return fig, list(axes.ravel())
+
+
+def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
+    """The distribution of the time to reach the tolerance: for each controller the
+    fraction of the runs that started whose error stays below ``threshold`` from time
+    ``t`` on (an empirical distribution that ends at the fraction that got there).
+
+    Parameters
+    ----------
+    panels : dict
+        Panel title (an experiment) -> controller label -> ``(time_to_1px_s of the runs
+        that got below, number of runs that started)`` (`vslib.sweeps.times_to_tolerance`).
+    threshold : float or dict
+        The tolerance (px), for the axis label; a dict gives one per panel.
+    duration : float or dict, optional
+        The simulated time (s), the right end of the axis; a dict gives one per panel.
+    title : str, optional
+    """
+    fig, axes = _panels(len(panels), 4.2, 4.4)
+    labels = []
+    for ax, (name, times) in zip(axes, panels.items(), strict=True):
+        tolerance = threshold[name] if isinstance(threshold, dict) else threshold
+        end_time = duration.get(name) if isinstance(duration, dict) else duration
+        for i, (label, (values, started)) in enumerate(times.items()):
+            values = np.sort(np.asarray(values, dtype=float)[np.isfinite(values)])
+            if started <= 0:
+                continue
+            fraction = np.arange(1, values.size + 1) / started
+            end = end_time if end_time else (values[-1] if values.size else 0.0)
+            x = np.concatenate([[0.0], values, [end]])
+            y = np.concatenate([[0.0], fraction, fraction[-1:] if values.size else [0.0]])
+            ax.step(x, y, where="post", **_variant_style(i, markers=False))
+            if label not in labels:
+                labels.append(label)
+        if end_time:
+            ax.set_xlim(0.0, end_time)
+        ax.set_ylim(0.0, 1.02)
+        ax.set_xlabel(f"time from which the error stays below {tolerance:g} px (s)", fontsize=8)
+        ax.set_ylabel("fraction of the runs that started")
+        ax.grid(alpha=0.3)
+        ax.set_title(name)
+    handles = [Line2D([], [], **_variant_style(i, markers=False)) for i in range(len(labels))]
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    fig.suptitle(title or "Time to reach the tolerance")
+    return fig
+
+
+def plot_status_counts(panels, *, title="How the runs ended"):
+    """Failure modes: the number of runs of each status (in words, `STATUS_WORDS`; a
+    draw that gave no valid experiment is "not started"), per controller, as bars.
+
+    Parameters
+    ----------
+    panels : dict
+        Panel title (an experiment) -> controller label -> status -> number of runs
+        (``status_counts`` of a sweep's summary).
+    """
+    statuses = []
+    for counts in panels.values():
+        for per_status in counts.values():
+            statuses += [s for s in per_status if s not in statuses]
+    most = max((len(counts) for counts in panels.values()), default=1)
+    fig, axes = _panels(len(panels), 3.6, 1.8 + 0.16 * most * max(1, len(statuses)))
+    height = 0.8 / max(1, len(statuses))
+    for ax, (name, counts) in zip(axes, panels.items(), strict=True):
+        labels = list(counts)
+        rows = np.arange(len(labels))
+        for j, status in enumerate(statuses):
+            values = [counts[label].get(status, 0) for label in labels]
+            offset = (j - (len(statuses) - 1) / 2) * height
+            ax.barh(rows + offset, values, height=height, color=_colour(j))
+        ax.set_yticks(rows, labels)
+        ax.invert_yaxis()
+        ax.set_xlabel("number of runs")
+        ax.grid(alpha=0.3, axis="x")
+        ax.set_title(name)
+    handles = [Patch(color=_colour(j)) for j in range(len(statuses))]
+    words = [status_words(status) for status in statuses]
+    ncol = min(3, max(1, len(statuses)))
+    fig.legend(handles, words, loc="outside lower center", ncol=ncol, frameon=False)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_reprojection_change(panels, *, title="Does the estimated model improve?"):
+    """Reprojection error of the estimate at the end of each run against the start
+    (median over held-out poses, px, log scales), one colour per controller; below the
+    diagonal the model improved. Runs whose error is not finite (a model that puts the
+    feature behind its camera) are counted in the legend, not drawn.
+
+    Parameters
+    ----------
+    panels : dict
+        Panel title (an experiment) -> controller label -> ``(start (R,), end (R,))``
+        (`vslib.sweeps.reprojection_pairs`).
+    """
+    fig, axes = _panels(len(panels), 4.2, 5.2)
+    for ax, (name, pairs) in zip(axes, panels.items(), strict=True):
+        low, high = np.inf, 0.0
+        for i, (label, (start, end)) in enumerate(pairs.items()):
+            start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+            keep = np.isfinite(start) & np.isfinite(end) & (start > 0) & (end > 0)
+            better = int(np.sum(end[keep] < start[keep]))
+            dropped = int(np.sum(~keep))
+            extra = f", {dropped} not finite" if dropped else ""
+            text = f"{label}: {better} of {int(keep.sum())} improved{extra}"
+            marker = _VARIANT_STYLES[i % len(_VARIANT_STYLES)]["marker"]
+            ax.scatter(start[keep], end[keep], s=9, alpha=0.5, color=_colour(i), marker=marker,
+                       label=text)  # fmt: skip
+            if keep.any():
+                low = min(low, start[keep].min(), end[keep].min())
+                high = max(high, start[keep].max(), end[keep].max())
+        if high > 0:
+            span = np.array([low / 1.5, high * 1.5])
+            ax.plot(span, span, "--", color="0.4", lw=1, label="no change")
+            ax.set_xlim(*span)
+            ax.set_ylim(*span)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("reprojection error at the start (px)")
+        ax.set_ylabel("reprojection error at the end (px)")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(name)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=7, frameon=False)
+    fig.suptitle(title + " (median over held-out poses)")
+    return fig

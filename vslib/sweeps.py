@@ -60,6 +60,7 @@ Absent quantities are not perturbed.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import math
@@ -73,6 +74,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+import yaml
 from pydantic import Field, PrivateAttr, ValidationError, field_validator
 from pydantic import model_validator as _model_validator
 from pydantic_core import PydanticCustomError
@@ -122,6 +124,13 @@ __all__ = [
     "read_table",
     "write_table",
     "TABLE_FILE",
+    "write_spec",
+    "sweep_client",
+    "run_system",
+    "success_by_size",
+    "success_curves",
+    "times_to_tolerance",
+    "reprojection_pairs",
 ]
 
 #: Controllers a sweep can run (module docstring).
@@ -726,12 +735,13 @@ EXPERIMENT_FILE = "experiment.yaml"
 @dataclass
 class SweepResult:
     """What `run_sweep` did: ``table`` (column name -> array, `COLUMNS`, one row per run
-    and variant, ordered by run then variant), ``summary`` (`summarize_sweep`) and the
-    output folder (None when nothing was written)."""
+    and variant, ordered by run then variant), ``summary`` (`summarize_sweep`), the output
+    folder (None when nothing was written) and the spec as run (overrides applied)."""
 
     table: dict
     summary: dict
     out_dir: Path | None
+    spec: SweepSpec
 
 
 def _chunks(runs, size):
@@ -810,6 +820,7 @@ def run_sweep(
     progress=True,
     client=None,
     controllers=None,
+    overrides=None,
 ):
     """Run a sweep and return its `SweepResult` (and write it into ``out``).
 
@@ -837,6 +848,9 @@ def run_sweep(
         Use this client (not closed here) instead of ``scheduler``.
     controllers : sequence of str, optional
         Run only these of the spec's variants (labels of `SweepSpec.variants`).
+    overrides : mapping, optional
+        Top-level keys of the spec replaced (``{"seed": 1, "duration": 1.0}``; a section
+        is replaced whole), validated again.
 
     Raises
     ------
@@ -852,6 +866,9 @@ def run_sweep(
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers: must be a positive integer, got {workers!r}")
+    if overrides:
+        raw = {**spec.model_dump(), **dict(overrides)}
+        spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
     if controllers is not None:
         spec = _only(spec, controllers)
     job = make_job(spec)
@@ -873,7 +890,9 @@ def run_sweep(
                 parts = _run_dask(job, chunks, bar, client)
                 info = client.scheduler_info()
                 where = {
-                    "scheduler": "local" if scheduler is None else str(scheduler),
+                    "scheduler": str(scheduler)
+                    if scheduler
+                    else ("local" if closing else info.get("address")),
                     "workers": len(info.get("workers", {})),
                 }
         finally:
@@ -909,11 +928,52 @@ def run_sweep(
         out_dir = Path(out).resolve()
         with atomic_directory(out_dir) as folder:
             write_table(table, folder / TABLE_FILE)
-            if Path(spec.source).is_file():
-                shutil.copyfile(spec.source, folder / SPEC_FILE)
+            write_spec(spec, folder / SPEC_FILE, experiment=EXPERIMENT_FILE)
             shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
             summary = write_summary(folder, summary)
-    return SweepResult(table=table, summary=summary, out_dir=out_dir)
+    return SweepResult(table=table, summary=summary, out_dir=out_dir, spec=spec)
+
+
+def write_spec(spec, path, experiment=None):
+    """Write ``spec`` as a sweep file (``experiment`` replaces its experiment path: the
+    output folder of `run_sweep` names its own copy, so that it can be run again)."""
+    raw = spec.model_dump(mode="json")
+    if experiment is not None:
+        raw["experiment"] = experiment
+    text = f"# The sweep as run (vslib.sweeps.run_sweep), from {spec.source}.\n"
+    Path(path).write_text(text + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+
+
+@contextlib.contextmanager
+def sweep_client(scheduler=None, workers=2):
+    """A Dask client for several `run_sweep` calls (pass it as ``client``), closed at
+    the end: an embedded LocalCluster of ``workers`` processes (``scheduler=None``), an
+    existing cluster (an address), or None for ``"synchronous"`` (no Dask).
+
+    Raises
+    ------
+    ConfigError
+        If the scheduler cannot be reached.
+    """
+    if scheduler == "synchronous":
+        yield None
+        return
+    client, closing = _open_client(scheduler, workers)
+    try:
+        yield client
+    finally:
+        for item in closing:
+            item.close()
+
+
+def run_system(spec, index):
+    """Run ``index`` of ``spec`` as a servo system (`perturbed_system`), to run it alone
+    with `vslib.simulate.simulate` (mode ``"sampled"``): ``(system, problem)``."""
+    spec = load_sweep(spec)
+    config = load_config(spec.experiment_path)
+    base = build_system(config, gain_scale=config.sampled.gain_scale)
+    draw = draw_run(spec, index, getattr(base.feature, "n_points", 1), base.arm.n)
+    return perturbed_system(config, base, draw)
 
 
 def _only(spec, labels):
@@ -1018,4 +1078,72 @@ def read_table(path):
     for name in table.column_names:
         column = table.column(name).to_numpy(zero_copy_only=False)
         out[name] = column.astype(object) if column.dtype.kind in "OUS" else column
+    return out
+
+
+# -- reading a table (notebook 07) ------------------------------------------------------
+def _started(table, label):
+    return (np.asarray(table["variant"]) == label) & (np.asarray(table["status"]) != NOT_STARTED)
+
+
+def success_by_size(table, quantity, label, bins=6, high=None):
+    """The success rate of ``label``'s runs against the size of ``quantity``: the runs
+    that perturbed it (all of them in the ``joint`` design) and started, binned on
+    ``[0, high]`` (default the largest size drawn) in ``bins`` equal bins.
+
+    Returns
+    -------
+    centres, rate, count : ndarray, shape (bins,)
+        Bin centres (the quantity's unit), success rates (NaN for an empty bin) and the
+        number of runs in each bin.
+    """
+    rows = _started(table, label)
+    axis = np.asarray(table["axis"])
+    rows &= (axis == quantity) | (axis == "all")
+    sizes = np.asarray(table[quantity], dtype=float)[rows]
+    success = np.asarray(table["success"], dtype=bool)[rows]
+    top = float(high if high is not None else (sizes.max() if sizes.size else 1.0)) or 1.0
+    edges = np.linspace(0.0, top, bins + 1)
+    which = np.clip(np.digitize(sizes, edges[1:-1]), 0, bins - 1)
+    count = np.bincount(which, minlength=bins)
+    hits = np.bincount(which, weights=success.astype(float), minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(count > 0, hits / np.maximum(count, 1), np.nan)
+    return 0.5 * (edges[:-1] + edges[1:]), rate, count
+
+
+def success_curves(table, spec, bins=6):
+    """`success_by_size` of every perturbed quantity of ``spec`` and every variant:
+    quantity -> label -> ``(centres, rate, count)`` (bins on ``[0, high]`` of the spec)."""
+    labels = [label for label, _, _ in spec.variants if label in set(table["variant"])]
+    return {
+        name: {
+            label: success_by_size(table, name, label, bins, getattr(spec.uncertainty, name).high)
+            for label in labels
+        }
+        for name in spec.uncertainty.active
+    }
+
+
+def times_to_tolerance(table, labels):
+    """label -> ``(time_to_1px_s of the started runs that got below the tolerance,
+    number of started runs)``."""
+    out = {}
+    for label in labels:
+        rows = _started(table, label)
+        times = np.asarray(table["time_to_1px_s"], dtype=float)[rows]
+        out[label] = (times[np.isfinite(times)], int(rows.sum()))
+    return out
+
+
+def reprojection_pairs(table, labels):
+    """label -> ``(reprojection_error_px_start, reprojection_error_px_end)`` of its
+    started runs."""
+    out = {}
+    for label in labels:
+        rows = _started(table, label)
+        out[label] = tuple(
+            np.asarray(table[f"reprojection_error_px_{which}"], dtype=float)[rows]
+            for which in ("start", "end")
+        )
     return out

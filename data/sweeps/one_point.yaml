@@ -26,9 +26,9 @@ reprojection:
   seed: 0                        # our choice
   spread: 0.3                    # our choice: rad around q(0), as vslib.checks.held_out_poses
 uncertainty:                     # the size of each is drawn uniformly in [low, high] (our choice)
-  intrinsics_pct: {low: 0.0, high: 50.0}        # our choice: au, av, u0, v0 of the paper's K_hat, +-%
-  T_hat_rotation_deg: {low: 0.0, high: 30.0, axis: random}   # our choice: the paper's T_hat turned
-  x_hat_offset_m: {low: 0.0, high: 0.5}         # our choice: the paper's x_hat moved (m)
+  intrinsics_pct: {low: 0.0, high: 90.0}        # our choice: au, av, u0, v0 of the paper's K_hat, +-%
+  T_hat_rotation_deg: {low: 0.0, high: 60.0, axis: random}   # our choice: the paper's T_hat turned
+  x_hat_offset_m: {low: 0.0, high: 1.0}         # our choice: the paper's x_hat moved (m)
   mount_rotation_deg: {low: 0.0, high: 5.0}     # our choice: the true camera turned in its mount
   mount_translation_m: {low: 0.0, high: 0.02}   # our choice: the true camera moved in its mount (m)
   feature_offset_m: {low: 0.0, high: 0.02}      # our choice: the true point moved (m)
