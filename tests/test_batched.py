@@ -451,3 +451,46 @@ def test_bad_input(systems):
     flipped[1] *= -1.0
     with pytest.raises(SingularEstimateError, match="M: run 1"):
         BatchedSystems.from_base(point, M=flipped)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_from_base_equals_the_builders(configs, systems, name):
+    """Per-run mount, features, start and estimate through from_base give the system that
+    the experiment builder makes from the changed configuration: theta, the goal, the
+    line's orientation, and the run."""
+    cfg = configs[name]
+    lines = name == "line"
+    changes = {
+        "camera.true.T_ec": {"translation": [-0.031, 0.002, 0.019]},
+        "joints.initial": list(np.array(cfg.joints.initial) + [0.004, -0.003, 0.002]),
+    }
+    if lines:
+        true = cfg.features.lines.true
+        # the reversed direction: the sign rule must turn it back
+        changes["features.lines.true"] = {
+            "point": list(np.array(true.point) + [0.002, -0.001, 0.001]),
+            "direction": list(-np.array(true.direction)),
+        }
+    else:
+        changes["features.points.true"] = (np.array(cfg.features.points.true) + 0.002).tolist()
+    changed = cfg.replace(**changes)
+    reference = build_system(changed).with_gains(changed.sampled.gain_scale)
+    arrays = {
+        "M": [reference.camera.M],
+        "q0": [reference.q0],
+        "q_desired": [np.array(cfg.joints.desired)],
+    }
+    if lines:
+        direction = np.array(changed.features.lines.true.direction)
+        arrays["line_point"] = [reference.line_point]
+        arrays["line_direction"] = [direction / np.linalg.norm(direction)]
+        assert reference.line_direction @ arrays["line_direction"][0] < 0  # from_base turns it
+    else:
+        arrays["points"] = [reference.points]
+    batch = BatchedSystems.from_base(systems[name], **arrays)
+    close(batch.theta[0], reference.theta, "theta")
+    close(batch.yd[0], reference.yd, "yd")
+    if lines:
+        close(batch.line_direction[0], reference.line_direction, "line_direction")
+    result = simulate_batch(batch, duration=0.3, tolerance_px=TOLERANCE_PX)
+    assert_matches(result, 0, reference, reference)

@@ -588,7 +588,9 @@ class BatchedSystems:
         geometry = {"M", "points", "line_point", "line_direction"} & set(given)
         if lines:
             out["line_direction"] = _oriented_directions(
-                template, out, given.keys() & {"M", "line_direction", "q0", "theta_hat0"}
+                template,
+                out,
+                given.keys() & {"M", "line_point", "line_direction", "q0", "theta_hat0"},
             )
         if lines:  # the orientation may flip with the estimate and the start
             geometry |= {"q0", "theta_hat0"} & set(given)
