@@ -494,3 +494,29 @@ def test_from_base_equals_the_builders(configs, systems, name):
         close(batch.line_direction[0], reference.line_direction, "line_direction")
     result = simulate_batch(batch, duration=0.3, tolerance_px=TOLERANCE_PX)
     assert_matches(result, 0, reference, reference)
+
+
+def test_full_gains(systems):
+    """A non-diagonal Gamma and K1 (Gamma^-1 applied as a matrix), per-feature and full K3."""
+    system = systems["three_points"]
+    c = system.controller
+    m = c.feature.n_params
+    rng = np.random.default_rng(4)
+    mixing = np.eye(m) + 0.05 * rng.standard_normal((m, m))
+    Gamma = c.law.Gamma[0, 0] * (mixing @ mixing.T)
+    K1 = c.K1 + 0.2 * c.K1[0, 0] * np.array([[0, 1, 0], [1, 0, 0], [0, 0, 0]])
+    run = dataclasses.replace(
+        system, controller=type(c)(c.feature, c.yd, K1, c.B, 2.0 * c.K3, Gamma)
+    )
+    batch = simulate_batch([run, system], duration=0.3, tolerance_px=TOLERANCE_PX)
+    assert batch.info["n_runs"] == 2
+    assert_matches(batch, 0, run, run)
+    assert_matches(batch, 1, system, system)
+    scale = c.K3[0, 0]
+    block = BatchedSystems.from_base(system, K3=[scale, 2 * scale])
+    close(block.K3[1], 2 * c.K3, "K3 from scalars")
+    diagonal = BatchedSystems.from_base(system, K3=[[scale, 3 * scale]] * 2)
+    close(diagonal.K3[0], np.kron(np.eye(3), np.diag([scale, 3 * scale])), "K3 repeated")
+    full = BatchedSystems.from_base(system, K3=[2 * c.K3], Gamma=[Gamma])
+    close(full.K3[0], 2 * c.K3, "K3 full")
+    close(full.Gamma_inv[0], np.linalg.inv(Gamma), "Gamma_inv")

@@ -52,7 +52,8 @@ Controllers (`CONTROLLERS`)
     The paper's law (38)/(61) or (62) with the adaptive law (46)/(66).
 ``"frozen"``
     The same torque law with the estimate never updated (``Gamma^-1 = 0``):
-    ``theta_hat`` stays ``theta_hat0``; no frames are needed, none are stored.
+    ``theta_hat`` stays ``theta_hat0``; the estimator rate is exactly zero (never
+    ``0 * inf``), and no frames are stored.
 ``"calibrated"``
     The same torque law with ``theta_hat = theta`` (the truth), never updated.
 
@@ -97,8 +98,15 @@ computed here.
 ``wall_time_s``
     Wall time of the whole batch.
 
+Cost
+----
 The engine works with numpy on one BLAS thread (threadpoolctl); runs that stop are dropped
-from the working arrays, so their cost ends with them.
+from the working arrays, so their cost ends with them. The adaptive controller keeps the
+sums ``S`` of every run, ``N n_params^2`` floats (``n_params`` is 38 for one point, 92 for
+three, 107 for the line of experiment C), and an image-error array of ``N`` times the
+number of sampling instants; ``"frozen"`` and ``"calibrated"`` need no ``S``. The
+benchmark ``benchmarks/bench_batched.py`` (``make bench``) times it against the single-run
+loop.
 """
 
 from __future__ import annotations
