@@ -139,7 +139,8 @@ CONTROLLERS = ("adaptive", "frozen", "calibrated")
 # -- the runs of a batch ----------------------------------------------------------------
 def _batch_gain(value, count, size, name):
     """Per-run gains ``(N, size, size)`` from ``(N,)`` scalars, ``(N, size)`` diagonals or
-    ``(N, size, size)`` symmetric positive-definite matrices (`vslib.gains.as_gain` per run)."""
+    ``(N, size, size)`` symmetric positive-definite matrices, each read as
+    `vslib.gains.as_gain` reads one gain (vectorized over the runs)."""
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -198,13 +199,12 @@ def _inverse_gains(Gamma):
     return np.linalg.inv(Gamma)
 
 
-def _same(systems, name, value_of, equal=None):
+def _same(systems, name, value_of):
     """Raise if ``value_of(system)`` differs between the systems of a batch."""
     first = value_of(systems[0])
     for index, system in enumerate(systems[1:], start=1):
         value = value_of(system)
-        same = equal(first, value) if equal is not None else first == value
-        if not same:
+        if value != first:
             raise SimulationInputError(
                 f"systems[{index}].{name}: {value!r} differs from systems[0].{name} = {first!r}:"
                 " a batch runs one kind of system"
