@@ -53,7 +53,7 @@ test-fast: venv
 # Two notebooks at a time (-j 2: the notebooks wait on their kernels, and on two cores
 # that halves the time); each is named as it starts and as it ends. The longest (05, about
 # 55 s) starts first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
-FIGURES_ORDER := 05_pybullet 01_one_point 04_six_dof 03_line 02_three_points
+FIGURES_ORDER := 05_pybullet 07_robustness 01_one_point 04_six_dof 03_line 02_three_points
 figures: venv
 	$(BIN)/vslib notebooks -j 2 $(if $(strip $(NOTEBOOKS_ARGS)),$(NOTEBOOKS_ARGS),$(FIGURES_ORDER))
 

@@ -18,7 +18,7 @@
   # in line_status).
   expected_status: not_converged
 02_three_points:
-  duration: 1.0
+  duration: 0.5
   mode: "continuous"
   # 1 s leaves about 10 px per point (the full 5 s run stops near 1.1 px, see the notebook):
   # the run completes above the 1 px tolerance, so summarize reports "not_converged".
@@ -36,3 +36,13 @@
   # 5 s run): the run completes above the 1 px tolerance, so summarize_line reports
   # "not_converged".
   expected_status: not_converged
+07_robustness:
+  runs: 100
+  duration: 0.5
+  scheduler: "synchronous"
+  # 100 runs of each sweep (A, B, C; a few hundred cost too much here: the twelve panels
+  # of figures cost seconds of their own), each run 0.5 s simulated instead of 8 s (5 s
+  # for the line), in the kernel without Dask (a LocalCluster costs seconds to start). No
+  # run reaches the tolerance in 0.5 s, so the success rates are 0; the status is the
+  # sweeps' ("completed": every sweep finished).
+  expected_status: completed

@@ -103,6 +103,15 @@ REQUIRED_KEYS = {
         "centroid_error_px",
         "line_normal_error",
     ],
+    "07_robustness": [
+        "n_runs",
+        "success_rate",
+        "time_to_1px_s_median",
+        "time_to_1px_s_p90",
+        "status_counts",
+        "wall_time_s",
+        "runs_per_s",
+    ],
 }
 
 

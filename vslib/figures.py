@@ -1441,7 +1441,7 @@ def plot_success_by_size(curves, *, title="Success rate against the size of each
     names = list(curves)
     ncols = min(4, max(1, len(names)))
     nrows = max(1, math.ceil(len(names) / ncols))
-    fig, axes = _subplots(nrows, ncols, size=(3.0 * ncols, 2.5 * nrows + 0.8), squeeze=False)
+    fig, axes = _grid(nrows, ncols, 3.0, 2.6, bottom=0.9, top=0.55, wspace=0.15, sharey=True)
     labels = []
     for ax, name in zip(axes.ravel(), names, strict=False):
         for i, (label, (centres, rate, _count)) in enumerate(curves[name].items()):
@@ -1451,19 +1451,37 @@ def plot_success_by_size(curves, *, title="Success rate against the size of each
                 labels.append(label)
         ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel(SWEEP_AXIS_LABELS.get(name, name.replace("_", " ")), fontsize=8)
-        ax.set_ylabel("success rate")
+        ax.xaxis.set_major_locator(MaxNLocator(4))
         ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("success rate")
     for ax in axes.ravel()[len(names) :]:
         ax.set_axis_off()
     handles = [Line2D([], [], **_variant_style(i)) for i in range(len(labels))]
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.suptitle(title)
     return fig
 
 
-def _panels(count, width, height):
-    """A row of ``count`` panels (constrained layout) and their axes, flat."""
-    fig, axes = _subplots(1, count, size=(width * count, height), squeeze=False)
+def _grid(
+    nrows, ncols, width, height, *, bottom, top=0.8, left=0.75, right=0.15, wspace=0.35, **kwargs
+):
+    """Panels of ``width x height`` in with fixed margins (in): a legend below, a title
+    above. The sweep figures lay themselves out (constrained layout costs more than the
+    drawing for many small panels); `_figsize` still applies."""
+    size = (width * ncols + left + right, height * nrows + bottom + top)
+    fig, axes = plt.subplots(nrows, ncols, figsize=_figsize(*size), squeeze=False, **kwargs)
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(
+        left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+        wspace=wspace, hspace=0.55,
+    )  # fmt: skip
+    return fig, axes
+
+
+def _panels(count, width, height, *, bottom=1.0):
+    """A row of ``count`` panels (`_grid`) and their axes, flat."""
+    fig, axes = _grid(1, count, width, height, bottom=bottom)
     return fig, list(axes.ravel())
 
 
@@ -1483,7 +1501,7 @@ def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
         The simulated time (s), the right end of the axis; a dict gives one per panel.
     title : str, optional
     """
-    fig, axes = _panels(len(panels), 4.2, 4.4)
+    fig, axes = _panels(len(panels), 4.0, 3.6, bottom=1.2)
     labels = []
     for ax, (name, times) in zip(axes, panels.items(), strict=True):
         tolerance = threshold[name] if isinstance(threshold, dict) else threshold
@@ -1507,7 +1525,7 @@ def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
         ax.grid(alpha=0.3)
         ax.set_title(name)
     handles = [Line2D([], [], **_variant_style(i, markers=False)) for i in range(len(labels))]
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.suptitle(title or "Time to reach the tolerance")
     return fig
 
@@ -1527,7 +1545,9 @@ def plot_status_counts(panels, *, title="How the runs ended"):
         for per_status in counts.values():
             statuses += [s for s in per_status if s not in statuses]
     most = max((len(counts) for counts in panels.values()), default=1)
-    fig, axes = _panels(len(panels), 3.6, 1.8 + 0.16 * most * max(1, len(statuses)))
+    fig, axes = _grid(1, len(panels), 3.2, 0.6 + 0.16 * most * max(1, len(statuses)),
+                      bottom=1.1, left=1.4, wspace=0.75)  # fmt: skip
+    axes = list(axes.ravel())
     height = 0.8 / max(1, len(statuses))
     for ax, (name, counts) in zip(axes, panels.items(), strict=True):
         labels = list(counts)
@@ -1544,7 +1564,7 @@ def plot_status_counts(panels, *, title="How the runs ended"):
     handles = [Patch(color=_colour(j)) for j in range(len(statuses))]
     words = [status_words(status) for status in statuses]
     ncol = min(3, max(1, len(statuses)))
-    fig.legend(handles, words, loc="outside lower center", ncol=ncol, frameon=False)
+    fig.legend(handles, words, loc="lower center", ncol=ncol, frameon=False)
     fig.suptitle(title)
     return fig
 
@@ -1561,7 +1581,7 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
         Panel title (an experiment) -> controller label -> ``(start (R,), end (R,))``
         (`vslib.sweeps.reprojection_pairs`).
     """
-    fig, axes = _panels(len(panels), 4.2, 5.2)
+    fig, axes = _panels(len(panels), 4.0, 3.8, bottom=1.9)
     for ax, (name, pairs) in zip(axes, panels.items(), strict=True):
         low, high = np.inf, 0.0
         for i, (label, (start, end)) in enumerate(pairs.items()):
@@ -1588,6 +1608,6 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
         ax.set_ylabel("reprojection error at the end (px)")
         ax.grid(alpha=0.3, which="both")
         ax.set_title(name)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=7, frameon=False)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=7, frameon=False)
     fig.suptitle(title + " (median over held-out poses)")
     return fig

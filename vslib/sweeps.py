@@ -758,7 +758,7 @@ def _missing(error):
 
 def _progress(total, enabled):
     try:
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
     except ImportError as error:
         raise _missing(error) from None
 
