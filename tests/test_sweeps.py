@@ -8,6 +8,7 @@ give the same table whatever the chunks and the workers.
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -452,3 +453,14 @@ def test_a_row_is_its_run_alone(tiny_spec, synchronous):
     assert synchronous.table["status"][row][0] == result.status == "completed"
     assert np.isclose(synchronous.table["final_error_px"][row][0], error, rtol=1e-9)
     assert np.isclose(synchronous.table["stop_time_s"][row][0], result.t[-1])
+
+
+@pytest.mark.parametrize("runs", [1, 7, 1000, 10_000, 12_345])
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_automatic_chunks_keep_every_worker_busy(runs, workers):
+    size = sweeps.auto_chunk_size(runs, workers, n_params=38)
+    tasks = math.ceil(runs / size)
+    assert size <= sweeps.AUTO_CHUNK
+    assert tasks >= min(runs, workers)
+    assert size * tasks >= runs > size * (tasks - 1)
+    assert sweeps.auto_chunk_size(runs, workers, n_params=107) <= max(50, size)

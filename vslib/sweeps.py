@@ -47,7 +47,8 @@ quantity at once), ``controllers`` (a non-empty list of `CONTROLLERS`, no repeat
 ``Gamma_variants`` (name -> positive scalar ``Gamma`` as written in the experiment file,
 before ``gain_scale``: adaptive runs labelled ``adaptive_<name>``; default none),
 ``duration`` (s, default the experiment's ``sampled.duration``), ``trace_dt`` (s, the
-error trace's grid, default 0.1), ``chunk_size`` (runs per task, default 500),
+error trace's grid, default 0.1), ``chunk_size`` (runs per task; default null, automatic:
+`auto_chunk_size`),
 ``success`` {``tolerance_px`` > 0 (default 1), ``by_time_s`` (default the duration)}: a
 run succeeds when it completed and its error is below ``tolerance_px`` from some time no
 later than ``by_time_s`` to the end; ``reprojection`` {``poses`` (default 50), ``seed``
@@ -127,6 +128,8 @@ __all__ = [
     "write_spec",
     "sweep_client",
     "run_system",
+    "auto_chunk_size",
+    "AUTO_CHUNK",
     "success_by_size",
     "success_curves",
     "times_to_tolerance",
@@ -264,7 +267,7 @@ class SweepSpec(Section):
     Gamma_variants: dict[str, number(0.0, low_open=True)] = {}
     duration: number(0.0, low_open=True) | None = None
     trace_dt: number(0.0, low_open=True) = 0.1
-    chunk_size: integer(1, MAX_CHUNK) = 500
+    chunk_size: integer(1, MAX_CHUNK) | None = None
     success: Success = Success()
     reprojection: Reprojection = Reprojection()
     uncertainty: Uncertainty
@@ -744,6 +747,20 @@ class SweepResult:
     spec: SweepSpec
 
 
+#: Runs per task for experiment A's 38 parameters when chunks are automatic (our choice:
+#: the batched engine's cost per run falls with the batch up to about this size).
+AUTO_CHUNK = 2000
+
+
+def auto_chunk_size(runs, workers, n_params=38):
+    """Runs per task: as few tasks as keep every worker busy, a multiple of ``workers``,
+    of at most `AUTO_CHUNK` runs scaled by ``(38 / n_params)^2`` (the engine's per-run
+    arrays grow with the square of the parameter count)."""
+    cap = max(50, int(AUTO_CHUNK * (38 / max(1, n_params)) ** 2))
+    tasks = workers * math.ceil(runs / (workers * cap))
+    return math.ceil(runs / tasks)
+
+
 def _chunks(runs, size):
     return [(start, min(start + size, runs)) for start in range(0, runs, size)]
 
@@ -837,7 +854,8 @@ def run_sweep(
     workers : int
         Worker processes of the embedded cluster.
     chunk_size : int, optional
-        Runs per task (default the spec's ``chunk_size``).
+        Runs per task (default the spec's ``chunk_size``, or `auto_chunk_size` for the
+        workers of the cluster).
     out : str or Path, optional
         Output folder: ``results.parquet``, ``sweep.yaml``, ``experiment.yaml`` and
         ``summary.json``, moved into place when all are written
@@ -862,6 +880,8 @@ def run_sweep(
     runs = spec.runs if runs is None else runs
     chunk_size = spec.chunk_size if chunk_size is None else chunk_size
     for key, value, high in (("runs", runs, MAX_RUNS), ("chunk_size", chunk_size, MAX_CHUNK)):
+        if value is None and key == "chunk_size":
+            continue
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -872,12 +892,14 @@ def run_sweep(
     if controllers is not None:
         spec = _only(spec, controllers)
     job = make_job(spec)
-    chunks = _chunks(runs, chunk_size)
+    n_params = len(_prepare(job).base.theta)
     closing = []
     timing = {"startup": 0.0}
     with _progress(runs, progress) as bar:
         try:
             if scheduler == "synchronous" and client is None:
+                chunk_size = chunk_size or auto_chunk_size(runs, 1, n_params)
+                chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
                 parts = _run_synchronous(job, chunks, bar)
                 where = {"scheduler": "synchronous", "workers": 1}
@@ -886,9 +908,12 @@ def run_sweep(
                 if client is None:
                     client, closing = _open_client(scheduler, workers)
                 timing["startup"] = time.perf_counter() - clock
+                info = client.scheduler_info()
+                count = max(1, len(info.get("workers", {})))
+                chunk_size = chunk_size or auto_chunk_size(runs, count, n_params)
+                chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
                 parts = _run_dask(job, chunks, bar, client)
-                info = client.scheduler_info()
                 where = {
                     "scheduler": str(scheduler)
                     if scheduler

@@ -1,9 +1,9 @@
 # Sweep over experiment A (Sec. V.A): the paper's initial estimates perturbed, and the true
-# mount, the true point and the initial joints perturbed, with the adaptive controller at
-# the paper's Gamma and at a small Gamma, the same controller with a frozen estimate, and
-# with the true parameters (calibrated). Each value says where it comes from: "paper"
-# (Sec. V.A of Wang, Liu, Zhou, T-RO 2008) or "our choice". Read by vslib.sweeps.load_sweep,
-# which refuses unknown keys (the format: the docstring of vslib/sweeps.py).
+# mount, the true point and the initial joints perturbed; the adaptive controller, the same
+# controller with a frozen estimate, and with the true parameters (calibrated). Each value
+# says where it comes from: "paper" (Sec. V.A of Wang, Liu, Zhou, T-RO 2008) or "our
+# choice". Read by vslib.sweeps.load_sweep, which refuses unknown keys (the format: the
+# docstring of vslib/sweeps.py).
 
 sweep: one_point
 description: >-
@@ -13,11 +13,10 @@ runs: 1000                       # our choice: the default size (vslib sweep --r
 seed: 0                          # our choice
 design: axes                     # our choice: each run perturbs one quantity (region of attraction per axis)
 controllers: [adaptive, frozen, calibrated]   # paper (adaptive) and two baselines, our choice
-Gamma_variants:
-  small: 500.0                   # our choice: Gamma 10 times smaller than the paper's 5000 (50 diverges)
+Gamma_variants: {}               # none here: notebook 07 adds a small Gamma (its parameter)
 duration: null                   # the experiment's sampled.duration (8 s, our choice there)
 trace_dt: 0.1                    # our choice: s between points of the error trace
-chunk_size: 500                  # our choice: runs per Dask task
+chunk_size: null                 # our choice: automatic (vslib.sweeps.auto_chunk_size)
 success:
   tolerance_px: 1.0              # our choice (the paper's figures converge to ~0 px)
   by_time_s: null                # our choice: below 1 px at some time before the end, to the end
