@@ -283,6 +283,7 @@ def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_p
     assert written.experiment_path == tmp_path / "out" / sweeps.EXPERIMENT_FILE
     original = sweeps.load_sweep(tiny_spec)
     assert written.model_dump(exclude={"experiment"}) == original.model_dump(exclude={"experiment"})
+    assert written.runs == 12
     assert sweeps.make_job(written).key  # the folder can be run again
 
 
@@ -406,6 +407,7 @@ def test_cli_against_a_scheduler_process(tiny_spec, synchronous, scheduler_addre
     argv = ["sweep", str(tiny_spec), "--runs", "20", "--scheduler", scheduler_address]
     code = cli.main([*argv, "--out", str(out), "--chunk-size", "6", "--no-progress"])
     assert code == cli.EXIT_OK
+    assert sweeps.load_sweep(out / sweeps.SPEC_FILE).runs == 20
     table = sweeps.read_table(out / sweeps.TABLE_FILE)
     assert sorted(set(table["run"].tolist())) == list(range(20))
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))

@@ -176,7 +176,7 @@ def sweep(args) -> int:
     summary = result.summary
     print(
         f"sweep: {summary['sweep']}, {summary['n_runs']} runs x {len(summary['variants'])}"
-        f" controllers on {summary['workers']} workers ({summary['scheduler']})"
+        f" controllers on {summary['workers']} worker(s) ({summary['scheduler']})"
     )
     for label in summary["variants"]:
         rate = summary["success_rate"][label]
@@ -184,7 +184,8 @@ def sweep(args) -> int:
         rate_text = "n/a" if rate is None else f"{rate:.3f}"
         median_text = "n/a" if median is None else f"{median:.3g} s"
         print(
-            f"  {label}: success rate {rate_text}, median time to 1 px {median_text},"
+            f"  {label}: success rate {rate_text}, median time to"
+            f" {summary['tolerance_px']:g} px {median_text},"
             f" statuses {summary['status_counts'][label]}"
         )
     print(

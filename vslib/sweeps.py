@@ -953,18 +953,21 @@ def run_sweep(
         out_dir = Path(out).resolve()
         with atomic_directory(out_dir) as folder:
             write_table(table, folder / TABLE_FILE)
-            write_spec(spec, folder / SPEC_FILE, experiment=EXPERIMENT_FILE)
+            write_spec(spec, folder / SPEC_FILE, experiment=EXPERIMENT_FILE, runs=runs)
             shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
             summary = write_summary(folder, summary)
     return SweepResult(table=table, summary=summary, out_dir=out_dir, spec=spec)
 
 
-def write_spec(spec, path, experiment=None):
+def write_spec(spec, path, experiment=None, runs=None):
     """Write ``spec`` as a sweep file (``experiment`` replaces its experiment path: the
-    output folder of `run_sweep` names its own copy, so that it can be run again)."""
+    output folder of `run_sweep` names its own copy, so that it can be run again;
+    ``runs``, the number of runs that were run, replaces the spec's)."""
     raw = spec.model_dump(mode="json")
     if experiment is not None:
         raw["experiment"] = experiment
+    if runs is not None:
+        raw["runs"] = int(runs)
     text = f"# The sweep as run (vslib.sweeps.run_sweep), from {spec.source}.\n"
     Path(path).write_text(text + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
 
