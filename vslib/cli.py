@@ -145,7 +145,11 @@ def add_sweep(subparsers) -> None:
     )
     parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
     parser.add_argument(
-        "--workers", type=int, default=2, metavar="N", help="LocalCluster workers (default 2)"
+        "--workers",
+        type=int,
+        default=2,
+        metavar="N",
+        help="worker processes of the embedded LocalCluster (default 2; not with --scheduler)",
     )
     parser.add_argument(
         "--chunk-size", type=int, metavar="N", help="runs per task (default the spec's)"

@@ -4,7 +4,9 @@ A sweep (a YAML file of ``data/sweeps``, read by `load_sweep` into a `SweepSpec`
 base experiment of ``data/experiments``, the distribution of each uncertain quantity, the
 number of runs, the seed, the controllers and the success criterion. Run ``i`` draws its
 perturbations from ``numpy.random.default_rng([seed, i])`` alone (`draw_run`), so a table
-does not depend on how the runs are chunked or on how many workers run them. Each run
+does not depend on how the runs are chunked or on how many workers run them (its numbers
+to round-off: the batched engine may add in another order in a batch of another size,
+about 1e-14 relative after an 8 s run). Each run
 perturbs the experiment's initial estimates (the paper's ``K_hat``, ``T_hat``, ``x_hat``:
 a new ``theta_hat(0)`` by `vslib.points.PointFeature.initial_estimate`, Eq. (9)), the
 true camera mount, the true features and the initial joints (`perturbed_system`), and is
@@ -23,10 +25,13 @@ run in sampled mode (the experiment's ``sampled.gain_scale``) by the batched eng
 `run_sweep` cuts the runs into chunks and hands each chunk to a Dask worker: by default on
 an embedded ``LocalCluster`` (processes, one thread each), with ``scheduler`` an address
 (``tcp://host:port``) on an existing cluster, with ``scheduler="synchronous"`` one chunk
-after the other in this process (no Dask). The result is a table, one row per run and
-controller (`COLUMNS`), written as ``results.parquet`` beside a copy of the spec and the
-experiment file and a ``summary.json`` (`summarize_sweep`), all at once
-(`vslib.outputs.atomic_directory`). ``vslib sweep SPEC`` is the command.
+after the other in this process (no Dask); the chunks are `auto_chunk_size` unless given.
+The result is a table, one row per run and controller (`COLUMNS`), written as
+``results.parquet`` beside the spec as run (``sweep.yaml``, naming its copy of the
+experiment file, ``experiment.yaml``: the folder can be run again) and a ``summary.json``
+(`summarize_sweep` and the timings), all at once (`vslib.outputs.atomic_directory`).
+``vslib sweep SPEC`` is the command; `success_curves`, `times_to_tolerance` and
+`reprojection_pairs` read a table for the figures of notebook 07.
 
 Statuses
 --------
