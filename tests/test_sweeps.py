@@ -412,6 +412,7 @@ def test_cli_against_a_scheduler_process(tiny_spec, synchronous, scheduler_addre
     assert sorted(set(table["run"].tolist())) == list(range(20))
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["scheduler"] == scheduler_address and summary["n_runs"] == 20
+    assert summary["workers"] == 1 and summary["n_chunks"] == 4
     assert all(key in summary for key in CONTRACT_KEYS)
     # the first 12 runs are the synchronous sweep's, whatever the runs around them
     first = table["run"] < 12

@@ -752,6 +752,8 @@ class SweepResult:
     spec: SweepSpec
 
 
+#: Seconds `run_sweep` waits for a first worker of an existing cluster (our choice).
+WAIT_FOR_WORKERS_S = 60.0
 #: Runs per task for experiment A's 38 parameters when chunks are automatic (our choice:
 #: the batched engine's cost per run falls with the batch up to about this size).
 AUTO_CHUNK = 2000
@@ -820,6 +822,14 @@ def _open_client(scheduler, workers):
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as error:
             raise ConfigError(f"scheduler: cannot connect to {scheduler!r}: {error}") from None
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS_S)
+        except TimeoutError:
+            client.close()
+            raise ConfigError(
+                f"scheduler: no worker joined {scheduler!r} in {WAIT_FOR_WORKERS_S:g} s"
+                " (start some: dask worker ADDRESS)"
+            ) from None
         return client, [client]
     cluster = LocalCluster(
         n_workers=workers,
