@@ -97,6 +97,12 @@ def report(runs, controllers, loop, folder):
         f" {scheduling:.2f} s; the rest of the wall time (interpreter, imports, closing the"
         f" cluster, writing) {wall - summary['startup_s'] - summary['tasks_s']:.2f} s"
     )
+    engine_wall = summary["worker_engine_s"] / workers
+    print(
+        f"  wall time less the engine's (engine time over {workers} workers,"
+        f" {engine_wall:.2f} s): {wall - engine_wall:.2f} s, of which Dask's own (start-up"
+        f" and scheduling) {summary['startup_s'] + scheduling:.2f} s"
+    )
     return wall
 
 
