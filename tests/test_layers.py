@@ -32,6 +32,7 @@ ORDER = [
     "systems",
     "lyapunov",
     "simulate",
+    "batched",
     "vision",
     "plant_pybullet.sensing",
     "plant_pybullet.scene",
@@ -45,6 +46,7 @@ ORDER = [
     "config",
     "experiments",
     "outputs",
+    "sweeps",
     "runner",
     "cli",
     "__main__",
@@ -69,6 +71,8 @@ LAZY_ALLOWED = {
     "dask",
     "distributed",
     "IPython",
+    "pyarrow",
+    "tqdm",
 }
 
 
