@@ -117,14 +117,32 @@ class AdaptiveServoController:
     def _visual(self, q, qd, measurement, theta_hat):
         return self.feature.control_terms(q, qd, measurement, self.yd, theta_hat, self.B)
 
+    def joint_torque(self, q, qd, check=True):
+        """The joint-loop part ``G(q) - K1 qd`` of (38)/(62), shape ``(n,)``.
+
+        What a servo drive can recompute at its own rate from the joint readings alone
+        (`vslib.multirate`); `torque` is this plus the visual part of `torque_split`.
+        """
+        if check:
+            q = as_joint_vector(q, self.n, "q")
+            qd = as_joint_vector(qd, self.n, "qd")
+        return self.gravity(q) - self.K1 @ qd
+
+    def torque_split(self, q, qd, y, theta_hat, check=True):
+        """``(joint, visual)``: the joint-loop part ``G(q) - K1 qd`` and the image part
+        ``-sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s`` of (38)/(61) (``-(L_hat^T +
+        c_hat^T dn^T / 2) B dn`` of (62)); their sum is `torque`."""
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        return self.joint_torque(q, qd, check=False), self._visual(q, qd, y, theta_hat)[0]
+
     def torque(self, q, qd, y, theta_hat, check=True):
         """Joint torque, shape ``(n,)``: Eq. (38)/(61) for points, Eq. (62) for a line.
 
         ``check=False`` skips the input checks (arrays of the right shape and dtype).
         """
-        if check:
-            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
-        return self.gravity(q) - self.K1 @ qd + self._visual(q, qd, y, theta_hat)[0]
+        joint, visual = self.torque_split(q, qd, y, theta_hat, check=check)
+        return joint + visual
 
     def step(self, q, qd, y, theta_hat, frames, check=True):
         """One control step: ``(tau, dtheta_hat/dt, depth_hat)``, Eqs. (38)/(62), (46)/(66).
