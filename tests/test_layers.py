@@ -42,6 +42,7 @@ ORDER = [
     "animations",
     "config",
     "experiments",
+    "multirate",
     "outputs",
     "runner",
     "cli",

@@ -1379,3 +1379,75 @@ def paper_style(columns=1):
             yield width
     finally:
         _PAPER_WIDTH.reset(token)
+
+
+# -- multi-rate timing (notebook 06) ----------------------------------------------------
+__all__ += ["plot_timing_readings"]  # noqa: PLE0605
+
+#: Legend names of the readings of `vslib.multirate.timing_study`.
+_READING_LABELS = {
+    "continuous": "continuous law",
+    "full_hold_literal": "whole law held 15 ms",
+    "hybrid_15ms": "joint loop 1 kHz, visual held 15 ms",
+    "hybrid_10ms": "joint loop 1 kHz, visual held 10 ms",
+    "full_hold_rescaled": "rescaled gains, whole law held 15 ms",
+    "pybullet_hybrid_15ms": "pybullet: joint loop 1 kHz, visual held 15 ms",
+    "pybullet_rescaled": "pybullet: rescaled gains, whole law held 15 ms",
+    "hybrid_15ms_analog": "continuous joint loop, visual held 15 ms",
+    "hybrid_10ms_analog": "continuous joint loop, visual held 10 ms",
+}
+
+
+def _seconds_text(value):
+    return "never" if value is None else f"{value:.3g} s"
+
+
+def plot_timing_readings(study, threshold=1.0, *, title=None):
+    """Image error (worst point, px, log scale) against time for the readings of the
+    paper's timing, on one axis (`vslib.multirate.timing_study`).
+
+    Parameters
+    ----------
+    study : dict
+        Reading name to a record with arrays ``t``, ``image_error`` and ``status``,
+        ``time_to_1px_s`` (None entries are skipped). Names of
+        `vslib.multirate.READINGS` get their words; other names are drawn as given.
+    threshold : float, optional
+        The dashed reference line (px).
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes, one line per reading, a cross at the last sample of a run that
+        stopped; each label carries the status in words and the time to 1 px.
+    """
+    fig, ax = _subplots(size=(7.5, 5.0))
+    ax.set_yscale("log")
+    drawn_any = False
+    for i, (name, record) in enumerate(study.items()):
+        if record is None:
+            continue
+        t = np.asarray(record["t"], dtype=float)
+        error = np.asarray(record["image_error"], dtype=float).reshape(t.size, -1).max(axis=1)
+        label = _READING_LABELS.get(name, _words(str(name)))
+        status = record.get("status")
+        below = _seconds_text(record.get("time_to_1px_s"))
+        label += f" ({status_words(status)}; < 1 px from {below})"
+        colour = _colour(i)
+        style = {"ls": "--"} if str(name).startswith("pybullet") else {}
+        lines = _plot_positive(ax, t, error, label=label, color=colour, **style)
+        if not lines:
+            ax.plot([], [], color=colour, label=label, **style)
+        finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+        if finite.size and record.get("simulator_status", status) not in ("completed", None):
+            ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+        drawn_any = drawn_any or bool(finite.size)
+    _one_pixel(ax, threshold)
+    ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run that stopped")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("image error |Δy| (px, log scale)")
+    ax.grid(alpha=0.3, which="both")
+    fig.legend(loc="outside lower center", ncol=1, fontsize=8, frameon=False)
+    ax.set_title(title or "Image error under each reading of the paper's timing")
+    return fig

@@ -194,28 +194,46 @@ def measurement_for(system, tracker_options):
 class PybulletPlant:
     """The pybullet plant behind the sampled loop of `vslib.simulate.run_sampled`
     (`vslib.protocols.Plant`): pybullet's state, the rendered camera and the sensing
-    models; it keeps the sensor log of the run."""
+    models; it keeps the sensor log of the run.
+
+    ``joint_period`` (default the sampling period) is the period of the joint readings:
+    the multi-rate loop of `vslib.multirate` reads the joints every ``joint_period``
+    (`sense_joints`, and `sense` at the camera instants; velocities are differenced over
+    it) and applies torques held for ``joint_period``; `actuate` holds ``tau`` for the
+    physics steps of the ``period`` it is given.
+    """
 
     mode = "pybullet"
 
-    def __init__(self, system, scene, sensing, seed=0, tracker_options=None):
+    def __init__(self, system, scene, sensing, seed=0, tracker_options=None, joint_period=None):
         period = system.sampling_period
-        self.physics_steps = round(period / scene.physics_dt)
-        if abs(self.physics_steps * scene.physics_dt - period) > 1e-9 or self.physics_steps < 1:
-            raise SimulationInputError(
-                f"sampling_period: {period} s is not a multiple of the physics step "
-                f"{scene.physics_dt} s"
-            )
+        self.physics_dt = scene.physics_dt
+        self.physics_steps = self._steps(period, "sampling_period")
+        joint_period = period if joint_period is None else float(joint_period)
+        self._steps(joint_period, "joint_period")
         self.system, self.scene, self.sensing = system, scene, sensing
         self.measurement = measurement_for(system, tracker_options or {})
-        self.sensors = Sensors(sensing, period, system.q0, np.random.default_rng(seed))
+        self.sensors = Sensors(sensing, joint_period, system.q0, np.random.default_rng(seed))
         self.limits = sensing.torque_limits
         self.saturated = 0  # samples at which a torque limit cut the controller's torque
         self.log = collections.defaultdict(list)
         scene.reset(system.q0, system.qd0)
 
+    def _steps(self, period, key):
+        steps = round(period / self.physics_dt)
+        if abs(steps * self.physics_dt - period) > 1e-9 or steps < 1:
+            raise SimulationInputError(
+                f"{key}: {period} s is not a multiple of the physics step {self.physics_dt} s"
+            )
+        return steps
+
     def state(self):
         return self.scene.joint_state()
+
+    def sense_joints(self, t, q, qd):
+        """The joint readings ``(q_measured, qd_measured)`` alone (encoders and velocity
+        estimate, no image), between camera instants of the multi-rate loop."""
+        return self.sensors.joints(q, qd)
 
     def sense(self, t, q, qd):
         system, measurement, log = self.system, self.measurement, self.log
@@ -254,15 +272,21 @@ class PybulletPlant:
             # a physical actuator limit, not a hidden divergence: counted and reported
             self.saturated += int(np.any(np.abs(tau) > self.limits))
             tau = np.clip(tau, -self.limits, self.limits)
-        self.scene.step(tau, self.physics_steps)
+        steps = (
+            self.physics_steps
+            if period == self.system.sampling_period
+            else self._steps(period, "period")
+        )
+        self.scene.step(tau, steps)
         return tau
 
 
-def _run(system, duration, sensing, scene, seed, tracker_options):
+def _run(system, duration, sensing, scene, seed, tracker_options, loop=None, joint_period=None):
     check_start(system)
-    plant = PybulletPlant(system, scene, sensing, seed, tracker_options)
+    plant = PybulletPlant(system, scene, sensing, seed, tracker_options, joint_period)
+    loop = run_sampled if loop is None else loop
     start = time.perf_counter()
-    t, states, frames, status, message, applied = run_sampled(system, plant, duration)
+    t, states, frames, status, message, applied = loop(system, plant, duration)
     wall = time.perf_counter() - start
     base = assemble_result(system, frames, t, states, status, message, "pybullet", wall, applied)
     result = PybulletResult(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
@@ -296,6 +320,8 @@ def simulate_pybullet(
     scene=None,
     seed=0,
     tracker_options=None,
+    loop=None,
+    joint_period=None,
 ):
     """Run the closed loop with the pybullet plant and return a `PybulletResult`.
 
@@ -320,6 +346,12 @@ def simulate_pybullet(
     tracker_options : dict, optional
         Keyword arguments of `vslib.vision.BlobTracker` (points) or
         `vslib.vision.LineTracker` (a line): thresholds of the detection.
+    loop : callable, optional
+        ``loop(system, plant, duration)`` with the return values of
+        `vslib.simulate.run_sampled` (the default); `vslib.multirate` passes its
+        multi-rate loop.
+    joint_period : float, optional
+        The plant's joint-reading period (`PybulletPlant`); default the sampling period.
 
     Returns
     -------
@@ -332,7 +364,9 @@ def simulate_pybullet(
     if own_scene:
         scene = Scene.for_system(system)
     try:
-        return _run(system, duration, sensing, scene, seed, tracker_options or {})
+        return _run(
+            system, duration, sensing, scene, seed, tracker_options or {}, loop, joint_period
+        )
     finally:
         if own_scene:
             scene.close()

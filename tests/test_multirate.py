@@ -1,0 +1,166 @@
+"""The multi-rate loop (`vslib.multirate`): joint loop at the servo rate, the visual term
+and the adaptive law held at the camera period; its linearized stability chart; the
+timing and noise/latency studies. Short runs only."""
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from vslib import figures, multirate
+from vslib.errors import SimulationInputError
+from vslib.experiments import build_point_system
+from vslib.simulate import STATUSES, STOP_STATUSES, SimulationResult, simulate
+
+ONE_POINT = Path(__file__).resolve().parents[1] / "data" / "experiments" / "one_point.yaml"
+SCALE = 5e-4  # sampled.gain_scale of one_point.yaml
+
+
+@pytest.fixture(scope="module")
+def system():
+    return build_point_system(ONE_POINT)
+
+
+@pytest.fixture(scope="module")
+def rescaled(system):
+    return system.with_gains(SCALE)
+
+
+def _finite(result):
+    return all(
+        np.all(np.isfinite(getattr(result, name)))
+        for name in "t q qd theta_hat y tau depth depth_hat V Vdot Vdot_predicted".split()
+    )
+
+
+# -- the loop ----------------------------------------------------------------------------
+def test_joint_period_equal_to_camera_period_is_the_full_hold(rescaled):
+    full = simulate(rescaled, mode="sampled", duration=0.6)
+    hybrid = multirate.simulate_hybrid(rescaled, 0.6, joint_period=rescaled.sampling_period)
+    assert hybrid.mode == "hybrid" and hybrid.status == full.status == "completed"
+    for name in SimulationResult.ARRAYS:
+        assert np.array_equal(getattr(hybrid, name), getattr(full, name), equal_nan=True), name
+
+
+def test_a_fast_camera_approaches_the_continuous_run(rescaled):
+    duration = 0.45
+    continuous = simulate(rescaled, mode="continuous", duration=duration, log_dt=1e-3)
+
+    def gap(camera_period):
+        run = multirate.simulate_hybrid(rescaled, duration, 1e-3, camera_period=camera_period)
+        assert run.status == "completed"
+        q = np.column_stack([np.interp(run.t, continuous.t, continuous.q[:, j]) for j in range(3)])
+        return float(np.abs(run.q - q).max())
+
+    travel = float(np.abs(continuous.q[-1] - continuous.q[0]).max())
+    fast, slow = gap(1e-3), gap(0.015)
+    assert fast < 0.02 * travel
+    assert fast < 0.25 * slow
+
+
+def test_the_servo_ticks_change_the_run(rescaled):
+    """A 1 kHz joint loop under the same 15 ms camera is not the full hold."""
+    full = simulate(rescaled, mode="sampled", duration=0.3)
+    hybrid = multirate.simulate_hybrid(rescaled, 0.3, joint_period=1e-3)
+    assert hybrid.t.shape == full.t.shape
+    assert not np.allclose(hybrid.q, full.q, rtol=0.0, atol=1e-9)
+
+
+def test_split_sums_to_the_torque(system):
+    ctrl = system.controller
+    rng = np.random.default_rng(3)
+    q = system.q0 + 0.01 * rng.standard_normal(3)
+    qd = rng.standard_normal(3)
+    y, _ = system.measure(q)
+    joint, visual = ctrl.torque_split(q, qd, y, system.theta_hat0)
+    np.testing.assert_array_equal(joint + visual, ctrl.torque(q, qd, y, system.theta_hat0))
+    np.testing.assert_allclose(joint, system.arm.gravity(q) - ctrl.K1 @ qd, rtol=1e-14)
+    np.testing.assert_array_equal(multirate.joint_loop_torque(ctrl, q, qd), joint)
+    # the visual part does not depend on qd, the joint part is all of the damping
+    _, visual_at_rest = ctrl.torque_split(q, np.zeros(3), y, system.theta_hat0)
+    np.testing.assert_allclose(visual, visual_at_rest, rtol=1e-12)
+    assert np.linalg.norm(visual) > 0
+
+
+def test_literal_full_hold_stops_with_finite_arrays(system):
+    result = simulate(system, mode="sampled", duration=0.5)
+    assert result.status in STOP_STATUSES and _finite(result)
+
+
+def test_literal_hybrid_at_1khz_stops_with_finite_arrays(system):
+    """K1 = 40 on this light arm needs a servo period below 2 / lambda_max(H^-1 K1)."""
+    result = multirate.simulate_hybrid(system, 0.5, joint_period=1e-3)
+    assert result.status in STOP_STATUSES and _finite(result) and result.t.size >= 1
+
+
+def test_analog_joint_loop_with_a_held_visual_term_is_stable(system):
+    result = multirate.simulate_hybrid(system, 0.3, joint_period=0.0)
+    assert result.status == "completed" and _finite(result)
+    error = result.image_error[:, 0]
+    assert error[-1] < 0.8 * error[0]
+
+
+def test_bad_periods_are_refused(system):
+    with pytest.raises(SimulationInputError, match="joint_period"):
+        multirate.simulate_hybrid(system, 0.1, joint_period=0.004)
+    with pytest.raises(SimulationInputError, match="joint_period"):
+        multirate.simulate_hybrid(system, 0.1, joint_period=-1e-3)
+    with pytest.raises(SimulationInputError, match="plant"):
+        multirate.simulate_hybrid(system, 0.1, plant="robot")
+
+
+# -- pybullet -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def sensing():
+    pytest.importorskip("pybullet")
+    from vslib.config import load_config
+    from vslib.plant_pybullet import SensingOptions
+
+    return SensingOptions.from_config(load_config(ONE_POINT).sensing, features="model")
+
+
+def test_pybullet_hybrid_returns_a_status(system, sensing):
+    result = multirate.simulate_hybrid(system, 0.3, 1e-3, plant="pybullet", sensing=sensing)
+    assert result.status in STATUSES and _finite(result)
+    assert result.info["loop"] == "hybrid" and result.info["joint_period_s"] == 1e-3
+
+
+def test_pybullet_joint_period_equal_to_camera_period_is_the_sampled_loop(rescaled, sensing):
+    from vslib.plant_pybullet import simulate_pybullet
+
+    full = simulate_pybullet(rescaled, duration=0.3, sensing=sensing)
+    hybrid = multirate.simulate_hybrid(
+        rescaled, 0.3, rescaled.sampling_period, plant="pybullet", sensing=sensing
+    )
+    for name in full.ARRAYS:
+        assert np.array_equal(getattr(hybrid, name), getattr(full, name), equal_nan=True), name
+
+
+# -- figures ------------------------------------------------------------------------------
+def _record(t, error, status, time_to_1px):
+    return {
+        "t": np.asarray(t),
+        "image_error": np.asarray(error),
+        "status": status,
+        "simulator_status": "completed" if status in ("converged", "not_converged") else status,
+        "time_to_1px_s": time_to_1px,
+        "final_error_px": float(np.asarray(error)[-1]),
+    }
+
+
+def test_plot_timing_readings_draws_every_reading():
+    t = np.linspace(0.0, 4.0, 41)
+    study = {
+        "continuous": _record(t, 100 * np.exp(-2 * t), "converged", 2.3),
+        "full_hold_literal": _record(t[:2], [100.0, 1e3], "left_image", None),
+        "hybrid_15ms": _record(t[:1], [100.0], "non_finite", None),
+        "pybullet_rescaled": None,
+    }
+    fig = figures.plot_timing_readings(study)
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    labels = [text.get_text() for legend in fig.legends for text in legend.get_texts()]
+    assert len([label for label in labels if "1 px from" in label]) == 3
+    assert any("left the image" in label for label in labels)
+    plt.close(fig)

@@ -1,0 +1,522 @@
+"""Multi-rate timing of the controller (38)/(46): a fast joint loop inside, the camera
+loop outside (the timing question of notebook 06).
+
+The literal gains of Sec. V.A (``K1 = 40``, ``B = 1e-5``, ``K3 = 1e-3``, ``Gamma = 5000``)
+diverge under a 15 ms zero-order hold of the whole law (`vslib.checks.hold_stability`):
+the damping loop ``H qdd = -K1 qd`` has ``T lambda_max(H^-1 K1) >> 2``. A real arm runs
+the law in two parts, which `vslib.control.AdaptiveServoController.torque_split` gives:
+
+``tau = [G(q) - K1 qd] + tau_visual``,
+``tau_visual = -sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s``
+
+* the **joint loop** ``G(q) - K1 qd`` is recomputed every ``joint_period`` (a servo
+  rate, 1 kHz here) from the joint readings of that instant;
+* the **visual term** and the **adaptive law** (46) are evaluated at the camera instants
+  (the sampling period, the camera's frame period) and held in between; the estimate
+  advances by one Euler step per camera period, as in `vslib.simulate.run_sampled`.
+
+`run_hybrid` is that loop for any plant of the `vslib.protocols.Plant` protocol, built as
+`vslib.simulate.run_sampled` (which it reproduces exactly when ``joint_period`` equals
+the camera period). ``joint_period = 0`` closes the joint loop in continuous time inside
+the plant (an analog servo drive: `AnalogJointLoopPlant`). `simulate_hybrid` runs it
+with the exact plant or pybullet and returns a `vslib.simulate.SimulationResult` of mode
+``"hybrid"`` (``"pybullet"`` for pybullet, with ``info["loop"] = "hybrid"``), so that
+`vslib.checks.summarize` reads it.
+
+What ``V`` means in a hybrid run
+--------------------------------
+The result's ``V`` is the function (48) of the logged state (at the camera instants), the
+same function as in a continuous run. Its rates are not the theory's: ``Vdot`` (52) is
+evaluated with the torque applied right after each camera instant and ``Vdot_predicted``
+(54) assumes the continuous law; between instants the visual torque is held, so (54) is
+not the rate of ``V`` and ``V`` need not decrease. Read ``V`` as a measure of distance to
+the goal (kinetic energy, depth-weighted image error, parameter error), not as a proof.
+
+The stability chart
+-------------------
+`stability_chart` linearizes the loop around a configuration (the goal): with the
+gravity compensated exactly, ``H dq'' = -K1 dq' + u`` and, near the goal, the visual
+term ``u = -s P dq`` with ``P = sum_s A_hat_s^T B A_s / cz_s`` (``dy_s = A_s dq / cz_s``,
+Eq. (13); ``A_hat`` from the estimate) and ``s`` a scale of the visual gains (``B``,
+``K3``, ``Gamma``; the estimator is left out: frozen near the goal). The damping loop is
+discretized at ``joint_period`` (python-control: ``sample_system`` with a zero-order
+hold, ``feedback`` with ``K1``), lifted over the ``m = T / joint_period`` servo ticks of
+one camera period ``T`` with ``u`` held, and closed by the held visual term at ``T``
+(optionally ``latency_frames`` camera periods late). The largest stable ``s`` is found
+by a log scan and bisection.
+
+Noise and latency
+-----------------
+`noise_latency_study` runs each controller in the pybullet plant over a grid of pixel
+noise (``sensing.pixel_noise_std``) and camera latency (``sensing.camera_latency_frames``)
+with model features (the ideal projection at the true joints; pixel rendering is not what
+it tests, and costs 9-83 ms a frame), everything else as configured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .checks import summarize
+from .config import ExperimentConfig, load_config
+from .errors import ConfigError, SimulationInputError, VslibError
+from .estimation import FrameSet
+from .experiments import build_point_system
+from .plant_pybullet import SensingOptions, simulate_pybullet
+from .simulate import (
+    ExactPlant,
+    assemble_result,
+    check_start,
+    resolve_duration,
+    sampling_instant,
+    simulate,
+)
+
+__all__ = [
+    "READINGS",
+    "HYBRID_MODE",
+    "DEFAULT_JOINT_PERIOD",
+    "joint_loop_torque",
+    "AnalogJointLoopPlant",
+    "run_hybrid",
+    "simulate_hybrid",
+    "reading_record",
+    "timing_study",
+]
+
+#: The readings of `timing_study`, in the order they are drawn (notebook 06's contract).
+READINGS = (
+    "continuous",
+    "full_hold_literal",
+    "hybrid_15ms",
+    "hybrid_10ms",
+    "full_hold_rescaled",
+    "pybullet_hybrid_15ms",
+    "pybullet_rescaled",
+)
+#: Extra readings `timing_study` can add (``extra_readings``): the joint loop closed in
+#: continuous time (an analog servo drive) with the visual term held at 15 ms / 10 ms.
+EXTRA_READINGS = ("hybrid_15ms_analog", "hybrid_10ms_analog")
+#: ``mode`` of a hybrid run with the exact plant.
+HYBRID_MODE = "hybrid"
+#: The servo period of the joint loop (s): 1 kHz, our choice (a common servo rate, and
+#: pybullet's physics step).
+DEFAULT_JOINT_PERIOD = 1e-3
+
+_NUMERIC_ERRORS = (ArithmeticError, ValueError, np.linalg.LinAlgError)
+_DATA = Path(__file__).resolve().parent.parent / "data"
+
+
+def joint_loop_torque(ctrl, q, qd):
+    """The joint-loop part ``G(q) - K1 qd`` of a controller's torque at the readings.
+
+    ``ctrl.joint_torque`` when the controller has it (`vslib.control`), else
+    ``ctrl.gravity(q) - ctrl.K1 @ qd``.
+
+    Raises
+    ------
+    VslibError
+        For a controller with neither (no joint loop to run at the servo rate).
+    """
+    method = getattr(ctrl, "joint_torque", None)
+    if method is not None:
+        return method(q, qd, check=False)
+    if hasattr(ctrl, "gravity") and hasattr(ctrl, "K1"):
+        return ctrl.gravity(q) - ctrl.K1 @ qd
+    raise VslibError(
+        f"controller: {type(ctrl).__name__} has no joint_torque(q, qd) (nor gravity and K1):"
+        " the multi-rate loop cannot split its torque"
+    )
+
+
+def _period_ticks(camera_period, joint_period):
+    if joint_period == 0:
+        return 0
+    if not (math.isfinite(joint_period) and joint_period > 0):
+        raise SimulationInputError(
+            f"joint_period: must be positive and finite (or 0: continuous), got {joint_period}"
+        )
+    ticks = round(camera_period / joint_period)
+    if ticks < 1 or abs(ticks * joint_period - camera_period) > 1e-9 * max(1.0, camera_period):
+        raise SimulationInputError(
+            f"joint_period: the camera period {camera_period} s is not a multiple of"
+            f" {joint_period} s"
+        )
+    return ticks
+
+
+class AnalogJointLoopPlant(ExactPlant):
+    """The exact model with the joint loop closed in continuous time (an analog servo
+    drive): between camera instants ``H qdd + C qd + G = G_c(q) - K1 qd + tau_visual`` with
+    ``tau_visual`` held, integrated by scipy's implicit ``Radau`` (the loop is stiff:
+    ``lambda(H^-1 K1)`` is about 2e5 1/s for the paper's arm and gains).
+
+    `run_hybrid` with ``joint_period = 0`` calls `hold_visual`; `actuate` (the whole
+    torque held, as `ExactPlant`) is kept for `vslib.simulate.run_sampled`.
+    """
+
+    mode = HYBRID_MODE
+
+    def __init__(self, system, rtol=1e-8, atol=1e-10):
+        super().__init__(system)
+        self.rtol, self.atol = float(rtol), float(atol)
+
+    def hold_visual(self, visual, period, joint_law):
+        """Advance ``period`` seconds with ``visual`` held and ``joint_law(q, qd)`` live."""
+        arm, n = self.system.arm, self.q.size
+
+        def rhs(_t, x):
+            q, qd = x[:n], x[n:]
+            tau = joint_law(q, qd) + visual
+            return np.concatenate([qd, arm.forward_dynamics(q, qd, tau, check=False)])
+
+        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+            solution = solve_ivp(
+                rhs,
+                (0.0, period),
+                np.concatenate([self.q, self.qd]),
+                method="Radau",
+                rtol=self.rtol,
+                atol=self.atol,
+            )
+        if solution.status != 0:
+            raise ArithmeticError(f"the implicit solver failed: {solution.message}")
+        self.q, self.qd = solution.y[:n, -1].copy(), solution.y[n:, -1].copy()
+
+
+def run_hybrid(system, plant, duration, joint_period=DEFAULT_JOINT_PERIOD):
+    """The multi-rate loop: joint loop every ``joint_period``, camera loop every
+    ``system.sampling_period``, for any `vslib.protocols.Plant`.
+
+    At each camera instant ``t_k = k T``: read the true state (stop if not finite), read
+    the sensors (`Plant.sense`, which may stop the run), log, store a frame if the policy
+    wants it, evaluate the control law (38) and the adaptive law (46) on the readings
+    (`vslib.simulate.sampling_instant`), split the torque into its joint part
+    ``G(q) - K1 qd`` (`joint_loop_torque`) and its visual part, and apply the whole torque
+    for the first servo tick. At each of the other ``T / joint_period - 1`` ticks: read the
+    joints (``plant.sense_joints(t, q, qd)`` when the plant has it, e.g. encoders and
+    differenced velocities in pybullet; the true state otherwise), recompute the joint
+    part there and apply it plus the held visual part. The estimate advances by
+    ``T dtheta_hat/dt`` per camera period.
+
+    Parameters
+    ----------
+    system : ServoSystem
+    plant : Plant
+        Fresh, at the system's initial state. ``joint_period = 0`` needs a plant with
+        ``hold_visual(visual, period, joint_law)`` (`AnalogJointLoopPlant`).
+    duration : float
+        Seconds; ``floor(duration / T)`` camera periods.
+    joint_period : float
+        The servo period (s), dividing ``T``; ``T`` reproduces
+        `vslib.simulate.run_sampled` exactly; 0 closes the joint loop in continuous time.
+
+    Returns
+    -------
+    t, states, frames, status, message, applied
+        As `vslib.simulate.run_sampled`: logged at the camera instants; ``applied`` is the
+        torque handed to the plant right after each instant.
+    """
+    ctrl, policy = system.controller, system.policy
+    period = system.sampling_period
+    ticks = _period_ticks(period, joint_period)
+    if ticks == 0 and not hasattr(plant, "hold_visual"):
+        raise SimulationInputError(
+            f"joint_period: 0 (a continuous joint loop) needs a plant with hold_visual;"
+            f" {type(plant).__name__} has none (use AnalogJointLoopPlant)"
+        )
+    read_joints = getattr(plant, "sense_joints", None)
+    steps = int(math.floor(duration / period + 1e-9))
+    frames = FrameSet(system.feature, ctrl.K3, policy.k)
+    theta_hat = np.array(system.theta_hat0, dtype=float)
+    times, states, applied = [], [], []
+    status, message = "completed", f"reached t = {steps * period:g} s"
+
+    def joint_law(q, qd):
+        return joint_loop_torque(ctrl, q, qd)
+
+    for k in range(steps + 1):
+        t = k * period
+        q, qd = plant.state()
+        state = np.concatenate([q, qd, theta_hat])
+        if not np.all(np.isfinite(state)):
+            status, message = "non_finite", f"non-finite state at t = {t:.4g} s"
+            break
+        reading = plant.sense(t, q, qd)
+        times.append(t)
+        states.append(state)
+        if reading.stop is not None:
+            status, message = reading.stop
+            break
+        if k == steps:
+            break
+        tau, theta_hat_dot, stop = sampling_instant(
+            ctrl, policy, frames, t, reading.q_frame, reading.q, reading.qd,
+            reading.measurement, theta_hat,
+        )  # fmt: skip
+        if stop is None:
+            with np.errstate(all="ignore"):
+                visual = tau - joint_law(reading.q, reading.qd)
+            stop = _advance(plant, tau, visual, joint_law, read_joints, t, period, ticks)
+        if stop is not None:
+            status, message = stop
+            break
+        applied.append(tau)
+        theta_hat = theta_hat + period * theta_hat_dot
+    n = system.arm.n
+    return (
+        np.array(times),
+        np.array(states),
+        frames,
+        status,
+        message,
+        np.array(applied).reshape(-1, n),
+    )
+
+
+def _advance(plant, tau, visual, joint_law, read_joints, t, period, ticks):
+    """One camera period of the plant: the servo ticks (or the analog loop); a stop or None."""
+    try:
+        if ticks == 0:
+            plant.hold_visual(visual, period, joint_law)
+            return None
+        tick = period / ticks
+        plant.actuate(tau, tick)
+        for j in range(1, ticks):
+            q, qd = plant.state()
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+                return "non_finite", f"non-finite state at t = {t + j * tick:.4g} s (servo tick)"
+            if read_joints is not None:
+                q, qd = read_joints(t + j * tick, q, qd)
+            with np.errstate(all="ignore"):
+                torque = joint_law(q, qd) + visual
+            if not np.all(np.isfinite(torque)):
+                return "non_finite", f"non-finite joint torque at t = {t + j * tick:.4g} s"
+            plant.actuate(torque, tick)
+    except _NUMERIC_ERRORS as error:
+        return "non_finite", f"the plant blew up after t = {t:.4g} s: {error}"
+    return None
+
+
+def simulate_hybrid(
+    system,
+    duration=None,
+    joint_period=DEFAULT_JOINT_PERIOD,
+    camera_period=None,
+    plant="exact",
+    sensing=None,
+    seed=0,
+):
+    """A multi-rate run (`run_hybrid`) as a `vslib.simulate.SimulationResult`.
+
+    Parameters
+    ----------
+    system : ServoSystem
+    duration : float, optional
+        Seconds; default the system's sampled duration (as `vslib.simulate.simulate`).
+    joint_period : float
+        Servo period (s) of the joint loop ``G(q) - K1 qd``; 0: continuous (exact plant
+        only, `AnalogJointLoopPlant`).
+    camera_period : float, optional
+        The camera period (s) at which the visual term and the adaptive law are evaluated
+        and held; default ``system.sampling_period``.
+    plant : {"exact", "pybullet"}
+        The exact model (`vslib.simulate.ExactPlant`, RK4 with ``system.substeps`` substeps
+        per servo tick) or `vslib.plant_pybullet.PybulletPlant` (whose physics step must
+        divide ``joint_period``).
+    sensing : SensingOptions, optional
+        pybullet only; default ideal sensing with model features.
+    seed : int
+        Seed of the pixel noise (pybullet).
+
+    Returns
+    -------
+    SimulationResult
+        ``mode`` ``"hybrid"`` (exact plant) or a `vslib.plant_pybullet.PybulletResult`
+        of mode ``"pybullet"``; ``info`` adds ``loop``, ``joint_period_s`` and
+        ``camera_period_s``.
+    """
+    if camera_period is not None:
+        camera_period = float(camera_period)
+        if not (math.isfinite(camera_period) and camera_period > 0):
+            raise SimulationInputError(f"camera_period: must be positive, got {camera_period}")
+        system = dataclasses.replace(system, sampling_period=camera_period)
+    joint_period = float(joint_period)
+    _period_ticks(system.sampling_period, joint_period)
+    duration = resolve_duration(system, "sampled", duration)
+    extra = {
+        "loop": "hybrid",
+        "joint_period_s": joint_period,
+        "camera_period_s": system.sampling_period,
+    }
+    if plant == "pybullet":
+        if joint_period == 0:
+            raise SimulationInputError("joint_period: 0 (continuous) is for the exact plant only")
+        sensing = SensingOptions.ideal() if sensing is None else sensing
+        result = simulate_pybullet(
+            system,
+            duration=duration,
+            sensing=sensing,
+            seed=seed,
+            loop=lambda s, p, d: run_hybrid(s, p, d, joint_period),
+            joint_period=joint_period,
+        )
+        result.info.update(extra)
+        return result
+    if plant != "exact":
+        raise SimulationInputError(f"plant: must be 'exact' or 'pybullet', got {plant!r}")
+    check_start(system)
+    start = time.perf_counter()
+    exact = AnalogJointLoopPlant(system) if joint_period == 0 else ExactPlant(system)
+    t, states, frames, status, message, applied = run_hybrid(system, exact, duration, joint_period)
+    wall = time.perf_counter() - start
+    # as `vslib.simulate.simulate`: the exact plant applies the law's torque as it is, and
+    # tau is recomputed from the logged states (equal to round-off)
+    del applied
+    result = assemble_result(system, frames, t, states, status, message, HYBRID_MODE, wall)
+    result.info.update(extra)
+    return result
+
+
+# -- the readings side by side -------------------------------------------------------------
+def reading_record(system, result, description=""):
+    """What `timing_study` keeps of one run: strict-JSON-able numbers (None where a run
+    has none) and the arrays ``t`` (s) and ``image_error`` (the worst feature's, px).
+
+    ``status`` is that of `vslib.checks.summarize` (``converged``, ``not_converged`` or
+    the stop status); ``time_to_1px_s`` the time from which the error stays below 1 px.
+    """
+    record = summarize(system, result)
+    t = np.asarray(result.t, dtype=float)
+    error = result.image_error.max(axis=1) if t.size else np.zeros(0)
+    return {
+        "status": record["status"],
+        "simulator_status": result.status,
+        "message": result.message,
+        "time_to_1px_s": record["time_to_1px_s"],
+        "final_error_px": record["final_error_px"],
+        "duration_s": float(t[-1]) if t.size else 0.0,
+        "wall_time_s": float(result.wall_time_s),
+        "torque_saturated_samples": result.info.get("torque_saturated_samples"),
+        "description": description,
+        "t": t,
+        "image_error": np.asarray(error, dtype=float),
+    }
+
+
+def timing_study(
+    config,
+    duration=None,
+    pybullet=True,
+    joint_period=DEFAULT_JOINT_PERIOD,
+    features="model",
+    extra_readings=(),
+    seed=0,
+):
+    """The readings of the paper's timing side by side, on one configuration (points).
+
+    ``continuous``
+        The literal gains in continuous time (`vslib.simulate.simulate`).
+    ``full_hold_literal``
+        The literal gains, the whole law held at the camera period (diverges).
+    ``hybrid_15ms``, ``hybrid_10ms``
+        The literal gains, the joint loop ``G(q) - K1 qd`` every ``joint_period`` (1 kHz),
+        the visual term and the adaptive law held at 15 ms and at 10 ms (`simulate_hybrid`).
+    ``full_hold_rescaled``
+        Every gain times ``sampled.gain_scale``, the whole law held (today's sampled mode).
+    ``pybullet_hybrid_15ms``, ``pybullet_rescaled``
+        The hybrid 15 ms reading and the rescaled full hold in the pybullet plant with the
+        configuration's sensing (encoders, differenced velocities, latency, torque
+        limits) but ``features`` (default ``"model"``: the ideal projection, no
+        rendering). ``None`` when ``pybullet`` is False.
+
+    Parameters
+    ----------
+    config : str, Path or ExperimentConfig
+        A points experiment (e.g. ``data/experiments/one_point.yaml``) with a ``sensing``
+        section for the pybullet readings.
+    duration : float, optional
+        Seconds of every run; default the configuration's ``sampled.duration``.
+    pybullet : bool
+        Run the two pybullet readings (needs the ``pybullet`` extra).
+    joint_period : float
+        The servo period (s) of the hybrid readings.
+    features : {"model", "rendered"}
+        How the pybullet readings measure the image.
+    extra_readings : sequence of str
+        Of `EXTRA_READINGS`: the analog joint loop (``joint_period = 0``).
+    seed : int
+        Pixel-noise seed of the pybullet runs.
+
+    Returns
+    -------
+    dict
+        One entry per reading of `READINGS` (then ``extra_readings``), each a
+        `reading_record` (``status``, ``time_to_1px_s``, ``final_error_px``, ..., arrays
+        ``t`` and ``image_error``), or None for a reading not run.
+    """
+    cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
+    unknown = [name for name in extra_readings if name not in EXTRA_READINGS]
+    if unknown:
+        raise ConfigError(f"extra_readings: unknown {unknown}; known {list(EXTRA_READINGS)}")
+    system = build_point_system(cfg)
+    duration = float(cfg.sampled.duration if duration is None else duration)
+    scale = cfg.sampled.gain_scale
+    rescaled = system.with_gains(scale)
+    out = {}
+    out["continuous"] = reading_record(
+        system, simulate(system, "continuous", duration), "literal gains, continuous law"
+    )
+    out["full_hold_literal"] = reading_record(
+        system,
+        simulate(system, "sampled", duration),
+        f"literal gains, whole law held {system.sampling_period * 1e3:g} ms",
+    )
+    for name, period in (("hybrid_15ms", 0.015), ("hybrid_10ms", 0.010)):
+        run = simulate_hybrid(system, duration, joint_period, camera_period=period)
+        out[name] = reading_record(
+            system,
+            run,
+            f"literal gains, joint loop every {joint_period * 1e3:g} ms, visual term and"
+            f" adaptive law held {period * 1e3:g} ms",
+        )
+    out["full_hold_rescaled"] = reading_record(
+        rescaled,
+        simulate(rescaled, "sampled", duration),
+        f"gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
+    )
+    out["pybullet_hybrid_15ms"] = out["pybullet_rescaled"] = None
+    if pybullet:
+        sensing = SensingOptions.from_config(cfg.sensing, features=features)
+        run = simulate_hybrid(
+            system, duration, joint_period, 0.015, plant="pybullet", sensing=sensing, seed=seed
+        )
+        out["pybullet_hybrid_15ms"] = reading_record(
+            system,
+            run,
+            f"pybullet, config sensing ({features} features), literal gains, joint loop every"
+            f" {joint_period * 1e3:g} ms, visual term held 15 ms",
+        )
+        run = simulate_pybullet(rescaled, duration=duration, sensing=sensing, seed=seed)
+        out["pybullet_rescaled"] = reading_record(
+            rescaled,
+            run,
+            f"pybullet, config sensing ({features} features), gains x {scale:g}, whole law"
+            f" held {system.sampling_period * 1e3:g} ms",
+        )
+    for name in extra_readings:
+        period = 0.015 if name == "hybrid_15ms_analog" else 0.010
+        run = simulate_hybrid(system, duration, 0.0, camera_period=period)
+        out[name] = reading_record(
+            system,
+            run,
+            f"literal gains, joint loop in continuous time, visual term and adaptive law"
+            f" held {period * 1e3:g} ms",
+        )
+    return out
