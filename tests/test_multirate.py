@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vslib import figures, multirate
+from vslib.checks import hold_stability
 from vslib.errors import SimulationInputError
 from vslib.experiments import build_point_system
 from vslib.simulate import STATUSES, STOP_STATUSES, SimulationResult, simulate
@@ -163,4 +164,79 @@ def test_plot_timing_readings_draws_every_reading():
     labels = [text.get_text() for legend in fig.legends for text in legend.get_texts()]
     assert len([label for label in labels if "1 px from" in label]) == 3
     assert any("left the image" in label for label in labels)
+    plt.close(fig)
+
+
+# -- the linearized loop -------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def goal():
+    from vslib.config import load_config
+
+    return np.array(load_config(ONE_POINT).joints.desired)
+
+
+def test_visual_stiffness_is_the_gauss_newton_product(system, goal):
+    H, P = multirate.linearized_loop(system, goal)
+    image, _ = system.measure(goal)
+    A, depth, _ = system.feature.closed_loop_terms(goal, image, system.theta)
+    A_hat, _, _ = system.feature.closed_loop_terms(goal, image, system.theta_hat0)
+    B = system.controller.B
+    expected = sum(a_hat.T @ B @ a / z for a_hat, a, z in zip(A_hat, A, depth, strict=True))
+    np.testing.assert_allclose(P, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+    np.testing.assert_allclose(H, system.arm.inertia(goal))
+
+
+def test_full_hold_poles_contain_the_damping_loop_poles(system):
+    """With no visual term the lifted full hold is the damping loop of hold_stability."""
+    from vslib.checks import damping_loop_poles
+
+    H = system.arm.inertia(system.q0)
+    K1 = 0.01 * system.controller.K1
+    T = system.sampling_period
+    poles = multirate.multirate_poles(H, K1, np.zeros((3, 3)), T, T, scale=0.0)
+    damping = np.sort_complex(damping_loop_poles(system.arm, system.q0, K1, T))
+    moving = np.sort_complex(poles[np.abs(poles - 1.0) > 1e-9])
+    np.testing.assert_allclose(moving, damping, rtol=1e-9, atol=1e-12)
+
+
+def test_chart_full_hold_marks_literal_unstable_and_rescaled_stable(system, rescaled, goal):
+    hold = hold_stability(system, SCALE)
+    T = system.sampling_period
+    literal = multirate.stability_chart(system, [40.0], [T], joint_period=None, q=goal)
+    scaled = multirate.stability_chart(rescaled, [40.0 * SCALE], [T], joint_period=None, q=goal)
+    assert bool(literal["stable"][0, 0]) is hold.stable is False
+    assert bool(scaled["stable"][0, 0]) is hold.scaled_stable is True
+    assert literal["marks"][0]["stable"] is False and scaled["marks"][0]["stable"] is True
+    assert literal["max_visual_scale"][0, 0] == 0.0 and not literal["joint_loop_stable"][0, 0]
+    assert "K1 = 40" in literal["marks"][0]["label"]
+
+
+def test_chart_hybrid_and_analog_readings_of_the_paper_point(system, goal):
+    """The joint loop at 1 kHz cannot carry K1 = 40 (2 / lambda_max(H^-1 K1) is about
+    9 us); closed in continuous time it can, with the visual term held 15 ms."""
+    T = system.sampling_period
+    servo = multirate.stability_chart(system, [40.0, 0.05], [T], joint_period=1e-3, q=goal)
+    analog = multirate.stability_chart(system, [40.0], [T], joint_period=0.0, q=goal)
+    assert not servo["stable"][0, 0] and servo["max_visual_scale"][0, 0] == 0.0
+    assert servo["joint_loop_stable"][1, 0] and servo["max_visual_scale"][1, 0] > 0
+    assert analog["stable"][0, 0] and analog["max_visual_scale"][0, 0] > 1.0
+
+
+def test_latency_lowers_the_largest_stable_scale(system, goal):
+    H, P = multirate.linearized_loop(system, goal)
+    K1 = 40.0 * np.eye(3)
+    on_time = multirate.max_stable_visual_scale(H, K1, P, 0.015, 0.0)
+    late = multirate.max_stable_visual_scale(H, K1, P, 0.015, 0.0, latency_frames=1)
+    assert 0.0 < late < on_time
+
+
+def test_plot_stability_chart(system, goal):
+    chart = multirate.stability_chart(
+        system, [0.05, 0.5, 40.0], [0.005, 0.015], joint_period=1e-3, q=goal
+    )
+    fig = figures.plot_stability_chart(chart)
+    labels = [text.get_text() for legend in fig.legends for text in legend.get_texts()]
+    assert any("K1 = 40" in label and "unstable" in label for label in labels)
+    assert any("joint loop unstable" in label for label in labels)
+    assert fig.axes[0].get_xscale() == "log"
     plt.close(fig)

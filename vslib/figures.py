@@ -1382,7 +1382,7 @@ def paper_style(columns=1):
 
 
 # -- multi-rate timing (notebook 06) ----------------------------------------------------
-__all__ += ["plot_timing_readings"]  # noqa: PLE0605
+__all__ += ["plot_timing_readings", "plot_stability_chart"]  # noqa: PLE0605
 
 #: Legend names of the readings of `vslib.multirate.timing_study`.
 _READING_LABELS = {
@@ -1450,4 +1450,85 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
     ax.grid(alpha=0.3, which="both")
     fig.legend(loc="outside lower center", ncol=1, fontsize=8, frameon=False)
     ax.set_title(title or "Image error under each reading of the paper's timing")
+    return fig
+
+
+def _joint_loop_words(joint_period):
+    if joint_period is None:
+        return "whole law held at the camera period"
+    if joint_period == 0:
+        return "joint loop in continuous time"
+    return f"joint loop every {joint_period * 1e3:g} ms"
+
+
+_UNSTABLE_LEVEL = 0.25  # a light grey of the "Greys" colour map
+_UNSTABLE_FILL = plt.get_cmap("Greys")(_UNSTABLE_LEVEL)
+_UNSTABLE_EDGE = "#ff7f0e"
+
+
+def plot_stability_chart(chart, *, title=None):
+    """The largest stable visual-gain scale of the linearized multi-rate loop over the
+    damping ``K1`` and the camera period (`vslib.multirate.stability_chart`).
+
+    Colour: ``log10`` of the largest stable scale of ``B`` (and ``K3``, ``Gamma``);
+    grey: the joint loop alone is unstable (no visual gain is stable); the orange
+    contour: the scale ``chart["visual_scale"]`` (the configured gains); markers: the
+    chart's marked points (filled: stable at their own scale, open: unstable).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    K1 = np.asarray(chart["K1"], dtype=float)
+    periods_ms = 1e3 * np.asarray(chart["periods"], dtype=float)
+    scale = np.asarray(chart["max_visual_scale"], dtype=float)
+    fig, ax = _subplots(size=(7.5, 4.8))
+    positive = scale > 0
+    shown = np.where(positive, np.log10(np.where(positive, scale, 1.0)), np.nan).T
+    mesh = None
+    if np.any(positive):
+        mesh = ax.pcolormesh(K1, periods_ms, shown, shading="nearest", cmap="viridis")
+        cbar = fig.colorbar(mesh, ax=ax)
+        cbar.set_label("log10 of the largest stable visual-gain scale")
+        level = math.log10(float(chart["visual_scale"]))
+        if K1.size > 1 and periods_ms.size > 1 and np.nanmin(shown) < level < np.nanmax(shown):
+            ax.contour(
+                K1,
+                periods_ms,
+                np.ma.masked_invalid(shown),
+                levels=[level],
+                colors=_UNSTABLE_EDGE,
+                linewidths=2.0,
+            )
+            configured = f"largest scale = {chart['visual_scale']:g} (the gains as configured)"
+            ax.plot([], [], color=_UNSTABLE_EDGE, lw=2.0, label=configured)
+    if np.any(~positive):
+        unstable = np.where(positive, np.nan, _UNSTABLE_LEVEL).T
+        ax.pcolormesh(K1, periods_ms, unstable, shading="nearest", cmap="Greys", vmin=0, vmax=1)
+    for i, mark in enumerate(chart.get("marks", [])):
+        filled = bool(mark["stable"])
+        ax.plot(
+            mark["K1"],
+            1e3 * mark["period"],
+            marker="*",
+            ms=16,
+            mew=1.5,
+            color=_colour(3 + i),
+            mfc=_colour(3 + i) if filled else "none",
+            ls="none",
+            label=f"{mark['label']} ({'stable' if filled else 'unstable'};"
+            f" largest scale {mark['max_visual_scale']:.3g})",
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel("joint damping K1 (N m s/rad, log scale)")
+    ax.set_ylabel("camera period T (ms)")
+    handles, _ = ax.get_legend_handles_labels()
+    if np.any(~positive):
+        handles.append(
+            Patch(facecolor=_UNSTABLE_FILL, edgecolor="0.4", label="joint loop unstable")
+        )
+    fig.legend(handles=handles, loc="outside lower center", ncol=1, fontsize=8, frameon=False)
+    latency = chart.get("latency_frames", 0)
+    late = f", {latency} frame(s) of latency" if latency else ""
+    ax.set_title(title or f"Linearized loop: {_joint_loop_words(chart.get('joint_period'))}{late}")
     return fig

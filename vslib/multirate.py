@@ -88,6 +88,10 @@ __all__ = [
     "simulate_hybrid",
     "reading_record",
     "timing_study",
+    "linearized_loop",
+    "multirate_poles",
+    "max_stable_visual_scale",
+    "stability_chart",
 ]
 
 #: The readings of `timing_study`, in the order they are drawn (notebook 06's contract).
@@ -520,3 +524,264 @@ def timing_study(
             f" held {period * 1e3:g} ms",
         )
     return out
+
+
+# -- the linearized multi-rate loop (python-control) ----------------------------------------
+def _scalar_gain(K1, n):
+    K1 = np.asarray(K1, dtype=float)
+    return float(K1) * np.eye(n) if K1.ndim == 0 else K1
+
+
+def linearized_loop(system, q=None, step=1e-6):
+    """``(H, P)`` of the loop linearized at ``q``: the inertia and the stiffness of the
+    visual term, ``P = -d tau_visual / dq`` with the image at ``q``.
+
+    At the goal (``dy = 0``) the visual torque of (38) is ``-A_hat^T B dy`` to first order
+    and ``dy = A dq / cz`` (Eq. (13)), so ``P = sum_s A_hat_s^T B A_s / cz_s`` (``A_hat``
+    from the estimate, not symmetric in general). Computed by central differences of the
+    controller's `torque_split` with the estimate ``system.theta_hat0`` (the paper's
+    estimate moves little; ``P`` is what the held visual term feeds back).
+
+    Parameters
+    ----------
+    system : ServoSystem
+    q : array_like, optional
+        The configuration; default ``system.q0`` (pass the goal's joints, e.g.
+        ``config.joints.desired``).
+    step : float
+        Difference step (rad).
+
+    Returns
+    -------
+    H : ndarray, shape (n, n)
+    P : ndarray, shape (n, n)
+    """
+    ctrl, n = system.controller, system.arm.n
+    q = np.array(system.q0 if q is None else q, dtype=float)
+    theta_hat = np.asarray(system.theta_hat0, dtype=float)
+    zero = np.zeros(n)
+
+    def visual(x):
+        image, _ = system.measure(x)
+        return ctrl.torque_split(x, zero, image, theta_hat)[1]
+
+    P = np.empty((n, n))
+    for j in range(n):
+        shift = np.zeros(n)
+        shift[j] = step
+        P[:, j] = -(visual(q + shift) - visual(q - shift)) / (2.0 * step)
+    return system.arm.inertia(q), P
+
+
+def _inner_lifted(H, K1, camera_period, joint_period):
+    """``(F, G)``: the state ``x = (dq, dqd)`` over one camera period under the joint
+    loop ``u = -K1 dqd + v`` with ``v`` held: ``x+ = F x + G v`` (python-control)."""
+    import control  # python-control costs about 1.2 s to import: only here
+
+    n = H.shape[0]
+    Hinv = np.linalg.inv(H)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [np.zeros((n, n)), np.zeros((n, n))]])
+    B = np.vstack([np.zeros((n, n)), Hinv])
+    C = np.hstack([np.zeros((n, n)), np.eye(n)])  # the joint loop reads qd
+    if joint_period == 0:
+        closed = control.ss(A - B @ K1 @ C, B, np.eye(2 * n), np.zeros((2 * n, n)))
+        sampled = control.sample_system(closed, camera_period, method="zoh")
+        return np.asarray(sampled.A), np.asarray(sampled.B)
+    ticks = _period_ticks(camera_period, joint_period)
+    plant = control.ss(A, B, np.vstack([np.eye(2 * n), C]), np.zeros((3 * n, n)))
+    discrete = control.sample_system(plant, joint_period, method="zoh")
+    gain = np.hstack([np.zeros((n, 2 * n)), K1])  # u = v - K1 qd, from the outputs (x, qd)
+    inner = control.feedback(discrete, control.ss([], [], [], gain, dt=joint_period))
+    A_in, B_in = np.asarray(inner.A), np.asarray(inner.B)
+    F = np.linalg.matrix_power(A_in, ticks)
+    G = sum(np.linalg.matrix_power(A_in, i) for i in range(ticks)) @ B_in
+    return F, G
+
+
+def _outer_matrix(F, G, P, scale, latency_frames):
+    """The closed camera loop ``v_k = -scale P dq_{k - latency}`` on the augmented state
+    ``(x_k, dq_{k-1}, ..., dq_{k-latency})``."""
+    n = P.shape[0]
+    size = 2 * n + n * latency_frames
+    M = np.zeros((size, size))
+    M[: 2 * n, : 2 * n] = F
+    delayed = slice(0, n) if latency_frames == 0 else slice(size - n, size)
+    M[: 2 * n, delayed] -= scale * G @ P
+    if latency_frames:
+        M[2 * n : 3 * n, :n] = np.eye(n)  # dq_{k} becomes dq_{k-1}
+        for i in range(1, latency_frames):
+            rows = slice(2 * n + i * n, 2 * n + (i + 1) * n)
+            M[rows, 2 * n + (i - 1) * n : 2 * n + i * n] = np.eye(n)
+    return M
+
+
+def _null_count(P):
+    values = np.linalg.svd(P, compute_uv=False)
+    return int(np.sum(values <= 1e-9 * max(float(values.max(initial=0.0)), 1e-300)))
+
+
+def _spectral_radius(M, ignore):
+    """Largest ``|z|`` of ``M`` after dropping the ``ignore`` eigenvalues nearest 1 (the
+    directions the image does not see keep a pole at 1: no stiffness there)."""
+    poles = np.linalg.eigvals(M)
+    if ignore:
+        order = np.argsort(np.abs(poles - 1.0))
+        if np.all(np.abs(poles[order[:ignore]] - 1.0) < 1e-6):
+            poles = poles[order[ignore:]]
+    return float(np.abs(poles).max()) if poles.size else 0.0
+
+
+def multirate_poles(H, K1, P, camera_period, joint_period, scale=1.0, latency_frames=0):
+    """Poles of the linearized multi-rate loop over one camera period.
+
+    The damping loop ``H dq'' = -K1 dq' + v`` discretized at ``joint_period`` (zero-order
+    hold; 0: continuous), lifted over the camera period with ``v`` held, closed by
+    ``v = -scale P dq`` read ``latency_frames`` camera periods late. ``joint_period =
+    camera_period`` is the full hold of `vslib.checks.hold_stability`.
+
+    Returns
+    -------
+    ndarray
+        The poles (the loop is stable when every one lies inside the unit circle, but for
+        one pole at 1 per direction that ``P`` does not see).
+    """
+    n = H.shape[0]
+    K1 = _scalar_gain(K1, n)
+    F, G = _inner_lifted(H, K1, camera_period, joint_period)
+    return np.linalg.eigvals(_outer_matrix(F, G, P, scale, int(latency_frames)))
+
+
+def _joint_loop_stable(H, K1, joint_period):
+    if joint_period == 0:
+        return True
+    lam = np.linalg.eigvals(np.linalg.solve(H, K1))
+    return bool(np.all(np.abs(1.0 - joint_period * lam) < 1.0))
+
+
+def max_stable_visual_scale(
+    H, K1, P, camera_period, joint_period, latency_frames=0, low=1e-6, high=1e6
+):
+    """The largest ``s`` such that the visual gains times every ``s' <= s`` keep the
+    linearized multi-rate loop stable (`multirate_poles`): 0 when the joint loop alone is
+    unstable at ``joint_period``; ``high`` when every scanned scale is stable.
+
+    A log scan of ``[low, high]`` (10 points per decade), then a bisection in ``log s``
+    between the last stable and the first unstable scale (relative width 1e-6).
+    """
+    n = H.shape[0]
+    K1 = _scalar_gain(K1, n)
+    if not _joint_loop_stable(H, K1, joint_period):
+        return 0.0
+    F, G = _inner_lifted(H, K1, camera_period, joint_period)
+    ignore = _null_count(P) * (1 + int(latency_frames))
+
+    def stable(s):
+        return _spectral_radius(_outer_matrix(F, G, P, s, int(latency_frames)), ignore) < 1.0
+
+    scales = np.logspace(math.log10(low), math.log10(high), 10 * round(math.log10(high / low)) + 1)
+    last = 0.0
+    for s in scales:
+        if not stable(s):
+            break
+        last = s
+    else:
+        return float(high)
+    if last == 0.0:
+        return 0.0
+    a, b = math.log(last), math.log(s)
+    while b - a > 1e-6:
+        middle = 0.5 * (a + b)
+        a, b = (middle, b) if stable(math.exp(middle)) else (a, middle)
+    return float(math.exp(a))
+
+
+def stability_chart(
+    system,
+    K1_values,
+    periods,
+    joint_period=DEFAULT_JOINT_PERIOD,
+    q=None,
+    latency_frames=0,
+    visual_scale=1.0,
+    marks=None,
+):
+    """The largest stable visual-gain scale of the linearized multi-rate loop over the
+    damping ``K1`` and the camera period, with the system's own point marked.
+
+    Parameters
+    ----------
+    system : ServoSystem
+        Its arm, controller (``B``, the estimate) and sampling period; ``K1 I`` replaces
+        the controller's damping at each chart point.
+    K1_values : array_like
+        Scalar dampings (N m s/rad).
+    periods : array_like
+        Camera periods (s).
+    joint_period : float or None
+        The servo period (s) of the joint loop; 0: continuous (analog); None: the whole law
+        held at the camera period (today's sampled mode).
+    q : array_like, optional
+        Where to linearize (`linearized_loop`); default ``system.q0``.
+    latency_frames : int
+        Camera frames of latency of the visual term.
+    visual_scale : float
+        The scale judged: ``stable`` is ``max_visual_scale > visual_scale`` (1: the
+        system's own ``B``).
+    marks : list of dict, optional
+        Points to mark, each ``{"label", "K1", "period"}`` and optionally
+        ``"visual_scale"``; default the system's ``K1`` (its first diagonal entry) at its
+        sampling period.
+
+    Returns
+    -------
+    dict
+        ``K1 (nK,)``, ``periods (nT,)``, ``max_visual_scale (nK, nT)``, ``stable (nK, nT)``,
+        ``joint_loop_stable (nK, nT)``, ``joint_period``, ``latency_frames``,
+        ``visual_scale``, ``q`` and ``marks`` (each with its ``max_visual_scale`` and
+        ``stable``).
+    """
+    K1_values = np.atleast_1d(np.asarray(K1_values, dtype=float))
+    periods = np.atleast_1d(np.asarray(periods, dtype=float))
+    if np.any(K1_values <= 0) or np.any(periods <= 0) or not np.all(np.isfinite(periods)):
+        raise SimulationInputError("K1_values, periods: must be positive and finite")
+    H, P = linearized_loop(system, q)
+    n = H.shape[0]
+
+    def inner(period):
+        return period if joint_period is None else float(joint_period)
+
+    def scale_at(K1, period):
+        return max_stable_visual_scale(H, K1 * np.eye(n), P, period, inner(period), latency_frames)
+
+    table = np.array([[scale_at(K1, period) for period in periods] for K1 in K1_values])
+    joint_ok = np.array(
+        [[_joint_loop_stable(H, K1 * np.eye(n), inner(p)) for p in periods] for K1 in K1_values]
+    )
+    if marks is None:
+        K1_own = float(np.asarray(system.controller.K1)[0, 0])
+        marks = [
+            {
+                "label": f"this system: K1 = {K1_own:g}, T = {system.sampling_period * 1e3:g} ms",
+                "K1": K1_own,
+                "period": float(system.sampling_period),
+            }
+        ]
+    marked = []
+    for mark in marks:
+        entry = dict(mark)
+        entry.setdefault("visual_scale", float(visual_scale))
+        entry["max_visual_scale"] = scale_at(float(entry["K1"]), float(entry["period"]))
+        entry["stable"] = bool(entry["max_visual_scale"] > entry["visual_scale"])
+        marked.append(entry)
+    return {
+        "K1": K1_values,
+        "periods": periods,
+        "max_visual_scale": table,
+        "stable": table > visual_scale,
+        "joint_loop_stable": joint_ok,
+        "joint_period": joint_period,
+        "latency_frames": int(latency_frames),
+        "visual_scale": float(visual_scale),
+        "q": np.asarray(system.q0 if q is None else q, dtype=float),
+        "marks": marked,
+    }
