@@ -42,6 +42,7 @@ ORDER = [
     "animations",
     "config",
     "experiments",
+    "baselines",
     "multirate",
     "outputs",
     "runner",

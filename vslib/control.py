@@ -18,6 +18,7 @@ way (`vslib.lines.LineFeature.control_terms`).
 
 from __future__ import annotations
 
+import copy
 from functools import partial
 
 import numpy as np
@@ -25,9 +26,21 @@ import numpy as np
 from .errors import GainError, ShapeError
 from .estimation import AdaptiveLaw, feature_gain
 from .gains import as_gain
-from .linalg import as_joint_vector
+from .linalg import as_joint_vector, skew
 
-__all__ = ["AdaptiveServoController", "PointController", "LineController"]
+__all__ = [
+    "AdaptiveServoController",
+    "PointController",
+    "LineController",
+    "FrozenLaw",
+    "FrozenEstimateController",
+    "CalibratedController",
+    "ClassicalIBVSController",
+    "point_interaction_matrix",
+    "nearest_rotation",
+    "IBVS_MAPPINGS",
+    "IBVS_DEPTHS",
+]
 
 
 class AdaptiveServoController:
@@ -73,15 +86,7 @@ class AdaptiveServoController:
         """A copy with ``K1``, ``B``, ``K3`` and ``Gamma`` all multiplied by ``scale``."""
         if not scale > 0:
             raise GainError(f"gain scale must be positive, got {scale}")
-        return type(self)(
-            self.feature,
-            self.yd,
-            scale * self.K1,
-            scale * self.B,
-            scale * self.K3,
-            scale * self.law.Gamma,
-            gravity=self.gravity,
-        )
+        return self._scaled(scale, scale)
 
     def with_visual_gains(self, scale):
         """A copy with ``B``, ``K3`` and ``Gamma`` multiplied by ``scale``, ``K1`` kept.
@@ -91,15 +96,17 @@ class AdaptiveServoController:
         """
         if not scale > 0:
             raise GainError(f"gain scale must be positive, got {scale}")
-        return type(self)(
-            self.feature,
-            self.yd,
-            self.K1,
-            scale * self.B,
-            scale * self.K3,
-            scale * self.law.Gamma,
-            gravity=self.gravity,
-        )
+        return self._scaled(1.0, scale)
+
+    def _scaled(self, damping_scale, visual_scale):
+        """A shallow copy with ``K1`` times ``damping_scale`` and ``B``, ``K3``, ``Gamma``
+        times ``visual_scale`` (everything else, e.g. a calibrated ``theta``, kept)."""
+        new = copy.copy(self)
+        new.K1 = damping_scale * self.K1
+        new.B = visual_scale * self.B
+        new.K3 = visual_scale * self.K3
+        new.law = type(self.law)(visual_scale * self.law.Gamma, self.law.n_params)
+        return new
 
     def _check(self, q, qd, measurement, theta_hat):
         q = as_joint_vector(q, self.n, "q")
@@ -241,3 +248,367 @@ class LineController(AdaptiveServoController):
     def nd(self):
         """Desired normal, shape (3,)."""
         return self.yd[0]
+
+
+# -- baselines (notebook 06): the same protocol, no learning or no model ----------------
+class FrozenLaw(AdaptiveLaw):
+    """The adaptive law (46)/(66) switched off: ``Gamma^-1 = 0`` exactly, so
+    ``dtheta_hat/dt = 0`` whatever the regressors (not a huge ``Gamma``, whose inverse
+    would still move the estimate by round-off).
+
+    ``Gamma`` is kept as given: it only weighs the (constant) parameter term of ``V``
+    (48) that `vslib.lyapunov` evaluates along a run.
+    """
+
+    def __init__(self, Gamma, n_params):
+        super().__init__(Gamma, n_params)
+        self._gamma_inv_diag = np.zeros(n_params)
+        self.Gamma_inv = np.zeros((n_params, n_params))
+
+    def apply_inverse(self, vector):
+        """``0 * vector``: zeros of the shape of ``vector``."""
+        return np.zeros_like(np.asarray(vector, dtype=float))
+
+    def apply_inverse_batch(self, vectors):
+        """Zeros of the shape of ``vectors`` (T, n_params)."""
+        return np.zeros_like(np.asarray(vectors, dtype=float))
+
+
+class FrozenEstimateController(AdaptiveServoController):
+    """The depth-independent controller (38)/(62) with the estimate frozen at
+    ``theta_hat(0)``: ``Gamma^-1 = 0`` in (46)/(66) (`FrozenLaw`).
+
+    ``tau = G(q) - K1 qd - sum_s (A_hat_s^T + a_hat_s dy_s^T / 2) B dy_s`` with
+    ``A_hat, a_hat`` of the initial, wrong estimate for the whole run: what the adaptive
+    controller does when it learns nothing. Points or a line, whichever ``feature`` is.
+
+    Parameters
+    ----------
+    feature, yd, K1, B, K3, Gamma, gravity :
+        As `PointController` (``yd`` the line's ``nd`` for a `LineFeature`). ``Gamma``
+        only weighs the constant parameter term of ``V`` (48).
+    """
+
+    def __init__(self, feature, yd, K1, B, K3, Gamma, gravity=None):
+        super().__init__(feature, yd, K1, B, K3, Gamma, gravity=gravity)
+        self.law = FrozenLaw(Gamma, feature.n_params)
+
+    @property
+    def nd(self):
+        """Desired image-line normal, shape (3,), when the feature is a line."""
+        if self.feature.error_size != 3:
+            raise AttributeError("nd: this controller servoes points (its goal is yd)")
+        return self.yd[0]
+
+    def step(self, q, qd, y, theta_hat, frames, check=True):
+        """``(tau, 0, depth_hat)``: the torque (38)/(62) at ``theta_hat``, no update."""
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        visual, _, depth_hat = self._visual(q, qd, y, theta_hat)
+        tau = self.gravity(q) - self.K1 @ qd + visual
+        return tau, np.zeros(self.feature.n_params), depth_hat
+
+
+class CalibratedController(FrozenEstimateController):
+    """The depth-independent controller (38)/(62) with the true parameters ``theta``
+    and no update: the ideal that the adaptive controller should approach.
+
+    Whatever estimate the simulator passes, the torque uses ``theta`` (build the system
+    with ``theta_hat0 = theta`` so that the logged estimate says so too:
+    `vslib.baselines.build_baseline`).
+
+    Parameters
+    ----------
+    feature, yd, K1, B, K3, Gamma, gravity :
+        As `FrozenEstimateController`.
+    theta : array_like, shape (n_params,)
+        The true scaled parameters (Eq. (9)).
+    """
+
+    def __init__(self, feature, yd, K1, B, K3, Gamma, theta, gravity=None):
+        super().__init__(feature, yd, K1, B, K3, Gamma, gravity=gravity)
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (feature.n_params,) or not np.all(np.isfinite(theta)):
+            raise ShapeError(
+                f"theta: expected {feature.n_params} finite parameters, got shape {theta.shape}"
+            )
+        self.theta = theta
+
+    def _visual(self, q, qd, measurement, theta_hat):
+        return super()._visual(q, qd, measurement, self.theta)
+
+
+def point_interaction_matrix(image, depth, K):
+    """The classical interaction matrix of image points in pixels, ``(2 S, 6)``
+    (Chaumette and Hutchinson 2006, Eq. (11); Corke's ``CentralCamera.visjac_p``).
+
+    ``ydot_s = L_s v_c`` for the camera twist ``v_c = [v; omega]`` in the camera frame,
+    ``L_s = K_2 [[-1/Z, 0, x/Z, x y, -(1 + x^2), y], [0, -1/Z, y/Z, 1 + y^2, -x y, -x]]``
+    with ``(x, y, 1) = K^-1 (u, v, 1)`` the normalized coordinates, ``Z`` the depth (m)
+    and ``K_2`` the upper-left 2 x 2 block of ``K``.
+
+    Parameters
+    ----------
+    image : array_like, shape (S, 2)
+        Image points (px).
+    depth : array_like, shape (S,)
+        Their depths ``Z`` in the camera frame (m), true or estimated.
+    K : array_like, shape (3, 3)
+        Intrinsic matrix (true or estimated).
+    """
+    image = np.atleast_2d(np.asarray(image, dtype=float))
+    depth = np.broadcast_to(np.asarray(depth, dtype=float), (image.shape[0],))
+    K = np.asarray(K, dtype=float)
+    homogeneous = np.column_stack([image, np.ones(len(image))])
+    normalized = np.linalg.solve(K, homogeneous.T).T
+    x, y = normalized[:, 0], normalized[:, 1]
+    inv_z = 1.0 / depth
+    zero = np.zeros_like(x)
+    rows_u = np.column_stack([-inv_z, zero, x * inv_z, x * y, -(1.0 + x * x), y])
+    rows_v = np.column_stack([zero, -inv_z, y * inv_z, 1.0 + y * y, -x * y, -x])
+    normalized_rows = np.stack([rows_u, rows_v], axis=1)  # (S, 2, 6)
+    return (K[:2, :2] @ normalized_rows).reshape(-1, 6)
+
+
+def nearest_rotation(matrix):
+    """The rotation closest to ``matrix`` (3 x 3) in the Frobenius norm (SVD)."""
+    left, _, right = np.linalg.svd(np.asarray(matrix, dtype=float))
+    rotation = left @ right
+    if np.linalg.det(rotation) < 0:
+        left[:, -1] *= -1
+        rotation = left @ right
+    return rotation
+
+
+#: Joint-velocity mappings of `ClassicalIBVSController`.
+IBVS_MAPPINGS = ("joint", "camera")
+#: Depths of the interaction matrix of `ClassicalIBVSController`.
+IBVS_DEPTHS = ("current", "desired")
+
+
+class ClassicalIBVSController:
+    """Classical image-based visual servoing (Chaumette and Hutchinson 2006; ViSP,
+    Corke's toolbox) on the dynamic arm, through a joint-velocity loop.
+
+    ``qd_ref = -lambda (L_hat J_c_hat(q))^+ (y - yd)``        (``mapping="joint"``)
+
+    ``qd_ref = -lambda J_c_hat(q)^+ L_hat^+ (y - yd)``         (``mapping="camera"``)
+
+    ``tau = G(q) + Kv (qd_ref - qd)``
+
+    ``L_hat`` is `point_interaction_matrix` of the measured points with the controller's
+    intrinsics ``K_hat`` and depths ``Z_hat``; ``J_c_hat`` maps joint velocities to the
+    camera twist in the camera frame through the controller's camera pose ``T_ec_hat``
+    (``v_c = R_bc^T (v_e + omega x r)``, ``omega_c = R_bc^T omega``, ``r`` the camera
+    origin from the end-effector origin). ``mapping="joint"`` is the joint-space law of
+    Chaumette and Hutchinson (``e_dot = L J_c qd``): with a 3-DOF arm the camera can only
+    move in a 3-dimensional set of twists, and ``J_c^+ L^+ e`` (the camera-space law
+    followed as well as the arm can) is not even a descent direction of ``|e|`` in
+    general, while ``(L J_c)^+ e`` is exact when ``L J_c`` has full row rank. For 6
+    joints and ``L J_c`` of full column rank (3 or more points) the two are equal.
+
+    Parameters
+    ----------
+    feature : PointFeature
+        The system's feature model (for the frame log and the protocol; its parameters
+        are not used by this law).
+    yd : array_like, shape (S, 2)
+        Desired image points (px).
+    K_hat : array_like, shape (3, 3)
+        The controller's intrinsics.
+    T_ce_hat : array_like, shape (4, 4)
+        The controller's end-effector pose seen from the camera (``T_ec^-1``, as a
+        configuration's ``camera.initial_estimate.T_ce``); its rotation block is replaced
+        by the nearest rotation (the paper's ``T_hat`` is not quite one).
+    x_hat : array_like, shape (S, 3)
+        The controller's point positions (base frame, m), for ``depth="current"``.
+    lambda_gain : float
+        ``lambda`` (1/s), the rate of the exponential decrease of the error.
+    Kv : float or array_like
+        Joint-velocity loop gain, ``n x n`` (N m s/rad); ``K1`` of the protocol.
+    B, K3, Gamma : float or array_like
+        Not used by the law: ``B`` and ``Gamma`` weigh the terms of ``V`` (48) that the
+        simulators log, ``K3`` the frame set (the estimate never changes).
+    depth : {"current", "desired"}
+        ``"current"``: ``Z_hat`` of ``x_hat`` in the controller's camera frame at the
+        current joints (ViSP's ``vpServo::CURRENT``); ``"desired"``: the constant
+        ``desired_depth`` (ViSP's ``DESIRED``).
+    desired_depth : array_like, shape (S,), optional
+        Depths at the goal (m), required for ``depth="desired"``.
+    mapping : {"joint", "camera"}
+    gravity : callable, optional
+        ``G(q)``; default the arm's own model.
+    """
+
+    _goal_name = "yd"
+
+    def __init__(
+        self,
+        feature,
+        yd,
+        K_hat,
+        T_ce_hat,
+        x_hat,
+        lambda_gain,
+        Kv,
+        B,
+        K3,
+        Gamma,
+        depth="current",
+        desired_depth=None,
+        mapping="joint",
+        gravity=None,
+    ):
+        self.feature = feature
+        self.arm = feature.arm
+        self.n = feature.n
+        self.yd = feature.check_measurement(yd, self._goal_name)
+        self.K_hat = np.asarray(K_hat, dtype=float)
+        if self.K_hat.shape != (3, 3) or not np.all(np.isfinite(self.K_hat)):
+            raise ShapeError(f"K_hat: expected a finite 3 x 3 matrix, got {self.K_hat.shape}")
+        T_ce_hat = np.asarray(T_ce_hat, dtype=float)
+        if T_ce_hat.shape != (4, 4) or not np.all(np.isfinite(T_ce_hat)):
+            raise ShapeError(f"T_ce_hat: expected a finite 4 x 4 matrix, got {T_ce_hat.shape}")
+        self.T_ce_hat = np.eye(4)
+        self.T_ce_hat[:3, :3] = nearest_rotation(T_ce_hat[:3, :3])
+        self.T_ce_hat[:3, 3] = T_ce_hat[:3, 3]
+        # the camera pose in the end-effector frame: R_ec = R_ce^T, t_ec = -R_ec t_ce
+        self._R_ec = self.T_ce_hat[:3, :3].T
+        self._t_ec = -self._R_ec @ self.T_ce_hat[:3, 3]
+        self.x_hat = np.asarray(x_hat, dtype=float).reshape(-1, 3)
+        if self.x_hat.shape[0] != self.yd.shape[0]:
+            raise ShapeError(
+                f"x_hat: expected {self.yd.shape[0]} points, got {self.x_hat.shape[0]}"
+            )
+        if not (np.isfinite(lambda_gain) and lambda_gain > 0):
+            raise GainError(f"lambda_gain: must be positive and finite, got {lambda_gain}")
+        self.lambda_gain = float(lambda_gain)
+        self.K1 = as_gain(Kv, self.n, "Kv")
+        self.B = as_gain(B, feature.error_size, "B")
+        self.K3 = feature_gain(K3, feature, "K3")
+        self.law = FrozenLaw(Gamma, feature.n_params)
+        if depth not in IBVS_DEPTHS:
+            raise ValueError(f"depth: must be one of {', '.join(IBVS_DEPTHS)}; got {depth!r}")
+        if mapping not in IBVS_MAPPINGS:
+            raise ValueError(f"mapping: must be one of {', '.join(IBVS_MAPPINGS)}; got {mapping!r}")
+        self.depth_mode, self.mapping = depth, mapping
+        if depth == "desired":
+            if desired_depth is None:
+                raise ValueError("desired_depth: required with depth='desired'")
+            desired_depth = np.broadcast_to(
+                np.asarray(desired_depth, dtype=float), (self.yd.shape[0],)
+            ).copy()
+            if not np.all(desired_depth > 0):
+                raise ValueError(f"desired_depth: must be positive, got {desired_depth}")
+        self.desired_depth = desired_depth
+        self.gravity = gravity if gravity is not None else partial(self.arm.gravity, check=False)
+
+    @property
+    def Kv(self):
+        """The joint-velocity loop gain (the protocol's ``K1``), ``n x n``."""
+        return self.K1
+
+    def with_gains(self, scale):
+        """A copy with ``Kv`` (and ``B``, ``K3``, ``Gamma`` of ``V``) times ``scale``;
+        ``lambda`` kept: the closed loop of the original gains on an arm of inertia
+        ``H / scale``, as `AdaptiveServoController.with_gains`."""
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        return self._scaled(scale, scale, 1.0)
+
+    def with_visual_gains(self, scale):
+        """A copy with ``lambda`` (and ``B``, ``K3``, ``Gamma``) times ``scale``, ``Kv`` kept."""
+        if not scale > 0:
+            raise GainError(f"gain scale must be positive, got {scale}")
+        return self._scaled(1.0, scale, scale)
+
+    def _scaled(self, damping_scale, visual_scale, lambda_scale):
+        new = copy.copy(self)
+        new.K1 = damping_scale * self.K1
+        new.B = visual_scale * self.B
+        new.K3 = visual_scale * self.K3
+        new.law = FrozenLaw(visual_scale * self.law.Gamma, self.law.n_params)
+        new.lambda_gain = lambda_scale * self.lambda_gain
+        return new
+
+    def camera_pose(self, q):
+        """The controller's camera pose in the base frame at ``q``: ``(R_bc, p_c, J)``
+        with the arm's geometric Jacobian ``J`` (6 x n)."""
+        te, jac = self.arm.kinematics(q, check=False)
+        rotation = te[:3, :3] @ self._R_ec
+        return rotation, te[:3, :3] @ self._t_ec + te[:3, 3], te, jac
+
+    def camera_jacobian(self, q):
+        """``J_c_hat`` (6 x n): joint velocities to the camera twist ``[v; omega]`` in
+        the controller's camera frame."""
+        rotation, _, te, jac = self.camera_pose(q)
+        offset = te[:3, :3] @ self._t_ec  # camera origin from the end-effector origin
+        linear = jac[:3] - skew(offset) @ jac[3:]
+        return np.vstack([rotation.T @ linear, rotation.T @ jac[3:]])
+
+    def estimated_depths(self, q):
+        """``Z_hat`` (m, ``(S,)``) of the law: ``x_hat`` in the controller's camera frame
+        at ``q`` (``depth="current"``) or ``desired_depth``."""
+        if self.depth_mode == "desired":
+            return self.desired_depth
+        rotation, origin, _, _ = self.camera_pose(q)
+        return (self.x_hat - origin) @ rotation[:, 2]
+
+    def joint_velocity_reference(self, q, y):
+        """``qd_ref`` (n,) and ``Z_hat`` (S,) at joints ``q`` and image points ``y``."""
+        depth = self.estimated_depths(q)
+        interaction = point_interaction_matrix(y, depth, self.K_hat)
+        error = (y - self.yd).ravel()
+        jac = self.camera_jacobian(q)
+        if self.mapping == "joint":
+            reference = -self.lambda_gain * (np.linalg.pinv(interaction @ jac) @ error)
+        else:
+            twist = -self.lambda_gain * (np.linalg.pinv(interaction) @ error)
+            reference = np.linalg.pinv(jac) @ twist
+        return reference, depth
+
+    def _check(self, q, qd, measurement, theta_hat):
+        q = as_joint_vector(q, self.n, "q")
+        qd = as_joint_vector(qd, self.n, "qd")
+        return q, qd, self.feature.check_measurement(measurement), theta_hat
+
+    def joint_torque(self, q, qd, check=True):
+        """The joint-loop part ``G(q) - Kv qd`` (as `AdaptiveServoController.joint_torque`)."""
+        if check:
+            q = as_joint_vector(q, self.n, "q")
+            qd = as_joint_vector(qd, self.n, "qd")
+        return self.gravity(q) - self.K1 @ qd
+
+    def torque_split(self, q, qd, y, theta_hat=None, check=True):
+        """``(G(q) - Kv qd, Kv qd_ref)``: the joint-loop part and the visual part; their
+        sum is `torque`."""
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        reference, _ = self.joint_velocity_reference(q, y)
+        return self.joint_torque(q, qd, check=False), self.K1 @ reference
+
+    def torque(self, q, qd, y, theta_hat=None, check=True):
+        """``tau = G(q) + Kv (qd_ref - qd)``, shape ``(n,)`` (``theta_hat`` unused)."""
+        joint, visual = self.torque_split(q, qd, y, theta_hat, check=check)
+        return joint + visual
+
+    def step(self, q, qd, y, theta_hat, frames, check=True):
+        """``(tau, 0, Z_hat)``: the torque, no estimator rate, and the law's depths
+        (the simulators stop when one is not positive)."""
+        if check:
+            q, qd, y, theta_hat = self._check(q, qd, y, theta_hat)
+        reference, depth = self.joint_velocity_reference(q, y)
+        tau = self.gravity(q) + self.K1 @ (reference - qd)
+        return tau, np.zeros(self.feature.n_params), depth
+
+    def visual_terms_batch(self, Q, Qd, images, theta_hat):
+        """What `vslib.lyapunov.sample_terms` logs, at every sample: ``Kv qd_ref`` (T, n)
+        (so that ``G - K1 qd + visual`` is the torque), zeros for ``Y^T qd`` and ``Z_hat``
+        (T, S)."""
+        count = len(Q)
+        visual = np.zeros((count, self.n))
+        depth = np.zeros((count, self.yd.shape[0]))
+        for k in range(count):
+            reference, depth[k] = self.joint_velocity_reference(Q[k], np.asarray(images[k]))
+            visual[k] = self.K1 @ reference
+        return visual, np.zeros((count, self.feature.n_params)), depth

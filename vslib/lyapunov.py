@@ -161,12 +161,19 @@ def _batched(model, name, per_sample, *arrays):
 def sample_terms(system, q, qd, theta_hat, measured=None):
     """The `SampleTerms` of the states ``(q, qd, theta_hat)`` (each ``(T, ...)``, ``T >= 1``).
 
-    ``measured`` (``(T, S, e)``) defaults to the system's true measurement at ``q``.
+    ``measured`` (``(T, S, e)``) defaults to the system's true measurement at ``q``. A
+    controller with a ``visual_terms_batch(Q, Qd, measured, theta_hat)`` method gives the
+    controller terms itself (a law that is not (38)/(62): the classical IBVS baseline).
     """
     feature, ctrl = system.feature, system.controller
     if measured is None:
         measured = _batched(system, "measure", system.measure, q)[0]
-    if hasattr(feature, "control_terms_batch"):
+    own_terms = getattr(ctrl, "visual_terms_batch", None)
+    if own_terms is not None:
+        # a controller whose torque is not the feature's law (38)/(62), e.g.
+        # vslib.control.ClassicalIBVSController: G - K1 qd + visual is its torque
+        control = own_terms(q, qd, measured, theta_hat)
+    elif hasattr(feature, "control_terms_batch"):
         control = feature.control_terms_batch(q, qd, measured, ctrl.yd, theta_hat, ctrl.B)
     else:
         control = over_samples(
