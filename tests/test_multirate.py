@@ -240,3 +240,71 @@ def test_plot_stability_chart(system, goal):
     assert any("joint loop unstable" in label for label in labels)
     assert fig.axes[0].get_xscale() == "log"
     plt.close(fig)
+
+
+# -- the studies ----------------------------------------------------------------------------
+def test_timing_study_keys_and_records(sensing):
+    import json
+
+    from vslib.simulate import strict_json
+
+    study = multirate.timing_study(ONE_POINT, duration=0.3, extra_readings=("hybrid_15ms_scaled",))
+    assert tuple(study) == (*multirate.READINGS, "hybrid_15ms_scaled")
+    for name, record in study.items():
+        numbers = {key: record[key] for key in ("status", "time_to_1px_s", "final_error_px")}
+        json.loads(strict_json(numbers))
+        assert record["t"].shape == record["image_error"].shape, name
+        assert np.all(np.isfinite(record["image_error"])), name
+    assert study["full_hold_literal"]["status"] in STOP_STATUSES
+    assert study["hybrid_15ms"]["status"] in STOP_STATUSES
+    assert study["continuous"]["status"] in ("converged", "not_converged")
+    without = multirate.timing_study(ONE_POINT, duration=0.06, pybullet=False)
+    assert without["pybullet_rescaled"] is None and tuple(without) == multirate.READINGS
+
+
+def test_noise_latency_study_grid(sensing):
+    calls = []
+
+    def counted(system):
+        calls.append(system.controller.K1[0, 0])
+        return system
+
+    study = multirate.noise_latency_study(
+        ONE_POINT, [0.0, 2.0], [0, 1, 3], controllers={"adaptive": "adaptive", "again": counted},
+        duration=0.3,
+    )  # fmt: skip
+    assert study["final_error_px"].shape == study["time_to_1px_s"].shape == (2, 2, 3)
+    assert len(study["records"]) == 12 and calls == [pytest.approx(40 * SCALE)]
+    assert all(record["status"] is not None for record in study["records"])
+    # the same controller, the same seed: the same numbers
+    np.testing.assert_array_equal(study["final_error_px"][0], study["final_error_px"][1])
+    # noise and latency change the run
+    assert len({float(v) for v in study["final_error_px"][0].ravel()}) > 1
+    fig = figures.plot_noise_latency(study)
+    assert len(fig.axes) == 2 and fig.axes[0].get_yscale() == "log"
+    plt.close(fig)
+
+
+def test_noise_latency_study_refuses_unknown_controllers():
+    from vslib.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="controllers: 'frozen'"):
+        multirate.noise_latency_study(ONE_POINT, [0.0], [0], controllers=("frozen",))
+    with pytest.raises(ConfigError, match="reading"):
+        multirate.noise_latency_study(ONE_POINT, [0.0], [0], reading="slow")
+
+
+def test_timing_grids(tmp_path):
+    from vslib.errors import ConfigError
+
+    grids = multirate.load_timing_grids()
+    assert grids.stability_chart.K1.size == grids.stability_chart.K1_count
+    assert 0.015 in grids.stability_chart.periods.round(6)
+    text = multirate.TIMING_GRIDS.read_text()
+    bad = tmp_path / "timing.yaml"
+    bad.write_text(text.replace("joint_period: 0.001", "joint_period: -1"))
+    with pytest.raises(ConfigError, match="timing.yaml: joint_period"):
+        multirate.load_timing_grids(bad)
+    bad.write_text(text + "extra: 1\n")
+    with pytest.raises(ConfigError, match="extra"):
+        multirate.load_timing_grids(bad)

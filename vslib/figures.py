@@ -1382,7 +1382,7 @@ def paper_style(columns=1):
 
 
 # -- multi-rate timing (notebook 06) ----------------------------------------------------
-__all__ += ["plot_timing_readings", "plot_stability_chart"]  # noqa: PLE0605
+__all__ += ["plot_timing_readings", "plot_stability_chart", "plot_noise_latency"]  # noqa: PLE0605
 
 #: Legend names of the readings of `vslib.multirate.timing_study`.
 _READING_LABELS = {
@@ -1531,4 +1531,62 @@ def plot_stability_chart(chart, *, title=None):
     latency = chart.get("latency_frames", 0)
     late = f", {latency} frame(s) of latency" if latency else ""
     ax.set_title(title or f"Linearized loop: {_joint_loop_words(chart.get('joint_period'))}{late}")
+    return fig
+
+
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+def plot_noise_latency(study, threshold=1.0, *, title=None):
+    """Final image error and time to 1 px against pixel noise, one line per camera
+    latency (colour) and controller (line style) (`vslib.multirate.noise_latency_study`).
+
+    A run whose error never stays below 1 px has no time to 1 px: it is drawn as an open
+    marker at the run's duration (the dotted line), never as a NaN.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes: the final error (px, log scale, with the 1 px line) and the time to 1 px (s).
+    """
+    noise = np.asarray(study["noise_levels_px"], dtype=float)
+    latencies = list(np.asarray(study["latencies_frames"]).reshape(-1))
+    final = np.asarray(study["final_error_px"], dtype=float)
+    below = np.asarray(study["time_to_1px_s"], dtype=float)
+    duration = float(study["duration_s"])
+    fig, (left, right) = _subplots(1, 2, size=(9.0, 4.2))
+    left.set_yscale("log")
+    never_drawn = False
+    for c, controller in enumerate(study["controllers"]):
+        style = _LINESTYLES[c % len(_LINESTYLES)]
+        for j, frames in enumerate(latencies):
+            colour = _colour(j)
+            label = f"{controller}, latency {int(frames)} frame(s)"
+            _plot_positive(
+                left, noise, final[c, :, j], label=label, color=colour, ls=style, marker="o"
+            )
+            known = np.isfinite(below[c, :, j])
+            for start, stop in _runs(known):
+                right.plot(
+                    noise[start:stop], below[c, start:stop, j], color=colour, ls=style, marker="o"
+                )
+            if np.any(~known):
+                right.plot(noise[~known], np.full(int(np.sum(~known)), duration), ls="none",
+                           marker="o", mfc="none", color=colour, ms=9)  # fmt: skip
+                never_drawn = True
+    _one_pixel(left, threshold)
+    right.axhline(duration, color="0.4", ls=":", lw=1.0, label=f"run end ({duration:g} s)")
+    if never_drawn:
+        right.plot([], [], ls="none", marker="o", mfc="none", color="0.3", ms=9,
+                   label="never below 1 px for good")  # fmt: skip
+    for ax in (left, right):
+        ax.set_xlabel("pixel noise σ (px per coordinate)")
+        ax.grid(alpha=0.3, which="both")
+    left.set_ylabel("final image error (px, log scale)")
+    right.set_ylabel("time to stay below 1 px (s)")
+    right.set_ylim(0.0, 1.08 * duration)
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    reading = study.get("reading", "")
+    fig.suptitle(title or f"Pixel noise and camera latency in the pybullet plant ({reading} gains)")
     return fig

@@ -61,9 +61,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy.integrate import solve_ivp
 
-from .checks import summarize
+from .checks import final_window_max, summarize
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, SimulationInputError, VslibError
 from .estimation import FrameSet
@@ -92,6 +94,12 @@ __all__ = [
     "multirate_poles",
     "max_stable_visual_scale",
     "stability_chart",
+    "TIMING_GRIDS",
+    "TimingGrids",
+    "ChartGrid",
+    "NoiseLatencyGrid",
+    "load_timing_grids",
+    "noise_latency_study",
 ]
 
 #: The readings of `timing_study`, in the order they are drawn (notebook 06's contract).
@@ -105,8 +113,15 @@ READINGS = (
     "pybullet_rescaled",
 )
 #: Extra readings `timing_study` can add (``extra_readings``): the joint loop closed in
-#: continuous time (an analog servo drive) with the visual term held at 15 ms / 10 ms.
-EXTRA_READINGS = ("hybrid_15ms_analog", "hybrid_10ms_analog")
+#: continuous time (an analog servo drive) with the visual term held at 15 ms / 10 ms; and
+#: the 1 kHz joint loop with every gain times ``hybrid_gain_scale`` (a damping the servo
+#: rate keeps stable), exact plant and pybullet.
+EXTRA_READINGS = (
+    "hybrid_15ms_analog",
+    "hybrid_10ms_analog",
+    "hybrid_15ms_scaled",
+    "pybullet_hybrid_15ms_scaled",
+)
 #: ``mode`` of a hybrid run with the exact plant.
 HYBRID_MODE = "hybrid"
 #: The servo period of the joint loop (s): 1 kHz, our choice (a common servo rate, and
@@ -422,6 +437,7 @@ def timing_study(
     features="model",
     extra_readings=(),
     seed=0,
+    hybrid_gain_scale=None,
 ):
     """The readings of the paper's timing side by side, on one configuration (points).
 
@@ -454,9 +470,13 @@ def timing_study(
     features : {"model", "rendered"}
         How the pybullet readings measure the image.
     extra_readings : sequence of str
-        Of `EXTRA_READINGS`: the analog joint loop (``joint_period = 0``).
+        Of `EXTRA_READINGS`: the analog joint loop (``joint_period = 0``), the scaled
+        gains under the 1 kHz joint loop.
     seed : int
         Pixel-noise seed of the pybullet runs.
+    hybrid_gain_scale : float, optional
+        The gain scale of the ``*_scaled`` readings; default ``hybrid_gain_scale`` of
+        ``data/timing.yaml``.
 
     Returns
     -------
@@ -514,15 +534,38 @@ def timing_study(
             f"pybullet, config sensing ({features} features), gains x {scale:g}, whole law"
             f" held {system.sampling_period * 1e3:g} ms",
         )
+    if hybrid_gain_scale is None:
+        hybrid_gain_scale = load_timing_grids().hybrid_gain_scale
+    scaled = system.with_gains(float(hybrid_gain_scale))
     for name in extra_readings:
-        period = 0.015 if name == "hybrid_15ms_analog" else 0.010
-        run = simulate_hybrid(system, duration, 0.0, camera_period=period)
-        out[name] = reading_record(
-            system,
-            run,
-            f"literal gains, joint loop in continuous time, visual term and adaptive law"
-            f" held {period * 1e3:g} ms",
+        if name.endswith("_analog"):
+            period = 0.015 if name == "hybrid_15ms_analog" else 0.010
+            run = simulate_hybrid(system, duration, 0.0, camera_period=period)
+            words = (
+                f"literal gains, joint loop in continuous time, visual term and adaptive law"
+                f" held {period * 1e3:g} ms"
+            )
+            out[name] = reading_record(system, run, words)
+            continue
+        pybullet_run = name.startswith("pybullet")
+        sensing = (
+            SensingOptions.from_config(cfg.sensing, features=features) if pybullet_run else None
         )
+        run = simulate_hybrid(
+            scaled,
+            duration,
+            joint_period,
+            0.015,
+            plant="pybullet" if pybullet_run else "exact",
+            sensing=sensing,
+            seed=seed,
+        )
+        where = f"pybullet, config sensing ({features} features), " if pybullet_run else ""
+        words = (
+            f"{where}gains x {hybrid_gain_scale:g}, joint loop every {joint_period * 1e3:g} ms,"
+            " visual term and adaptive law held 15 ms"
+        )
+        out[name] = reading_record(scaled, run, words)
     return out
 
 
@@ -784,4 +827,231 @@ def stability_chart(
         "visual_scale": float(visual_scale),
         "q": np.asarray(system.q0 if q is None else q, dtype=float),
         "marks": marked,
+    }
+
+
+# -- noise and latency in the pybullet plant ------------------------------------------------
+class _Grids(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ChartGrid(_Grids):
+    """``stability_chart`` of ``data/timing.yaml``: a log grid of ``K1`` and camera periods."""
+
+    K1_min: float = Field(gt=0)
+    K1_max: float = Field(gt=0)
+    K1_count: int = Field(ge=1, le=200)
+    camera_periods_ms: list[float] = Field(min_length=1, max_length=200)
+
+    @property
+    def K1(self):
+        """The dampings (N m s/rad), log-spaced."""
+        return np.logspace(math.log10(self.K1_min), math.log10(self.K1_max), self.K1_count)
+
+    @property
+    def periods(self):
+        """The camera periods (s)."""
+        return 1e-3 * np.asarray(self.camera_periods_ms, dtype=float)
+
+
+class NoiseLatencyGrid(_Grids):
+    """``noise_latency`` of ``data/timing.yaml``."""
+
+    pixel_noise_std: list[float] = Field(min_length=1, max_length=20)
+    camera_latency_frames: list[int] = Field(min_length=1, max_length=20)
+    duration: float = Field(gt=0, le=60)
+
+
+class TimingGrids(_Grids):
+    """The whole of ``data/timing.yaml`` (`load_timing_grids`)."""
+
+    joint_period: float = Field(gt=0, le=1)
+    hybrid_gain_scale: float = Field(gt=0, le=1)
+    stability_chart: ChartGrid
+    noise_latency: NoiseLatencyGrid
+
+
+#: The grids file of notebook 06.
+TIMING_GRIDS = _DATA / "timing.yaml"
+
+
+def load_timing_grids(path=TIMING_GRIDS):
+    """The grids of ``data/timing.yaml`` as a frozen `TimingGrids`.
+
+    Raises
+    ------
+    ConfigError
+        ``file: dotted.key: message`` for a missing or unknown key or a bad value.
+    """
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f"{path}: cannot read the grids: {error}") from None
+    try:
+        grids = TimingGrids.model_validate(raw)
+    except ValidationError as error:
+        problem = error.errors(include_url=False)[0]
+        key = ".".join(str(part) for part in problem["loc"])
+        raise ConfigError(f"{path}: {key}: {problem['msg']}") from None
+    values = grids.noise_latency
+    if any(v < 0 for v in values.pixel_noise_std) or any(
+        v < 0 for v in values.camera_latency_frames
+    ):
+        raise ConfigError(f"{path}: noise_latency: noise and latency must be >= 0")
+    if grids.stability_chart.K1_max < grids.stability_chart.K1_min:
+        raise ConfigError(f"{path}: stability_chart.K1_max: must be >= K1_min")
+    return grids
+
+
+def _controller_factories(controllers):
+    """``{label: system -> system}`` from names, callables or a mapping."""
+    if isinstance(controllers, dict):
+        items = list(controllers.items())
+    else:
+        items = []
+        for entry in controllers:
+            if isinstance(entry, str):
+                items.append((entry, entry))
+            elif callable(entry):
+                items.append((getattr(entry, "__name__", "controller"), entry))
+            else:
+                items.append(tuple(entry))
+    factories = {}
+    for label, factory in items:
+        if factory == "adaptive":
+            factories[str(label)] = lambda system: system
+        elif callable(factory):
+            factories[str(label)] = factory
+        else:
+            raise ConfigError(
+                f"controllers: {label!r}: only 'adaptive' is known by name here; pass other"
+                " controllers as {label: callable(system) -> system}, e.g. a system with"
+                " another controller (dataclasses.replace(system, controller=...))"
+            )
+    if not factories:
+        raise ConfigError("controllers: give at least one")
+    return factories
+
+
+def noise_latency_study(
+    config,
+    noise_levels_px,
+    latencies_frames,
+    controllers=("adaptive",),
+    duration=None,
+    reading="rescaled",
+    joint_period=DEFAULT_JOINT_PERIOD,
+    features="model",
+    seed=0,
+    gain_scale=None,
+):
+    """Final error and time to 1 px against pixel noise and camera latency, per
+    controller, in the pybullet plant.
+
+    Every other sensing option is the configuration's (encoders, differenced velocities,
+    torque limits); the image is the ideal projection with ``features="model"``
+    (rendering is not what this tests). One run per (controller, noise, latency), all with
+    the pixel-noise ``seed``: a noisy run's numbers are one draw, not a distribution.
+
+    Parameters
+    ----------
+    config : str, Path or ExperimentConfig
+        A points experiment with a ``sensing`` section.
+    noise_levels_px : sequence of float
+        ``sensing.pixel_noise_std`` values (px).
+    latencies_frames : sequence of int
+        ``sensing.camera_latency_frames`` values.
+    controllers : sequence or dict
+        ``"adaptive"`` (the system of the configuration), callables ``system -> system``
+        or ``{label: callable}``; resolved at call time, so controllers added later
+        (frozen estimate, calibrated, classical IBVS) plug in as factories.
+    duration : float, optional
+        Seconds per run; default ``sampled.duration``.
+    reading : {"rescaled", "hybrid"}
+        ``"rescaled"``: the whole law held at the sampling period (today's sampled mode);
+        ``"hybrid"``: the joint loop every ``joint_period`` (`run_hybrid`).
+    gain_scale : float, optional
+        Every gain times this; default ``sampled.gain_scale`` for ``"rescaled"`` and 1
+        (the literal gains) for ``"hybrid"``.
+    joint_period : float
+        The servo period of the hybrid reading.
+    features : {"model", "rendered"}
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``noise_levels_px (nN,)``, ``latencies_frames (nL,)``, ``controllers`` (labels),
+        ``final_error_px (nC, nN, nL)``, ``time_to_1px_s (nC, nN, nL)`` (NaN where the
+        error never stays below 1 px), ``status`` (nested lists), ``records`` (one
+        strict-JSON-able dict per run), ``reading``, ``duration_s``.
+    """
+    if reading not in ("rescaled", "hybrid"):
+        raise ConfigError(f"reading: must be 'rescaled' or 'hybrid', got {reading!r}")
+    cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
+    noise = np.asarray(noise_levels_px, dtype=float).reshape(-1)
+    latency = np.asarray(latencies_frames).reshape(-1)
+    if np.any(noise < 0) or np.any(latency < 0) or np.any(latency != np.round(latency)):
+        raise ConfigError("noise_levels_px, latencies_frames: must be >= 0 (latency integers)")
+    latency = latency.astype(int)
+    factories = _controller_factories(controllers)
+    duration = float(cfg.sampled.duration if duration is None else duration)
+    base = build_point_system(cfg)
+    if gain_scale is None:
+        gain_scale = cfg.sampled.gain_scale if reading == "rescaled" else 1.0
+    if float(gain_scale) != 1.0:
+        base = base.with_gains(float(gain_scale))
+    shape = (len(factories), noise.size, latency.size)
+    final = np.full(shape, np.nan)
+    below = np.full(shape, np.nan)
+    statuses = [[[None] * latency.size for _ in noise] for _ in factories]
+    records = []
+    for c, (label, factory) in enumerate(factories.items()):
+        system = factory(base)
+        for i, sigma in enumerate(noise):
+            for j, frames in enumerate(latency):
+                sensing = SensingOptions.from_config(
+                    cfg.sensing,
+                    features=features,
+                    pixel_noise_std=float(sigma),
+                    camera_latency_frames=int(frames),
+                )
+                if reading == "rescaled":
+                    run = simulate_pybullet(system, duration=duration, sensing=sensing, seed=seed)
+                else:
+                    run = simulate_hybrid(
+                        system, duration, joint_period, plant="pybullet", sensing=sensing, seed=seed
+                    )
+                record = summarize(system, run)
+                window = final_window_max(run.t, run.image_error) if run.t.size else None
+                statuses[c][i][j] = record["status"]
+                if record["final_error_px"] is not None:
+                    final[c, i, j] = record["final_error_px"]
+                if record["time_to_1px_s"] is not None:
+                    below[c, i, j] = record["time_to_1px_s"]
+                records.append(
+                    {
+                        "controller": label,
+                        "pixel_noise_std": float(sigma),
+                        "camera_latency_frames": int(frames),
+                        "status": record["status"],
+                        "time_to_1px_s": record["time_to_1px_s"],
+                        "final_error_px": record["final_error_px"],
+                        "final_window_max_px": window,
+                        "message": run.message,
+                    }
+                )
+    return {
+        "noise_levels_px": noise,
+        "latencies_frames": latency,
+        "controllers": list(factories),
+        "final_error_px": final,
+        "time_to_1px_s": below,
+        "status": statuses,
+        "records": records,
+        "reading": reading,
+        "gain_scale": float(gain_scale),
+        "duration_s": duration,
+        "seed": int(seed),
     }
