@@ -308,3 +308,52 @@ def test_timing_grids(tmp_path):
     bad.write_text(text + "extra: 1\n")
     with pytest.raises(ConfigError, match="extra"):
         multirate.load_timing_grids(bad)
+
+
+def test_the_chart_predicts_the_simulated_hybrid_loop(system, goal):
+    """Near the goal, visual gains below the chart's largest stable scale settle and gains
+    above it make the oscillation grow, in the nonlinear hybrid loop (1 kHz, 15 ms)."""
+    import dataclasses
+
+    K1 = 0.08
+    chart = multirate.stability_chart(system, [K1], [0.015], joint_period=1e-3, q=goal)
+    largest = chart["max_visual_scale"][0, 0]
+    base = system.with_gains(K1 / 40.0)  # K1 = 0.08, the visual gains x K1 / 40
+    envelopes = {}
+    for factor in (0.7, 2.0):
+        near = base.with_visual_gains(factor * largest / (K1 / 40.0))
+        near = dataclasses.replace(near, q0=goal + np.array([0.0, 2e-3, -2e-3]))
+        run = multirate.simulate_hybrid(near, 1.5, 1e-3)
+        assert run.status == "completed"
+        error = run.image_error[:, 0]
+        middle = error.size // 2
+        envelopes[factor] = error[-20:].max() / error[middle - 20 : middle].max()
+    assert envelopes[0.7] < 1.0 < envelopes[2.0]
+
+
+def test_pybullet_plant_differences_joints_at_its_joint_period(system, sensing):
+    from vslib.plant_pybullet import PybulletPlant, Scene
+
+    scene = Scene.for_system(system)
+    try:
+        plant = PybulletPlant(system, scene, sensing, joint_period=1e-3)
+        assert plant.sensors.period == 1e-3 and plant.physics_steps == 15
+        with pytest.raises(SimulationInputError, match="joint_period"):
+            PybulletPlant(system, scene, sensing, joint_period=1.5e-3)
+        q, qd = plant.state()
+        plant.sense(0.0, q, qd)
+        plant.actuate(system.arm.gravity(q) + 0.2, 1e-3)  # one physics step
+        q1, qd1 = plant.state()
+        assert not np.array_equal(q1, q)
+        q_measured, _ = plant.sense_joints(1e-3, q1, qd1)
+        assert np.all(np.abs(q_measured - q1) <= sensing.encoder_resolution)
+    finally:
+        scene.close()
+
+
+def test_noise_latency_study_hybrid_reading(sensing):
+    study = multirate.noise_latency_study(
+        ONE_POINT, [0.5], [1], duration=0.2, reading="hybrid", gain_scale=2e-3
+    )
+    assert study["gain_scale"] == 2e-3 and study["reading"] == "hybrid"
+    assert study["status"][0][0][0] in ("converged", "not_converged", *STOP_STATUSES)
