@@ -357,3 +357,30 @@ def test_noise_latency_study_hybrid_reading(sensing):
     )
     assert study["gain_scale"] == 2e-3 and study["reading"] == "hybrid"
     assert study["status"][0][0][0] in ("converged", "not_converged", *STOP_STATUSES)
+
+
+def test_config_chart_marks_the_paper_and_the_rescaled_points():
+    grids = multirate.load_timing_grids()
+    chart = multirate.config_chart(ONE_POINT, joint_period=None)
+    assert chart["max_visual_scale"].shape == (
+        grids.stability_chart.K1_count,
+        len(grids.stability_chart.camera_periods_ms),
+    )
+    paper, rescaled = chart["marks"]
+    assert paper["K1"] == 40.0 and paper["stable"] is False
+    assert rescaled["K1"] == pytest.approx(40.0 * SCALE) and rescaled["stable"] is True
+    assert rescaled["visual_scale"] == SCALE
+
+
+def test_timing_summary_is_strict_json():
+    import json
+
+    from vslib.simulate import strict_json
+
+    t = np.linspace(0.0, 1.0, 5)
+    study = {"continuous": _record(t, np.exp(-t), "converged", 0.0), "pybullet_rescaled": None}
+    summary = multirate.timing_summary(study)
+    assert json.loads(strict_json(summary)) == {
+        "continuous": {"status": "converged", "time_to_1px_s": 0.0, "final_error_px": np.exp(-1.0)},
+        "pybullet_rescaled": None,
+    }

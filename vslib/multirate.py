@@ -90,6 +90,8 @@ __all__ = [
     "simulate_hybrid",
     "reading_record",
     "timing_study",
+    "timing_summary",
+    "config_chart",
     "linearized_loop",
     "multirate_poles",
     "max_stable_visual_scale",
@@ -828,6 +830,62 @@ def stability_chart(
         "q": np.asarray(system.q0 if q is None else q, dtype=float),
         "marks": marked,
     }
+
+
+def timing_summary(study):
+    """``{reading: {status, time_to_1px_s, final_error_px}}`` of a `timing_study`, strict
+    JSON (None for a reading not run): the ``timing`` entry of notebook 06's summary."""
+    keys = ("status", "time_to_1px_s", "final_error_px")
+    return {
+        name: None if record is None else {key: record[key] for key in keys}
+        for name, record in study.items()
+    }
+
+
+def config_chart(config, joint_period=DEFAULT_JOINT_PERIOD, grids=None, latency_frames=0):
+    """`stability_chart` of a points configuration on the grid of ``data/timing.yaml``,
+    linearized at the goal (``joints.desired``), with two points marked: the paper's
+    (the configured ``K1`` at the sampling period, the configured visual gains) and the
+    rescaled gains of the sampled mode (``K1`` and the visual gains times
+    ``sampled.gain_scale``).
+
+    Parameters
+    ----------
+    config : str, Path or ExperimentConfig
+    joint_period : float or None
+        As `stability_chart` (None: the whole law held).
+    grids : TimingGrids, optional
+        Default `load_timing_grids`.
+    latency_frames : int
+    """
+    cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
+    grids = load_timing_grids() if grids is None else grids
+    system = build_point_system(cfg)
+    K1 = float(np.asarray(system.controller.K1)[0, 0])
+    period = float(system.sampling_period)
+    scale = float(cfg.sampled.gain_scale)
+    marks = [
+        {
+            "label": f"paper: K1 = {K1:g}, T = {period * 1e3:g} ms",
+            "K1": K1,
+            "period": period,
+        },
+        {
+            "label": f"rescaled: K1 = {K1 * scale:g}, visual gains x {scale:g}",
+            "K1": K1 * scale,
+            "period": period,
+            "visual_scale": scale,
+        },
+    ]
+    return stability_chart(
+        system,
+        grids.stability_chart.K1,
+        grids.stability_chart.periods,
+        joint_period=joint_period,
+        q=np.asarray(cfg.joints.desired, dtype=float),
+        latency_frames=latency_frames,
+        marks=marks,
+    )
 
 
 # -- noise and latency in the pybullet plant ------------------------------------------------
