@@ -2,6 +2,7 @@
 and the adaptive law held at the camera period; its linearized stability chart; the
 timing and noise/latency studies. Short runs only."""
 
+import math
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -227,7 +228,7 @@ def test_latency_lowers_the_largest_stable_scale(system, goal):
     K1 = 40.0 * np.eye(3)
     on_time = multirate.max_stable_visual_scale(H, K1, P, 0.015, 0.0)
     late = multirate.max_stable_visual_scale(H, K1, P, 0.015, 0.0, latency_frames=1)
-    assert 0.0 < late < on_time
+    assert 0.2 * on_time < late < on_time  # one frame late halves it here, not more
 
 
 def test_plot_stability_chart(system, goal):
@@ -384,3 +385,33 @@ def test_timing_summary_is_strict_json():
         "continuous": {"status": "converged", "time_to_1px_s": 0.0, "final_error_px": np.exp(-1.0)},
         "pybullet_rescaled": None,
     }
+
+
+def test_the_chart_with_latency_predicts_the_pybullet_loop(system, goal):
+    """One camera frame of latency in pybullet (ideal sensing otherwise), near the goal:
+    below the chart's largest stable scale with that latency the loop settles, above it
+    the error grows (or the point leaves the image)."""
+    import dataclasses
+
+    pytest.importorskip("pybullet")
+    from vslib.plant_pybullet import SensingOptions
+
+    K1 = 0.08
+    chart = multirate.stability_chart(
+        system, [K1], [0.015], joint_period=1e-3, q=goal, latency_frames=1
+    )
+    largest = chart["max_visual_scale"][0, 0]
+    sensing = SensingOptions.ideal().replace(camera_latency_frames=1)
+    base = system.with_gains(K1 / 40.0)
+    growth = {}
+    for factor in (0.7, 1.5):
+        near = base.with_visual_gains(factor * largest / (K1 / 40.0))
+        near = dataclasses.replace(near, q0=goal + np.array([0.0, 2e-3, -2e-3]))
+        run = multirate.simulate_hybrid(near, 1.5, 1e-3, plant="pybullet", sensing=sensing)
+        error = run.image_error[:, 0]
+        middle = error.size // 2
+        ratio = error[-20:].max() / error[middle - 20 : middle].max()
+        growth[factor] = math.inf if run.status in STOP_STATUSES else ratio
+    assert growth[0.7] < 1.0 < growth[1.5]
+    on_time = multirate.stability_chart(system, [K1], [0.015], joint_period=1e-3, q=goal)
+    assert largest < 0.5 * on_time["max_visual_scale"][0, 0]

@@ -718,7 +718,7 @@ def max_stable_visual_scale(
     if not _joint_loop_stable(H, K1, joint_period):
         return 0.0
     F, G = _inner_lifted(H, K1, camera_period, joint_period)
-    ignore = _null_count(P) * (1 + int(latency_frames))
+    ignore = _null_count(P)  # one pole at 1 per unseen direction, latency or not
 
     def stable(s):
         return _spectral_radius(_outer_matrix(F, G, P, s, int(latency_frames)), ignore) < 1.0
