@@ -1590,3 +1590,280 @@ def plot_noise_latency(study, threshold=1.0, *, title=None):
     reading = study.get("reading", "")
     fig.suptitle(title or f"Pixel noise and camera latency in the pybullet plant ({reading} gains)")
     return fig
+
+
+# -- baselines (notebook 06) ------------------------------------------------------------
+__all__ += [  # noqa: PLE0605
+    "CONTROLLER_LABELS",
+    "plot_controller_comparison",
+    "plot_gamma_sweep",
+    "plot_region_of_attraction",
+    "plot_p3p_case",
+]
+
+#: Legend names of the controllers of `vslib.baselines.CONTROLLERS` (their colours follow
+#: this order in every figure).
+CONTROLLER_LABELS = {
+    "adaptive": "adaptive, (38) + (46)",
+    "frozen": "frozen estimate, Γ⁻¹ = 0",
+    "calibrated": "calibrated, true θ",
+    "ibvs_true": "classical IBVS, true calibration",
+    "ibvs_wrong": "classical IBVS, paper's initial calibration",
+}
+
+
+def _controller_style(name, index):
+    """``(label, colour)`` of a controller: `CONTROLLER_LABELS` order, else ``index``."""
+    names = list(CONTROLLER_LABELS)
+    position = names.index(name) if name in names else len(names) + index
+    return CONTROLLER_LABELS.get(name, _words(str(name))), _colour(position)
+
+
+def plot_controller_comparison(panels, threshold=1.0, *, title=None):
+    """Image error (worst feature, px, log scale) against time for every controller on
+    one axis, one axis per panel (e.g. continuous and sampled mode).
+
+    Parameters
+    ----------
+    panels : dict of str to dict
+        Panel title to ``{controller: (t, error) or (t, error, status)}``; ``error`` is
+        ``(T,)`` or ``(T, S)`` (the largest is drawn). Controller names of
+        `CONTROLLER_LABELS` get their words and fixed colours. A run that stopped is
+        marked with a cross at its last sample and its status is added in words.
+    threshold : float, optional
+        The dashed reference line (px).
+    title : str, optional
+        The figure's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per panel, each with its legend below it.
+    """
+    count = max(len(panels), 1)
+    fig, axes = _subplots(1, count, size=(6.2 * count, 5.0), squeeze=False, sharey=True)
+    for ax, (panel, runs) in zip(axes[0], panels.items(), strict=False):
+        ax.set_yscale("log")
+        for index, (name, value) in enumerate(runs.items()):
+            t, error, status = _run(value)
+            t = np.asarray(t, dtype=float)
+            error = np.asarray(error, dtype=float).reshape(t.size, -1).max(axis=1)
+            label, colour = _controller_style(name, index)
+            if status is not None and status not in ("completed", "converged"):
+                label += f" ({status_words(status)})"
+            drawn = _plot_positive(ax, t, error, label=label, color=colour)
+            if not drawn:
+                ax.plot([], [], color=colour, label=label)
+            stopped = status is not None and status not in (
+                "completed",
+                "converged",
+                "not_converged",
+            )
+            finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+            if stopped and finite.size:
+                ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+        _one_pixel(ax, threshold)
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(_words(str(panel)))
+        _legend_below(ax, ncol=1, bbox_to_anchor=(0.5, -0.12))
+    axes[0, 0].set_ylabel("image error, worst feature (px, log scale)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_gamma_sweep(
+    Gamma, reprojection_end, time_to_1px, *, reprojection_start=None, paper_Gamma=None, title=None
+):
+    """What the estimator gain buys: the reprojection error of the final estimate on
+    held-out poses, and the time to 1 px, against ``Gamma`` (log scale).
+
+    Parameters
+    ----------
+    Gamma : array_like, shape (G,)
+    reprojection_end : array_like, shape (G,)
+        Median reprojection error (px) of the final estimate (None or inf: not drawn).
+    time_to_1px : array_like, shape (G,)
+        Seconds (None: never below 1 px, drawn as an open marker at the top).
+    reprojection_start : float, optional
+        The initial estimate's error (px): a dashed reference line.
+    paper_Gamma : float, optional
+        The paper's ``Gamma``: a dotted vertical line.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes sharing the ``Gamma`` axis.
+    """
+    Gamma = np.asarray(Gamma, dtype=float)
+
+    def as_float(values):
+        return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+
+    error, times = as_float(reprojection_end), as_float(time_to_1px)
+    fig, (top, bottom) = _subplots(2, 1, size=(7.0, 5.6, 5.0), sharex=True)
+    shown = np.isfinite(error)
+    top.plot(Gamma[shown], error[shown], "o-", color=_colour(0), label="final estimate")
+    if reprojection_start is not None:
+        top.axhline(
+            reprojection_start, color="0.3", ls="--", lw=1.0, label="initial estimate (paper's)"
+        )
+    top.set_ylabel("reprojection error,\nheld-out poses (px, median)")
+    top.set_ylim(bottom=0)
+    top.set_title(title or "Experiment A: what the estimator gain Γ buys")
+    reached = np.isfinite(times)
+    bottom.plot(Gamma[reached], times[reached], "o-", color=_colour(1), label="time to 1 px")
+    if np.any(~reached):
+        ceiling = np.nanmax(times) if reached.any() else 1.0
+        bottom.plot(
+            Gamma[~reached],
+            np.full((~reached).sum(), ceiling),
+            "o",
+            mfc="none",
+            color=_colour(1),
+            label="never below 1 px (drawn at the top)",
+        )
+    bottom.set_ylabel("time to 1 px (s)")
+    bottom.set_xlabel("estimator gain Γ (log scale)")
+    bottom.set_xscale("log")
+    for ax in (top, bottom):
+        if paper_Gamma is not None:
+            ax.axvline(
+                paper_Gamma, color="0.4", ls=":", lw=1.2, label=f"paper's Γ = {paper_Gamma:g}"
+            )
+        ax.grid(alpha=0.3, which="both")
+        _legend_right(ax)
+    return fig
+
+
+#: Axis words of the slices of `vslib.baselines.roa_estimates`.
+_SLICE_LABELS = {
+    "rotation": "T̂ turned about the optical axis (deg)",
+    "intrinsics": "intrinsics error scale s: K̂ = K + s (K̂_paper − K)",
+    "x_hat": "point error scale s: x̂ = x + s (x̂_paper − x)",
+}
+
+
+def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
+    """Where each controller stops working: final image error (px, log scale) over the
+    slices of initial estimates of `vslib.baselines.region_of_attraction`.
+
+    Parameters
+    ----------
+    rows : list of dict
+        With ``slice``, ``value``, ``controller``, ``success``, ``status`` and
+        ``final_error_px`` (None for a run that could not start: drawn at the bottom
+        with a triangle).
+    threshold : float, optional
+        The success tolerance (px): a dashed line.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per slice; filled circles: success, open circles: completed above the
+        tolerance, crosses: stopped (the error when it stopped).
+    """
+    slices = list(dict.fromkeys(row["slice"] for row in rows))
+    names = list(dict.fromkeys(row["controller"] for row in rows))
+    count = max(len(slices), 1)
+    fig, axes = _subplots(1, count, size=(4.6 * count, 4.4), squeeze=False, sharey=True)
+    values = [row["final_error_px"] for row in rows if row["final_error_px"] is not None]
+    floor = min([v for v in values if v > 0] + [threshold]) / 3.0
+    offsets = np.linspace(-0.12, 0.12, max(len(names), 1))
+    for ax, slice_name in zip(axes[0], slices, strict=False):
+        ax.set_yscale("log")
+        mine = [row for row in rows if row["slice"] == slice_name]
+        grid = sorted({row["value"] for row in mine})
+        spacing = float(np.min(np.diff(grid))) if len(grid) > 1 else 1.0
+        for index, name in enumerate(names):
+            label, colour = _controller_style(name, index)
+            for row in (r for r in mine if r["controller"] == name):
+                x = row["value"] + offsets[index] * spacing
+                error = row["final_error_px"]
+                if error is None:
+                    ax.plot(x, floor, "v", color=colour, ms=8)
+                elif row["success"]:
+                    ax.plot(x, max(error, floor), "o", color=colour, ms=7)
+                elif row["status"] in ("completed", "not_converged"):
+                    ax.plot(x, max(error, floor), "o", color=colour, mfc="none", ms=7, mew=1.5)
+                else:
+                    ax.plot(x, max(error, floor), "x", color=colour, ms=8, mew=2)
+        _one_pixel(ax, threshold)
+        ax.set_xlabel(_SLICE_LABELS.get(slice_name, _words(str(slice_name))))
+        ax.grid(alpha=0.3, which="both")
+        rate = np.mean([row["success"] for row in mine]) if mine else 0.0
+        ax.set_title(f"{_words(str(slice_name)).replace('_', ' ')}: {100 * rate:.0f}% success")
+    axes[0, 0].set_ylabel(f"final image error (px, log; below {floor:.2g}: drawn at it)")
+    handles = [
+        Line2D(
+            [], [], color=_controller_style(name, i)[1], lw=6, label=_controller_style(name, i)[0]
+        )
+        for i, name in enumerate(names)
+    ]
+    handles += [
+        Line2D([], [], marker="o", color="0.3", ls="none", label="converged (success)"),
+        Line2D(
+            [], [], marker="o", color="0.3", mfc="none", ls="none", label="completed above 1 px"
+        ),
+        Line2D(
+            [], [], marker="x", color="0.3", ls="none", mew=2, label="stopped (error at the stop)"
+        ),
+        Line2D([], [], marker="v", color="0.3", ls="none", label="could not start"),
+        Line2D([], [], color="0.25", ls="--", label=f"{threshold:g} px"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle(title or "Region of attraction in the initial estimate (experiment A)")
+    return fig
+
+
+def plot_p3p_case(
+    t, image_error, position_error_m, rotation_error_deg, threshold=1.0, *, title=None
+):
+    """One run whose image error goes to zero while the camera pose stays wrong.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+    image_error : array_like, shape (T, S)
+        Per-point image error (px).
+    position_error_m, rotation_error_deg : array_like, shape (T,)
+        The true camera's distance (m) and rotation angle (deg) from its desired pose.
+    threshold : float, optional
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Top: image error per point (log) with the 1 px line; bottom: the camera pose
+        error (cm, left axis; degrees, right axis).
+    """
+    t = np.asarray(t, dtype=float)
+    image_error = np.asarray(image_error, dtype=float).reshape(t.size, -1)
+    fig, (top, bottom) = _subplots(2, 1, size=(7.0, 5.6, 5.0), sharex=True)
+    top.set_yscale("log")
+    for s in range(image_error.shape[1]):
+        _plot_positive(top, t, image_error[:, s], label=f"|Δy|, point {s + 1}", color=_colour(s))
+    _one_pixel(top, threshold)
+    top.set_ylabel("image error (px, log scale)")
+    top.grid(alpha=0.3, which="both")
+    _legend_right(top)
+    top.set_title(title or "Three points: the image converges, the pose does not")
+    position = 100.0 * np.asarray(position_error_m, dtype=float)
+    bottom.plot(t, position, color=_colour(3), label="camera position error (cm)")
+    bottom.set_ylabel("camera position error (cm)")
+    bottom.set_ylim(bottom=0)
+    twin = bottom.twinx()
+    twin.plot(t, rotation_error_deg, color=_colour(4), ls="--", label="camera rotation error (deg)")
+    twin.set_ylabel("camera rotation error (deg)")
+    twin.set_ylim(bottom=0)
+    bottom.set_xlabel("time (s)")
+    bottom.set_xlim(t[0], t[-1])
+    bottom.grid(alpha=0.3)
+    handles = bottom.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
+    _legend_right(bottom, handles=handles)
+    if not _narrow():
+        bottom.get_legend().set_bbox_to_anchor((1.12, 1.0))
+    return fig

@@ -1,0 +1,216 @@
+"""Tests of vslib.baselines: the five controllers built from one configuration, the
+measures of a run, the grids of data/baselines.yaml and the studies (short runs)."""
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+import vslib.baselines as vb
+from vslib.control import (
+    CalibratedController,
+    ClassicalIBVSController,
+    FrozenEstimateController,
+    PointController,
+)
+from vslib.errors import ConfigError
+from vslib.experiments import build_system
+from vslib.simulate import simulate
+
+A = "data/experiments/one_point.yaml"
+LINE = "data/experiments/line.yaml"
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return vb.load_baselines("data/baselines.yaml")
+
+
+def test_grid_file_has_the_issue_grids(grid):
+    exponents = grid.gamma_sweep.exponents
+    assert len(exponents) >= 10 and min(exponents) == -3 and max(exponents) == 6
+    assert min(grid.roa.rotation_deg) == 0 and max(grid.roa.rotation_deg) == 180
+    assert set(grid.policies) == {"time", "motion"}
+    assert len(grid.p3p.points) == 3 and grid.experiment_path("A").exists()
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        ({"ibvs": {"lambda": -1.0}}, "ibvs.lambda"),
+        ({"ibvs": {"lambda": 1.0, "bogus": 1}}, "ibvs.bogus"),
+        ({"roa": {"controllers": ["nobody"]}}, "roa.controllers"),
+        ({"gamma_sweep": {"exponents": [0, 1], "duration": 1.0}}, "gamma_sweep.exponents"),
+    ],
+)
+def test_bad_grid_file_names_the_key(tmp_path, change, key):
+    with open("data/baselines.yaml", encoding="utf-8") as stream:
+        raw = yaml.safe_load(stream)
+    for section, values in change.items():
+        raw[section] = {**raw[section], **values} if section != "ibvs" else values
+    path = tmp_path / "baselines.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match=rf"baselines.yaml: {key}"):
+        vb.load_baselines(path)
+
+
+def test_build_baseline_gives_each_controller_the_same_plant(grid):
+    adaptive = build_system(A)
+    kinds = {
+        "adaptive": PointController,
+        "frozen": FrozenEstimateController,
+        "calibrated": CalibratedController,
+        "ibvs_true": ClassicalIBVSController,
+        "ibvs_wrong": ClassicalIBVSController,
+    }
+    for name, kind in kinds.items():
+        system = vb.build_baseline(A, name, ibvs=grid.ibvs)
+        assert type(system.controller) is kind
+        assert np.array_equal(system.q0, adaptive.q0) and np.array_equal(system.yd, adaptive.yd)
+        assert np.array_equal(system.theta, adaptive.theta)
+        truth = name in ("calibrated", "ibvs_true")
+        expected = adaptive.theta if truth else adaptive.theta_hat0
+        assert np.array_equal(system.theta_hat0, expected)
+    wrong = vb.build_baseline(A, "ibvs_wrong", ibvs=grid.ibvs).controller
+    K_hat, _, x_hat = vb.camera_estimate(A)
+    assert np.array_equal(wrong.K_hat, K_hat) and np.array_equal(wrong.x_hat, x_hat)
+    scaled = vb.build_baseline(A, "ibvs_true", ibvs=grid.ibvs, gain_scale=1e-3).controller
+    assert np.allclose(scaled.Kv, 1e-3 * adaptive.controller.K1)
+    swept = vb.build_baseline(A, "adaptive", Gamma=0.01).controller
+    assert np.allclose(swept.law.Gamma, 0.01 * np.eye(38))
+
+
+def test_build_baseline_refuses_ibvs_for_a_line_and_unknown_names(grid):
+    assert vb.controller_names(build_system(LINE)) == ["adaptive", "frozen", "calibrated"]
+    with pytest.raises(ValueError, match="points only"):
+        vb.build_baseline(LINE, "ibvs_true", ibvs=grid.ibvs)
+    with pytest.raises(ValueError, match="must be one of"):
+        vb.build_baseline(A, "oracle")
+    with pytest.raises(ValueError, match="needs the ibvs settings"):
+        vb.build_baseline(A, "ibvs_true")
+
+
+def test_frozen_and_calibrated_runs_keep_their_estimate(grid):
+    evaluator = vb.Evaluator(A, n_poses=20)
+    for name in ("frozen", "calibrated"):
+        system = vb.build_baseline(A, name, ibvs=grid.ibvs)
+        record, result = evaluator.run(system, "continuous", 0.2)
+        assert np.array_equal(result.theta_hat[-1], system.theta_hat0)
+        assert record["estimate_change"] == 0.0
+        assert record["reprojection_error_px_start"] == record["reprojection_error_px_end"]
+    # the calibrated model reprojects exactly and has no parameter error
+    assert record["reprojection_error_px_end"] < 1e-6 and record["parameter_error_end"] < 1e-12
+    adaptive, _ = evaluator.run(vb.build_baseline(A, "adaptive"), "continuous", 0.2)
+    assert adaptive["estimate_change"] > 0
+    assert adaptive["reprojection_error_px_start"] > 100  # the paper's estimate is far off
+
+
+def test_run_controllers_returns_a_record_per_controller_and_mode(grid):
+    records, results = vb.run_controllers(
+        A, grid, modes=("continuous", "sampled"), durations={"continuous": 0.1, "sampled": 0.1}
+    )
+    assert list(records) == ["continuous", "sampled"]
+    for mode in records:
+        assert list(records[mode]) == list(vb.CONTROLLERS)
+        for name, record in records[mode].items():
+            assert record["status"] == "not_converged", (mode, name)
+            assert math.isfinite(record["final_error_px"])
+            assert results[mode][name].mode == mode
+
+
+def test_rotation_about_the_optical_axis_keeps_the_depth_row():
+    _, T_hat, _ = vb.camera_estimate(A)
+    turned = vb.rotate_about_optical_axis(T_hat, 90.0)
+    np.testing.assert_allclose(turned[2], T_hat[2])
+    np.testing.assert_allclose(turned[0], -T_hat[1], atol=1e-15)
+    np.testing.assert_allclose(vb.rotate_about_optical_axis(T_hat, 360.0), T_hat, atol=1e-12)
+
+
+def test_roa_estimates_are_slices_through_the_paper_estimate(grid):
+    estimates = vb.roa_estimates(A, grid.roa)
+    roa = grid.roa
+    assert len(estimates) == sum(
+        map(len, (roa.rotation_deg, roa.intrinsics_error_scale, roa.x_hat_error_scale))
+    )
+    K_hat, T_hat, x_hat = vb.camera_estimate(A)
+    truth = build_system(A)
+    for slice_name, value, (K, T, x) in estimates:
+        if slice_name == "rotation":
+            assert np.array_equal(K, K_hat) and np.array_equal(x, x_hat)
+        elif slice_name == "intrinsics":
+            np.testing.assert_allclose(K, truth.camera.K + value * (K_hat - truth.camera.K))
+            assert np.array_equal(T, T_hat)
+        else:
+            np.testing.assert_allclose(x, truth.points + value * (x_hat - truth.points))
+
+
+def test_region_of_attraction_marks_success_and_refusals(grid):
+    roa = grid.roa.model_copy(
+        update={
+            "rotation_deg": [0.0],
+            "intrinsics_error_scale": [0.0],
+            "x_hat_error_scale": [-8.0],  # puts the estimated point behind the camera
+            "controllers": ["frozen"],
+        }
+    )
+    rows = vb.region_of_attraction(A, grid.model_copy(update={"roa": roa}), duration=0.2)
+    assert [row["slice"] for row in rows] == ["rotation", "intrinsics", "x_hat"]
+    assert rows[2]["status"] == vb.REFUSED and rows[2]["success"] is False
+    assert all(row["status"] == "not_converged" for row in rows[:2])  # 0.2 s is too short
+    assert vb.roa_success_rates(rows) == {"frozen": 0.0}
+    rates = vb.roa_success_rates(
+        [{"controller": "a", "success": True}, {"controller": "a", "success": False}]
+    )
+    assert rates == {"a": 0.5}
+
+
+def test_p3p_config_keeps_three_points_and_pose_errors(grid):
+    config = vb.p3p_config(grid.experiment_path("six_dof"), [0, 1, 2])
+    system = build_system(config)
+    assert system.points.shape == (3, 3) and system.feature.n_params == 27 * 3 + 11
+    q = np.array(config.joints.desired)
+    assert vb.camera_pose_error(system, q, q) == pytest.approx((0.0, 0.0), abs=1e-6)
+    turned = q.copy()
+    turned[5] += math.radians(10.0)  # the last joint turns the camera about the flange axis
+    position, rotation = vb.camera_pose_error(system, turned, q)
+    assert rotation == pytest.approx(10.0, abs=1e-6) and position > 0
+
+
+def test_p3p_study_counts_its_starts(grid):
+    study = vb.p3p_study(grid, seed=1, starts=2, duration=0.1)
+    assert study["starts"] == 2 and len(study["rows"]) == 2
+    assert study["converged"] == 0 and study["wrong_pose_rate"] == 0.0  # 0.1 s: no run converges
+    case = study["case"]
+    assert case["image_error"].shape == (case["t"].size, 3)
+    assert case["position_error_m"].shape == case["t"].shape
+
+
+def test_gamma_sweep_and_policies(grid):
+    rows = vb.gamma_sweep(A, grid, duration=0.1, stride=5)
+    assert [row["Gamma"] for row in rows] == [1e-3, 1e2]
+    assert rows[0]["estimate_change"] > rows[1]["estimate_change"]  # a small Gamma learns
+    policies = vb.policy_runs(A, grid, Gammas=[5000.0], duration=0.1)
+    assert [row["policy"] for row in policies] == ["time", "motion"]
+
+
+def test_in_workers_gives_the_same_results_as_one_process():
+    calls = {
+        name: (vb.camera_estimate, {"config": path})
+        for name, path in (("A", A), ("B", "data/experiments/three_points.yaml"))
+    }
+    serial = vb.in_workers(calls, processes=1)
+    parallel = vb.in_workers(calls, processes=2)
+    for name in calls:
+        for first, second in zip(serial[name], parallel[name], strict=True):
+            assert np.array_equal(first, second)
+    with pytest.raises(ValueError, match="at least 1"):
+        vb.in_workers(calls, processes=0)
+
+
+def test_ibvs_converges_on_experiment_a(grid):
+    """The classical baseline works on the paper's arm: the true calibration reaches
+    1 px (in about 2.6 s at lambda = 2 1/s) in continuous time."""
+    system = vb.build_baseline(A, "ibvs_true", ibvs=grid.ibvs)
+    result = simulate(system, duration=3.0)
+    assert result.status == "completed" and result.image_error[-1].max() < 1.0

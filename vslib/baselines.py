@@ -1,0 +1,678 @@
+"""What the adaptation buys: the paper's controller among its peers (notebook 06).
+
+The same scenarios (``data/experiments``) and the same plants, five controllers:
+
+``adaptive``
+    The paper's controller (38)/(62) with the adaptive law (46)/(66)
+    (`vslib.control.PointController`, `vslib.control.LineController`).
+``frozen``
+    The same law with ``Gamma^-1 = 0``: the initial estimate forever
+    (`vslib.control.FrozenEstimateController`).
+``calibrated``
+    The same law with the true parameters (`vslib.control.CalibratedController`).
+``ibvs_true``, ``ibvs_wrong``
+    Classical IBVS, ``qd_ref = -lambda (L_hat J_c_hat)^+ e`` tracked by
+    ``tau = G + Kv (qd_ref - qd)`` (`vslib.control.ClassicalIBVSController`), with the
+    true camera model and with the paper's initial (wrong) one; points only.
+
+The studies return plain dicts and arrays: `run_controllers` (the table of an
+experiment), `gamma_sweep`, `policy_runs`, `region_of_attraction` and `p3p_study`. Their
+grids and the IBVS gains are in ``data/baselines.yaml`` (`load_baselines`).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .checks import held_out_poses, identifiable_subspace, reprojection_errors, summarize
+from .config import load_config, validate_config
+from .control import (
+    IBVS_DEPTHS,
+    IBVS_MAPPINGS,
+    CalibratedController,
+    ClassicalIBVSController,
+    FrozenEstimateController,
+)
+from .errors import ConfigError, VslibError
+from .experiments import build_system, estimated_intrinsics
+from .simulate import simulate
+from .systems import LineServoSystem
+
+__all__ = [
+    "CONTROLLERS",
+    "POINT_ONLY",
+    "REFUSED",
+    "BaselinesConfig",
+    "load_baselines",
+    "controller_names",
+    "camera_estimate",
+    "build_baseline",
+    "run_record",
+    "Evaluator",
+    "run_controllers",
+    "gamma_sweep",
+    "policy_runs",
+    "rotate_about_optical_axis",
+    "roa_estimates",
+    "region_of_attraction",
+    "roa_success_rates",
+    "p3p_config",
+    "camera_pose_error",
+    "camera_pose_errors_along",
+    "p3p_study",
+    "in_workers",
+]
+
+#: The controllers of the comparison, in the order of the tables.
+CONTROLLERS = ("adaptive", "frozen", "calibrated", "ibvs_true", "ibvs_wrong")
+#: Controllers that need image points (the classical IBVS law is written for points).
+POINT_ONLY = ("ibvs_true", "ibvs_wrong")
+#: Status of a region-of-attraction or P3P run whose estimate cannot even start (an
+#: estimated depth not positive at q0): not a simulator status, it never ran.
+REFUSED = "refused_at_start"
+
+
+# -- the grid file ------------------------------------------------------------------------
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
+class IBVSSettings(_Section):
+    """Gains of the classical IBVS baseline (our choices)."""
+
+    lambda_gain: float = Field(alias="lambda", gt=0)
+    Kv: float | None = Field(default=None, gt=0)
+    depth: str = "current"
+    mapping: str = "joint"
+
+    def model_post_init(self, _context):
+        if self.depth not in IBVS_DEPTHS:
+            raise ValueError(f"depth must be one of {IBVS_DEPTHS}")
+        if self.mapping not in IBVS_MAPPINGS:
+            raise ValueError(f"mapping must be one of {IBVS_MAPPINGS}")
+
+
+class GammaSweepSettings(_Section):
+    exponents: list[float] = Field(min_length=10)
+    duration: float = Field(gt=0)
+
+
+class RoaSettings(_Section):
+    rotation_deg: list[float] = Field(min_length=1)
+    intrinsics_error_scale: list[float] = Field(min_length=1)
+    x_hat_error_scale: list[float] = Field(min_length=1)
+    duration: float = Field(gt=0)
+    tolerance_px: float = Field(default=1.0, gt=0)
+    mode: str = "continuous"
+    controllers: list[str] = Field(min_length=1)
+
+
+class P3PSettings(_Section):
+    experiment: str
+    points: list[int] = Field(min_length=3, max_length=3)
+    starts: int = Field(gt=0)
+    spread_rad: float = Field(gt=0)
+    duration: float = Field(gt=0)
+    mode: str = "continuous"
+    controller: str = "adaptive"
+    tolerance_px: float = Field(default=1.0, gt=0)
+    position_tolerance_m: float = Field(gt=0)
+    rotation_tolerance_deg: float = Field(gt=0)
+
+
+class ExperimentRun(_Section):
+    file: str
+    continuous_duration: float | None = Field(default=None, gt=0)
+    sampled_duration: float | None = Field(default=None, gt=0)
+
+
+class BaselinesConfig(_Section):
+    """``data/baselines.yaml``: the IBVS gains, the experiments and the grids."""
+
+    ibvs: IBVSSettings
+    held_out_poses: int = Field(gt=0)
+    experiments: dict[str, ExperimentRun]
+    gamma_sweep: GammaSweepSettings
+    policies: list[str] = Field(min_length=1)
+    roa: RoaSettings
+    p3p: P3PSettings
+    source: str = ""
+
+    def experiment_path(self, name):
+        """The experiment file of ``name`` (relative to the grid file's folder)."""
+        return Path(self.source).parent / self.experiments[name].file
+
+
+def _dotted(location):
+    return ".".join(str(part) for part in location)
+
+
+def load_baselines(path):
+    """Read and validate ``data/baselines.yaml``.
+
+    Raises
+    ------
+    ConfigError
+        ``"<file>: <dotted.key>: <what is wrong>"``.
+    """
+    source = str(path)
+    try:
+        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f"{source}: cannot read the grid file: {error}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections")
+    try:
+        settings = BaselinesConfig.model_validate({**raw, "source": source})
+    except ValidationError as error:
+        problem = error.errors(include_url=False)[0]
+        raise ConfigError(f"{source}: {_dotted(problem['loc'])}: {problem['msg']}") from None
+    for name in settings.roa.controllers + [settings.p3p.controller]:
+        if name not in CONTROLLERS:
+            raise ConfigError(f"{source}: roa.controllers: unknown controller {name!r}")
+    if settings.p3p.experiment not in settings.experiments:
+        raise ConfigError(f"{source}: p3p.experiment: not one of experiments")
+    return settings
+
+
+# -- building the five controllers --------------------------------------------------------
+def controller_names(system):
+    """The controllers of `CONTROLLERS` that apply to ``system`` (no IBVS for a line)."""
+    lines = isinstance(system, LineServoSystem)
+    return [name for name in CONTROLLERS if not (lines and name in POINT_ONLY)]
+
+
+def camera_estimate(config):
+    """``(K_hat, T_ce_hat, x_hat)`` of a configuration's initial estimate (points)."""
+    config = load_config(config)
+    estimate = config.camera.initial_estimate
+    return (
+        estimated_intrinsics(estimate),
+        np.array(estimate.T_ce, dtype=float),
+        np.array(config.features.points.initial_estimate, dtype=float),
+    )
+
+
+def _true_estimate(system):
+    camera = system.camera
+    return camera.K.copy(), camera.T_ce.copy(), np.array(system.points)
+
+
+def build_baseline(
+    config, controller, ibvs=None, Gamma=None, policy=None, estimate=None, gain_scale=1.0
+):
+    """The servo system of experiment ``config`` run by ``controller``.
+
+    Parameters
+    ----------
+    config : str, Path or ExperimentConfig
+    controller : str
+        One of `CONTROLLERS`.
+    ibvs : IBVSSettings, optional
+        Gains of the IBVS baselines (required for them). ``Kv`` None means the
+        experiment's ``K1``.
+    Gamma : float, optional
+        Replace the adaptive controller's ``Gamma`` (the sweep).
+    policy : str, optional
+        Frame policy (``"time"``, ``"motion"``).
+    estimate : tuple, optional
+        ``(K_hat, T_ce_hat, x_hat)`` replacing the configuration's initial estimate
+        (points only): the adaptive and frozen controllers start from its
+        ``theta_hat(0)``, ``ibvs_wrong`` uses it as its camera model.
+    gain_scale : float
+        All gains times this (`vslib.systems.ServoSystem.with_gains`): the sampled mode.
+
+    Returns
+    -------
+    PointServoSystem or LineServoSystem
+    """
+    config = load_config(config)
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: must be one of {', '.join(CONTROLLERS)}; got {controller!r}")
+    system = build_system(config, policy=policy)
+    lines = isinstance(system, LineServoSystem)
+    if lines and controller in POINT_ONLY:
+        raise ValueError(f"controller {controller!r}: for points only, {config.source} is a line")
+    ctrl = system.controller
+    feature = ctrl.feature
+    if estimate is not None:
+        if lines:
+            raise ValueError("estimate: for point experiments only")
+        system = replace(system, theta_hat0=feature.initial_estimate(*estimate))
+    if Gamma is not None:
+        ctrl = type(ctrl)(feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, Gamma, gravity=ctrl.gravity)
+        system = replace(system, controller=ctrl)
+    gains = (ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
+    if controller == "frozen":
+        system = replace(
+            system, controller=FrozenEstimateController(feature, ctrl.yd, *gains, ctrl.gravity)
+        )
+    elif controller == "calibrated":
+        calibrated = CalibratedController(feature, ctrl.yd, *gains, system.theta, ctrl.gravity)
+        system = replace(system, controller=calibrated, theta_hat0=system.theta.copy())
+    elif controller in POINT_ONLY:
+        if ibvs is None:
+            raise ValueError(f"controller {controller!r}: needs the ibvs settings")
+        truth = controller == "ibvs_true"
+        model = _true_estimate(system) if truth else (estimate or camera_estimate(config))
+        Kv = ctrl.K1 if ibvs.Kv is None else ibvs.Kv
+        options = {"depth": ibvs.depth, "mapping": ibvs.mapping, "gravity": ctrl.gravity}
+        if ibvs.depth == "desired":
+            # the depths the model gives at the goal, where the desired image was taken
+            probe = ClassicalIBVSController(
+                feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:]
+            )
+            options["desired_depth"] = probe.estimated_depths(np.array(config.joints.desired))
+        law = ClassicalIBVSController(
+            feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:], **options
+        )
+        theta_hat0 = system.theta.copy() if truth else system.theta_hat0
+        system = replace(system, controller=law, theta_hat0=theta_hat0)
+    return system.with_gains(gain_scale) if gain_scale != 1.0 else system
+
+
+# -- measuring a run -----------------------------------------------------------------------
+def _median(values):
+    values = np.asarray(values, dtype=float)
+    return float(np.median(values)) if values.size else math.inf
+
+
+def run_record(system, result, poses, subspace, q_desired, reprojection=None):
+    """The numbers of one run: `vslib.checks.summarize` (status, time to 1 px, final
+    error) plus the joint error, the median reprojection error of the estimated camera
+    model over the held-out ``poses`` (`vslib.checks.reprojection_errors`, px) at the
+    start and end, and the relative parameter error in the identifiable subspace
+    (`vslib.checks.IdentifiableSubspace.relative_error`) at the start and end.
+
+    ``reprojection(system, theta_hat)``, if given, replaces the median reprojection
+    error over ``poses`` (a cached one: `Evaluator.reprojection`).
+    """
+    if reprojection is None:
+
+        def reprojection(system_, theta_hat):
+            return _median(reprojection_errors(system_, theta_hat, poses))
+
+    summary = summarize(system, result)
+    theta_start = np.asarray(system.theta_hat0, dtype=float)
+    theta_end = result.theta_hat[-1] if result.t.size else theta_start
+    q_end = result.q[-1] if result.t.size else system.q0
+    return {
+        "status": summary["status"],
+        "time_to_1px_s": summary["time_to_1px_s"],
+        "final_error_px": summary["final_error_px"],
+        "final_joint_error_rad": float(np.linalg.norm(q_end - q_desired)),
+        "reprojection_error_px_start": reprojection(system, theta_start),
+        "reprojection_error_px_end": reprojection(system, theta_end),
+        "parameter_error_start": float(subspace.relative_error(system.theta, theta_start)),
+        "parameter_error_end": float(subspace.relative_error(system.theta, theta_end)),
+        "estimate_change": float(
+            np.linalg.norm(theta_end - theta_start) / np.linalg.norm(theta_start)
+        ),
+        "duration_s": summary["duration_s"],
+        "wall_time_s": summary["wall_time_s"],
+        "message": summary["message"],
+    }
+
+
+class Evaluator:
+    """The shared yardsticks of one experiment: held-out poses, the identifiable
+    subspace and the desired joints (computed once, for every controller).
+
+    Parameters
+    ----------
+    config : str, Path or ExperimentConfig
+    n_poses : int
+        Held-out poses (`vslib.checks.held_out_poses`).
+    seed : int
+        Seed of the poses and of the subspace's random frames.
+    """
+
+    def __init__(self, config, n_poses=200, seed=0):
+        self.config = load_config(config)
+        system = build_system(self.config)
+        self.poses = held_out_poses(system, count=n_poses, seed=seed)
+        self.subspace = identifiable_subspace(system, seed=seed)
+        self.q_desired = np.array(self.config.joints.desired, dtype=float)
+        self._reprojection = {}
+
+    def reprojection(self, system, theta_hat):
+        """The median of `vslib.checks.reprojection_errors` of ``theta_hat`` over the
+        held-out poses (px), cached by the estimate's value: the controllers that do not
+        learn share their start and end, and several share ``theta_hat(0)``."""
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        key = theta_hat.tobytes()
+        if key not in self._reprojection:
+            errors = reprojection_errors(system, theta_hat, self.poses)
+            self._reprojection[key] = _median(errors)
+        return self._reprojection[key]
+
+    def run(self, system, mode="continuous", duration=None):
+        """Simulate ``system`` and return ``(record, result)`` (`run_record`)."""
+        result = simulate(system, mode=mode, duration=duration)
+        record = run_record(
+            system, result, self.poses, self.subspace, self.q_desired, self.reprojection
+        )
+        return record, result
+
+
+def run_controllers(config, settings, modes=("continuous", "sampled"), durations=None, seed=0):
+    """Every applicable controller on experiment ``config`` in each of ``modes``.
+
+    Sampled mode uses the configuration's ``sampled.gain_scale`` for every controller.
+    ``durations`` maps a mode to seconds (None: the configuration's).
+
+    Returns
+    -------
+    records : dict
+        ``records[mode][controller]`` = `run_record`.
+    results : dict
+        ``results[mode][controller]`` = `SimulationResult` (for the figures).
+    """
+    config = load_config(config)
+    evaluator = Evaluator(config, settings.held_out_poses, seed)
+    durations = durations or {}
+    records, results = {}, {}
+    for mode in modes:
+        scale = config.sampled.gain_scale if mode == "sampled" else 1.0
+        records[mode], results[mode] = {}, {}
+        for name in controller_names(build_system(config)):
+            system = build_baseline(config, name, ibvs=settings.ibvs, gain_scale=scale)
+            record, result = evaluator.run(system, mode, durations.get(mode))
+            records[mode][name], results[mode][name] = record, result
+    return records, results
+
+
+def gamma_sweep(config, settings, Gammas=None, duration=None, seed=0, evaluator=None, stride=1):
+    """The adaptive controller of ``config`` (continuous) at each ``Gamma`` (default
+    ``10 ** settings.gamma_sweep.exponents``, every ``stride``-th): a list of
+    ``{Gamma, **run_record}``. ``duration`` None: ``settings.gamma_sweep.duration``."""
+    config = load_config(config)
+    evaluator = evaluator or Evaluator(config, settings.held_out_poses, seed)
+    if Gammas is None:
+        Gammas = [10.0**exponent for exponent in settings.gamma_sweep.exponents[::stride]]
+    duration = settings.gamma_sweep.duration if duration is None else duration
+    rows = []
+    for Gamma in Gammas:
+        system = build_baseline(config, "adaptive", Gamma=float(Gamma))
+        record, _ = evaluator.run(system, "continuous", duration)
+        rows.append({"Gamma": float(Gamma), **record})
+    return rows
+
+
+def policy_runs(config, settings, Gammas, duration=None, seed=0, evaluator=None):
+    """The adaptive controller with each frame policy of ``settings.policies`` at each of
+    ``Gammas`` (continuous): ``{(policy, Gamma): run_record}`` as a list of dicts."""
+    config = load_config(config)
+    evaluator = evaluator or Evaluator(config, settings.held_out_poses, seed)
+    rows = []
+    for policy in settings.policies:
+        for Gamma in Gammas:
+            system = build_baseline(config, "adaptive", Gamma=float(Gamma), policy=policy)
+            record, _ = evaluator.run(system, "continuous", duration)
+            rows.append({"policy": policy, "Gamma": float(Gamma), **record})
+    return rows
+
+
+# -- region of attraction in the initial estimate (experiment A) --------------------------
+def rotate_about_optical_axis(T_ce, angle_deg):
+    """``Rz(angle) T_ce``: the estimated camera turned about its own optical axis."""
+    angle = math.radians(angle_deg)
+    turn = np.eye(4)
+    turn[:2, :2] = [[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]]
+    return turn @ np.asarray(T_ce, dtype=float)
+
+
+def roa_estimates(config, roa):
+    """The initial estimates of the region-of-attraction grid: three one-dimensional
+    slices through the paper's estimate ``(K_hat, T_hat, x_hat)``.
+
+    * ``rotation``: ``T_hat`` turned by each ``roa.rotation_deg`` about the optical axis;
+    * ``intrinsics``: ``K_hat = K + s (K_hat_paper - K)`` for each
+      ``roa.intrinsics_error_scale`` ``s`` (0: the true intrinsics, 1: the paper's);
+    * ``x_hat``: ``x_hat = x + s (x_hat_paper - x)`` for each ``roa.x_hat_error_scale``.
+
+    The other two factors stay the paper's. Returns a list of
+    ``(slice, value, (K_hat, T_ce_hat, x_hat))``.
+    """
+    config = load_config(config)
+    K_hat, T_hat, x_hat = camera_estimate(config)
+    K_true, _, x_true = _true_estimate(build_system(config))
+    grid = [
+        ("rotation", a, (K_hat, rotate_about_optical_axis(T_hat, a), x_hat))
+        for a in roa.rotation_deg
+    ]
+    grid += [
+        ("intrinsics", s, (K_true + s * (K_hat - K_true), T_hat, x_hat))
+        for s in roa.intrinsics_error_scale
+    ]
+    grid += [
+        ("x_hat", s, (K_hat, T_hat, x_true + s * (x_hat - x_true))) for s in roa.x_hat_error_scale
+    ]
+    return grid
+
+
+def region_of_attraction(config, settings, duration=None, stride=1):
+    """Success of each controller of ``settings.roa.controllers`` over `roa_estimates`
+    (every ``stride``-th value of each slice; ``duration`` None: ``roa.duration``).
+
+    Success: the run completes (no stop) with the image error below
+    ``roa.tolerance_px`` at the end (`vslib.checks.summarize` status ``"converged"``:
+    below it over the last 0.5 s) within ``roa.duration`` seconds. An estimate whose
+    depth is not positive at ``q0`` cannot start: status `REFUSED`, a failure.
+
+    Returns
+    -------
+    list of dict
+        ``{slice, value, controller, success, status, final_error_px, time_to_1px_s}``.
+    """
+    config = load_config(config)
+    roa = settings.roa
+    roa = roa.model_copy(
+        update={
+            "rotation_deg": roa.rotation_deg[::stride],
+            "intrinsics_error_scale": roa.intrinsics_error_scale[::stride],
+            "x_hat_error_scale": roa.x_hat_error_scale[::stride],
+        }
+    )
+    duration = roa.duration if duration is None else duration
+    scale = config.sampled.gain_scale if roa.mode == "sampled" else 1.0
+    rows = []
+    for slice_name, value, estimate in roa_estimates(config, roa):
+        for name in roa.controllers:
+            row = {"slice": slice_name, "value": float(value), "controller": name}
+            try:
+                system = build_baseline(
+                    config, name, ibvs=settings.ibvs, estimate=estimate, gain_scale=scale
+                )
+                result = simulate(system, mode=roa.mode, duration=duration)
+            except VslibError as error:
+                row.update(
+                    success=False,
+                    status=REFUSED,
+                    final_error_px=None,
+                    time_to_1px_s=None,
+                    message=str(error),
+                )
+                rows.append(row)
+                continue
+            summary = summarize(system, result, tolerance_px=roa.tolerance_px)
+            row.update(
+                success=summary["status"] == "converged",
+                status=summary["status"],
+                final_error_px=summary["final_error_px"],
+                time_to_1px_s=summary["time_to_1px_s"],
+                message=summary["message"],
+            )
+            rows.append(row)
+    return rows
+
+
+def roa_success_rates(rows):
+    """The fraction of successful grid points per controller."""
+    rates = {}
+    for name in dict.fromkeys(row["controller"] for row in rows):
+        mine = [row["success"] for row in rows if row["controller"] == name]
+        rates[name] = float(np.mean(mine))
+    return rates
+
+
+# -- three points and six joints: P3P ------------------------------------------------------
+def p3p_config(config, points):
+    """The experiment ``config`` with only the feature points of indices ``points``."""
+    config = load_config(config)
+    raw = config.to_dict()
+    section = raw["features"]["points"]
+    section["true"] = [np.asarray(section["true"][i], dtype=float).tolist() for i in points]
+    section["initial_estimate"] = [
+        np.asarray(section["initial_estimate"][i], dtype=float).tolist() for i in points
+    ]
+    raw["experiment"] = f"{config.experiment}_S{len(points)}"
+    return validate_config(raw, source=f"{config.source} (points {list(points)})")
+
+
+def camera_pose_error(system, q, q_reference):
+    """``(position error (m), rotation error (deg))`` of the true camera at ``q`` against
+    the camera at ``q_reference``."""
+    T_ec = np.asarray(system.camera.T_ec, dtype=float)
+    first = system.arm.fkine(q) @ T_ec
+    second = system.arm.fkine(q_reference) @ T_ec
+    position = float(np.linalg.norm(first[:3, 3] - second[:3, 3]))
+    relative = first[:3, :3].T @ second[:3, :3]
+    cosine = np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)
+    return position, math.degrees(math.acos(cosine))
+
+
+def camera_pose_errors_along(system, q_path, q_reference):
+    """`camera_pose_error` at every row of ``q_path`` (T, n): two arrays ``(T,)``, metres
+    and degrees."""
+    pairs = [camera_pose_error(system, q, q_reference) for q in np.atleast_2d(q_path)]
+    errors = np.array(pairs, dtype=float).reshape(-1, 2)
+    return errors[:, 0], errors[:, 1]
+
+
+def _random_start(system, q_desired, spread, rng, tries=100_000):
+    for _ in range(tries):
+        q = q_desired + rng.uniform(-spread, spread, size=q_desired.size)
+        image, depth = system.measure(q)
+        if np.all(depth > 0) and system.image_clearance(image) >= 0:
+            if np.all(np.atleast_1d(system.feature.depth(q, system.theta_hat0)) > 0):
+                return q
+    raise RuntimeError("no random start keeps the points in view")
+
+
+def p3p_study(settings, seed=0, starts=None, duration=None):
+    """How often the image error of three points goes to zero while the camera pose is
+    wrong, on the experiment ``settings.p3p.experiment`` (the PUMA) from random starts.
+
+    Starts ``q0 = qd + U(-spread, spread)`` per joint (``p3p.spread_rad``), drawn with
+    ``seed``, each keeping the three points in view and the estimated depths positive.
+    A start *reaches the image goal* when its run converges (error below
+    ``p3p.tolerance_px`` over the last 0.5 s); its pose is *wrong* when the true camera
+    is more than ``p3p.position_tolerance_m`` or ``p3p.rotation_tolerance_deg`` from
+    the camera at the desired joints. ``starts`` and ``duration`` (None: the settings')
+    shorten the study.
+
+    Returns
+    -------
+    dict
+        ``starts``, ``converged``, ``wrong_pose`` (counts), ``wrong_pose_rate``
+        (wrong-pose runs over the starts tried), ``rows`` (one per start) and ``case``:
+        the arrays of the first wrong-pose run (else of the last run) for
+        `vslib.figures.plot_p3p_case`: ``start``, ``t``, ``image_error`` (T, 3),
+        ``position_error_m``, ``rotation_error_deg`` (T,), ``wrong_pose``.
+    """
+    p3p = settings.p3p
+    base = p3p_config(settings.experiment_path(p3p.experiment), p3p.points)
+    template = build_baseline(base, p3p.controller, ibvs=settings.ibvs)
+    q_desired = np.array(base.joints.desired, dtype=float)
+    scale = base.sampled.gain_scale if p3p.mode == "sampled" else 1.0
+    duration = p3p.duration if duration is None else duration
+    rng = np.random.default_rng(seed)
+    count = p3p.starts if starts is None else int(starts)
+    rows, case = [], None
+    for index in range(count):
+        q0 = _random_start(template, q_desired, p3p.spread_rad, rng)
+        system = replace(template, q0=q0)
+        system = system.with_gains(scale) if scale != 1.0 else system
+        result = simulate(system, mode=p3p.mode, duration=duration)
+        summary = summarize(system, result, tolerance_px=p3p.tolerance_px)
+        q_end = result.q[-1] if result.t.size else q0
+        position, rotation = camera_pose_error(system, q_end, q_desired)
+        converged = summary["status"] == "converged"
+        wrong = converged and (
+            position > p3p.position_tolerance_m or rotation > p3p.rotation_tolerance_deg
+        )
+        rows.append(
+            {
+                "start": index,
+                "q0": q0.tolist(),
+                "status": summary["status"],
+                "final_error_px": summary["final_error_px"],
+                "camera_position_error_m": position,
+                "camera_rotation_error_deg": rotation,
+                "joint_error_rad": float(np.linalg.norm(q_end - q_desired)),
+                "converged": converged,
+                "wrong_pose": wrong,
+            }
+        )
+        if case is None and (wrong or index == count - 1):
+            positions, rotations = camera_pose_errors_along(system, result.q, q_desired)
+            case = {
+                "start": index,
+                "t": result.t,
+                "image_error": result.image_error,
+                "position_error_m": positions,
+                "rotation_error_deg": rotations,
+                "wrong_pose": wrong,
+            }
+    wrong_count = sum(row["wrong_pose"] for row in rows)
+    return {
+        "starts": count,
+        "converged": sum(row["converged"] for row in rows),
+        "wrong_pose": wrong_count,
+        "wrong_pose_rate": wrong_count / count,
+        "rows": rows,
+        "case": case,
+    }
+
+
+# -- running independent studies side by side -----------------------------------------------
+def in_workers(calls, processes=2):
+    """Run independent studies ``processes`` at a time, each in its own process.
+
+    Parameters
+    ----------
+    calls : dict
+        Name to ``(function, kwargs)``; ``function`` a module-level function (it is sent
+        to the worker by name) whose arguments and result pickle (dicts, arrays,
+        `SimulationResult`).
+    processes : int
+        Worker processes (``spawn``: a fresh interpreter each, safe from a Jupyter
+        kernel's threads); 1 runs the calls one after the other in this process. A script
+        calls this under ``if __name__ == "__main__":``; a notebook needs nothing.
+
+    Returns
+    -------
+    dict
+        Name to the function's result, in the order of ``calls``. The studies are
+        deterministic, so the results do not depend on ``processes``.
+    """
+    processes = int(processes)
+    if processes < 1:
+        raise ValueError(f"processes must be at least 1, not {processes}")
+    if processes == 1 or len(calls) <= 1:
+        return {name: function(**kwargs) for name, (function, kwargs) in calls.items()}
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(processes, len(calls)), mp_context=context) as pool:
+        futures = {
+            name: pool.submit(function, **kwargs) for name, (function, kwargs) in calls.items()
+        }
+        return {name: future.result() for name, future in futures.items()}
