@@ -1384,17 +1384,18 @@ def paper_style(columns=1):
 # -- multi-rate timing (notebook 06) ----------------------------------------------------
 __all__ += ["plot_timing_readings", "plot_stability_chart", "plot_noise_latency"]  # noqa: PLE0605
 
-#: Legend names of the readings of `vslib.multirate.timing_study`.
-_READING_LABELS = {
-    "continuous": "continuous law",
-    "full_hold_literal": "whole law held 15 ms",
-    "hybrid_15ms": "joint loop 1 kHz, visual held 15 ms",
-    "hybrid_10ms": "joint loop 1 kHz, visual held 10 ms",
-    "full_hold_rescaled": "rescaled gains, whole law held 15 ms",
-    "pybullet_hybrid_15ms": "pybullet: joint loop 1 kHz, visual held 15 ms",
-    "pybullet_rescaled": "pybullet: rescaled gains, whole law held 15 ms",
-    "hybrid_15ms_analog": "continuous joint loop, visual held 15 ms",
-    "hybrid_10ms_analog": "continuous joint loop, visual held 10 ms",
+#: Colours of the loops of `vslib.multirate.timing_study` (a reading in pybullet takes
+#: the colour of the same loop in the exact plant, dashed).
+_READING_COLOURS = {
+    "continuous": 0,
+    "full_hold_literal": 1,
+    "hybrid_15ms": 2,
+    "hybrid_10ms": 3,
+    "full_hold_rescaled": 4,
+    "rescaled": 4,
+    "hybrid_15ms_analog": 5,
+    "hybrid_10ms_analog": 6,
+    "hybrid_15ms_scaled": 9,
 }
 
 
@@ -1410,8 +1411,9 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
     ----------
     study : dict
         Reading name to a record with arrays ``t``, ``image_error`` and ``status``,
-        ``time_to_1px_s`` (None entries are skipped). Names of
-        `vslib.multirate.READINGS` get their words; other names are drawn as given.
+        ``time_to_1px_s`` and optionally ``label`` (the legend text; default the
+        ``description``, then the name); None entries are skipped. Names starting with
+        ``pybullet_`` are dashed, in the colour of the same loop in the exact plant.
     threshold : float, optional
         The dashed reference line (px).
     title : str, optional
@@ -1422,7 +1424,7 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
         One axes, one line per reading, a cross at the last sample of a run that
         stopped; each label carries the status in words and the time to 1 px.
     """
-    fig, ax = _subplots(size=(7.5, 5.0))
+    fig, ax = _subplots(size=(7.5, 6.5))
     ax.set_yscale("log")
     drawn_any = False
     for i, (name, record) in enumerate(study.items()):
@@ -1430,11 +1432,12 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
             continue
         t = np.asarray(record["t"], dtype=float)
         error = np.asarray(record["image_error"], dtype=float).reshape(t.size, -1).max(axis=1)
-        label = _READING_LABELS.get(name, _words(str(name)))
+        label = record.get("label") or record.get("description") or _words(str(name))
         status = record.get("status")
         below = _seconds_text(record.get("time_to_1px_s"))
         label += f" ({status_words(status)}; < 1 px from {below})"
-        colour = _colour(i)
+        loop = str(name).removeprefix("pybullet_")
+        colour = _colour(_READING_COLOURS.get(loop, i))
         style = {"ls": "--"} if str(name).startswith("pybullet") else {}
         lines = _plot_positive(ax, t, error, label=label, color=colour, **style)
         if not lines:
@@ -1449,7 +1452,10 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
     ax.set_ylabel("image error |Δy| (px, log scale)")
     ax.grid(alpha=0.3, which="both")
     fig.legend(loc="outside lower center", ncol=1, fontsize=8, frameon=False)
-    ax.set_title(title or "Image error under each reading of the paper's timing")
+    ax.set_title(
+        title
+        or "Image error under each reading of the paper's timing (literal gains unless stated)"
+    )
     return fig
 
 

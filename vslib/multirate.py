@@ -406,9 +406,10 @@ def simulate_hybrid(
 
 
 # -- the readings side by side -------------------------------------------------------------
-def reading_record(system, result, description=""):
+def reading_record(system, result, description="", label=None):
     """What `timing_study` keeps of one run: strict-JSON-able numbers (None where a run
-    has none) and the arrays ``t`` (s) and ``image_error`` (the worst feature's, px).
+    has none), the words ``description`` and a short ``label`` (for a legend), and the
+    arrays ``t`` (s) and ``image_error`` (the worst feature's, px).
 
     ``status`` is that of `vslib.checks.summarize` (``converged``, ``not_converged`` or
     the stop status); ``time_to_1px_s`` the time from which the error stays below 1 px.
@@ -426,6 +427,7 @@ def reading_record(system, result, description=""):
         "wall_time_s": float(result.wall_time_s),
         "torque_saturated_samples": result.info.get("torque_saturated_samples"),
         "description": description,
+        "label": description if label is None else label,
         "t": t,
         "image_error": np.asarray(error, dtype=float),
     }
@@ -497,13 +499,18 @@ def timing_study(
     rescaled = system.with_gains(scale)
     out = {}
     out["continuous"] = reading_record(
-        system, simulate(system, "continuous", duration), "literal gains, continuous law"
+        system,
+        simulate(system, "continuous", duration),
+        "literal gains, continuous law",
+        "continuous law",
     )
     out["full_hold_literal"] = reading_record(
         system,
         simulate(system, "sampled", duration),
         f"literal gains, whole law held {system.sampling_period * 1e3:g} ms",
+        f"whole law held {system.sampling_period * 1e3:g} ms",
     )
+    servo = f"joint loop {joint_period * 1e3:g} ms"
     for name, period in (("hybrid_15ms", 0.015), ("hybrid_10ms", 0.010)):
         run = simulate_hybrid(system, duration, joint_period, camera_period=period)
         out[name] = reading_record(
@@ -511,10 +518,12 @@ def timing_study(
             run,
             f"literal gains, joint loop every {joint_period * 1e3:g} ms, visual term and"
             f" adaptive law held {period * 1e3:g} ms",
+            f"{servo}, visual held {period * 1e3:g} ms",
         )
     out["full_hold_rescaled"] = reading_record(
         rescaled,
         simulate(rescaled, "sampled", duration),
+        f"gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
         f"gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
     )
     out["pybullet_hybrid_15ms"] = out["pybullet_rescaled"] = None
@@ -526,15 +535,17 @@ def timing_study(
         out["pybullet_hybrid_15ms"] = reading_record(
             system,
             run,
-            f"pybullet, config sensing ({features} features), literal gains, joint loop every"
-            f" {joint_period * 1e3:g} ms, visual term held 15 ms",
+            f"pybullet ({features} features, config sensing): literal gains, joint loop every"
+            f" {joint_period * 1e3:g} ms, visual term and adaptive law held 15 ms",
+            f"pybullet: {servo}, visual held 15 ms",
         )
         run = simulate_pybullet(rescaled, duration=duration, sensing=sensing, seed=seed)
         out["pybullet_rescaled"] = reading_record(
             rescaled,
             run,
-            f"pybullet, config sensing ({features} features), gains x {scale:g}, whole law"
+            f"pybullet ({features} features, config sensing): gains x {scale:g}, whole law"
             f" held {system.sampling_period * 1e3:g} ms",
+            f"pybullet: gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
         )
     if hybrid_gain_scale is None:
         hybrid_gain_scale = load_timing_grids().hybrid_gain_scale
@@ -547,7 +558,8 @@ def timing_study(
                 f"literal gains, joint loop in continuous time, visual term and adaptive law"
                 f" held {period * 1e3:g} ms"
             )
-            out[name] = reading_record(system, run, words)
+            label = f"continuous joint loop, visual held {period * 1e3:g} ms"
+            out[name] = reading_record(system, run, words, label)
             continue
         pybullet_run = name.startswith("pybullet")
         sensing = (
@@ -562,12 +574,13 @@ def timing_study(
             sensing=sensing,
             seed=seed,
         )
-        where = f"pybullet, config sensing ({features} features), " if pybullet_run else ""
+        where = f"pybullet ({features} features, config sensing): " if pybullet_run else ""
         words = (
             f"{where}gains x {hybrid_gain_scale:g}, joint loop every {joint_period * 1e3:g} ms,"
             " visual term and adaptive law held 15 ms"
         )
-        out[name] = reading_record(scaled, run, words)
+        label = f"{'pybullet: ' if pybullet_run else ''}gains x {hybrid_gain_scale:g}, {servo}"
+        out[name] = reading_record(scaled, run, words, label + ", visual held 15 ms")
     return out
 
 
