@@ -361,7 +361,9 @@ def simulate_hybrid(
     SimulationResult
         ``mode`` ``"hybrid"`` (exact plant) or a `vslib.plant_pybullet.PybulletResult`
         of mode ``"pybullet"``; ``info`` adds ``loop``, ``joint_period_s`` and
-        ``camera_period_s``.
+        ``camera_period_s``. Logged at the camera instants; in pybullet the sensor log is
+        that of the camera instants too, and ``info["torque_saturated_samples"]`` counts
+        servo ticks at which a torque limit cut the torque.
     """
     if camera_period is not None:
         camera_period = float(camera_period)
