@@ -51,9 +51,10 @@ test-fast: venv
 # executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
 # to build/runs/<notebook>-<parameters>/ instead and the default figures stay.
 # Two notebooks at a time (-j 2: the notebooks wait on their kernels, and on two cores
-# that halves the time); each is named as it starts and as it ends. The longest (05, about
-# 55 s) starts first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
-FIGURES_ORDER := 05_pybullet 01_one_point 04_six_dof 03_line 02_three_points
+# that halves the time); each is named as it starts and as it ends. The longest ones (06,
+# about 70 s with two worker processes of its own, and 05, about
+# 55 s) start first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
+FIGURES_ORDER := 06_baselines 05_pybullet 01_one_point 04_six_dof 03_line 02_three_points
 figures: venv
 	$(BIN)/vslib notebooks -j 2 $(if $(strip $(NOTEBOOKS_ARGS)),$(NOTEBOOKS_ARGS),$(FIGURES_ORDER))
 

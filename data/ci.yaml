@@ -36,3 +36,16 @@
   # 5 s run): the run completes above the 1 px tolerance, so summarize_line reports
   # "not_converged".
   expected_status: not_converged
+06_baselines:
+  duration: 0.2
+  mode: "continuous"
+  experiments: ["A"]
+  grid_stride: 10
+  p3p_starts: 1
+  processes: 1
+  # the timing and noise studies (vslib.multirate, pybullet and python-control) cost
+  # about 7 s even for 0.3 s runs; tests/test_multirate.py tests them
+  timing: false
+  # 0.2 s runs: experiment A's adaptive controller is still far from 1 px (about 3.2 s
+  # at full size), so the summary's status is "not_converged".
+  expected_status: not_converged

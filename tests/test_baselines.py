@@ -107,7 +107,7 @@ def test_frozen_and_calibrated_runs_keep_their_estimate(grid):
 
 
 def test_run_controllers_returns_a_record_per_controller_and_mode(grid):
-    records, results = vb.run_controllers(
+    records, curves = vb.run_controllers(
         A, grid, modes=("continuous", "sampled"), durations={"continuous": 0.1, "sampled": 0.1}
     )
     assert list(records) == ["continuous", "sampled"]
@@ -116,7 +116,9 @@ def test_run_controllers_returns_a_record_per_controller_and_mode(grid):
         for name, record in records[mode].items():
             assert record["status"] == "not_converged", (mode, name)
             assert math.isfinite(record["final_error_px"])
-            assert results[mode][name].mode == mode
+            t, error, status = curves[mode][name]
+            assert status == record["status"] and error.shape == t.shape
+            assert error[-1] == pytest.approx(record["final_error_px"])
 
 
 def test_rotation_about_the_optical_axis_keeps_the_depth_row():
@@ -214,3 +216,46 @@ def test_ibvs_converges_on_experiment_a(grid):
     system = vb.build_baseline(A, "ibvs_true", ibvs=grid.ibvs)
     result = simulate(system, duration=3.0)
     assert result.status == "completed" and result.image_error[-1].max() < 1.0
+
+
+def test_error_curve_of_a_line_is_the_summary_error(grid):
+    from vslib.checks import summarize
+
+    system = vb.build_baseline(LINE, "frozen")
+    result = simulate(system, duration=0.1)
+    t, error = vb.error_curve(system, result)
+    assert error.shape == t.shape
+    assert error[-1] == pytest.approx(summarize(system, result)["final_error_px"])
+
+
+def test_baseline_factory_keeps_the_gains_of_the_system_it_gets(grid):
+    factory = vb.baseline_factory(A, "ibvs_wrong", grid.ibvs)
+    scaled = build_system(A).with_gains(1e-3)
+    system = factory(scaled)
+    assert isinstance(system.controller, ClassicalIBVSController)
+    assert np.allclose(system.controller.Kv, scaled.controller.K1)
+    assert np.array_equal(system.theta_hat0, scaled.theta_hat0)
+    assert vb.baseline_factory(A, "adaptive")(scaled) is scaled
+    with pytest.raises(ValueError, match="needs the camera model"):
+        vb.with_controller(scaled, "ibvs_wrong", grid.ibvs)
+
+
+def test_study_calls_and_format_table(grid):
+    calls = vb.study_calls(grid, ("continuous",), ["A"], duration=0.1, timing=False)
+    assert set(calls) == {
+        "roa_rotation",
+        "roa_intrinsics",
+        "roa_x_hat",
+        "p3p",
+        "A",
+        "sweep",
+        "policies",
+    }
+    assert all(callable(function) for function, _ in calls.values())
+    text = vb.format_table(
+        {"adaptive": {"status": "converged", "time_to_1px_s": None, "final_error_px": 0.0625}},
+        {"status": "status", "time_to_1px_s": "t", "final_error_px": "px"},
+    )
+    lines = text.splitlines()
+    assert lines[0].split() == ["controller", "status", "t", "px"]
+    assert lines[2].split() == ["adaptive", "converged", "never", "0.0625"]

@@ -26,12 +26,14 @@ import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from . import multirate
 from .checks import held_out_poses, identifiable_subspace, reprojection_errors, summarize
 from .config import load_config, validate_config
 from .control import (
@@ -43,6 +45,7 @@ from .control import (
 )
 from .errors import ConfigError, VslibError
 from .experiments import build_system, estimated_intrinsics
+from .imagelines import line_errors
 from .simulate import simulate
 from .systems import LineServoSystem
 
@@ -55,13 +58,17 @@ __all__ = [
     "controller_names",
     "camera_estimate",
     "build_baseline",
+    "with_controller",
+    "baseline_factory",
     "run_record",
     "Evaluator",
+    "error_curve",
     "run_controllers",
     "gamma_sweep",
     "policy_runs",
     "rotate_about_optical_axis",
     "roa_estimates",
+    "ROA_SLICES",
     "region_of_attraction",
     "roa_success_rates",
     "p3p_config",
@@ -69,6 +76,14 @@ __all__ = [
     "camera_pose_errors_along",
     "p3p_study",
     "in_workers",
+    "TABLE_COLUMNS",
+    "format_table",
+    "EXPERIMENTS",
+    "study_calls",
+    "merge_roa",
+    "SUMMARY_CONTROLLER_KEYS",
+    "SUMMARY_TIMING_KEYS",
+    "summary_record",
 ]
 
 #: The controllers of the comparison, in the order of the tables.
@@ -241,42 +256,84 @@ def build_baseline(
     lines = isinstance(system, LineServoSystem)
     if lines and controller in POINT_ONLY:
         raise ValueError(f"controller {controller!r}: for points only, {config.source} is a line")
-    ctrl = system.controller
-    feature = ctrl.feature
     if estimate is not None:
         if lines:
             raise ValueError("estimate: for point experiments only")
-        system = replace(system, theta_hat0=feature.initial_estimate(*estimate))
+        system = replace(system, theta_hat0=system.feature.initial_estimate(*estimate))
     if Gamma is not None:
-        ctrl = type(ctrl)(feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, Gamma, gravity=ctrl.gravity)
+        ctrl = system.controller
+        ctrl = type(ctrl)(
+            ctrl.feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, Gamma, gravity=ctrl.gravity
+        )
         system = replace(system, controller=ctrl)
-    gains = (ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
-    if controller == "frozen":
-        system = replace(
-            system, controller=FrozenEstimateController(feature, ctrl.yd, *gains, ctrl.gravity)
-        )
-    elif controller == "calibrated":
-        calibrated = CalibratedController(feature, ctrl.yd, *gains, system.theta, ctrl.gravity)
-        system = replace(system, controller=calibrated, theta_hat0=system.theta.copy())
-    elif controller in POINT_ONLY:
-        if ibvs is None:
-            raise ValueError(f"controller {controller!r}: needs the ibvs settings")
-        truth = controller == "ibvs_true"
-        model = _true_estimate(system) if truth else (estimate or camera_estimate(config))
-        Kv = ctrl.K1 if ibvs.Kv is None else ibvs.Kv
-        options = {"depth": ibvs.depth, "mapping": ibvs.mapping, "gravity": ctrl.gravity}
-        if ibvs.depth == "desired":
-            # the depths the model gives at the goal, where the desired image was taken
-            probe = ClassicalIBVSController(
-                feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:]
-            )
-            options["desired_depth"] = probe.estimated_depths(np.array(config.joints.desired))
-        law = ClassicalIBVSController(
-            feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:], **options
-        )
-        theta_hat0 = system.theta.copy() if truth else system.theta_hat0
-        system = replace(system, controller=law, theta_hat0=theta_hat0)
+    if not lines:
+        estimate = camera_estimate(config) if estimate is None else estimate
+    system = with_controller(
+        system, controller, ibvs, estimate, np.array(config.joints.desired, dtype=float)
+    )
     return system.with_gains(gain_scale) if gain_scale != 1.0 else system
+
+
+def with_controller(system, controller, ibvs=None, estimate=None, q_desired=None):
+    """``system`` (built with the paper's controller, perhaps rescaled) run by
+    ``controller`` of `CONTROLLERS` with the same gains.
+
+    ``frozen`` keeps ``theta_hat(0)``; ``calibrated`` gets ``theta_hat(0) = theta``;
+    ``ibvs_true`` the true camera model, ``ibvs_wrong`` the camera model ``estimate``
+    ``(K_hat, T_ce_hat, x_hat)`` (required) and the system's ``theta_hat(0)`` (its
+    estimate, for the logs). The IBVS ``Kv`` is the system's ``K1`` unless ``ibvs.Kv``
+    is given; ``q_desired`` (the goal's joints) is needed for ``ibvs.depth = "desired"``.
+    `baseline_factory` makes this a ``system -> system`` callable
+    (`vslib.multirate.noise_latency_study` takes such factories).
+    """
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: must be one of {', '.join(CONTROLLERS)}; got {controller!r}")
+    ctrl = system.controller
+    feature = ctrl.feature
+    gains = (ctrl.K1, ctrl.B, ctrl.K3, ctrl.law.Gamma)
+    if controller == "adaptive":
+        return system
+    if controller == "frozen":
+        frozen = FrozenEstimateController(feature, ctrl.yd, *gains, ctrl.gravity)
+        return replace(system, controller=frozen)
+    if controller == "calibrated":
+        calibrated = CalibratedController(feature, ctrl.yd, *gains, system.theta, ctrl.gravity)
+        return replace(system, controller=calibrated, theta_hat0=system.theta.copy())
+    if isinstance(system, LineServoSystem):
+        raise ValueError(f"controller {controller!r}: for points only, not a line")
+    if ibvs is None:
+        raise ValueError(f"controller {controller!r}: needs the ibvs settings")
+    truth = controller == "ibvs_true"
+    if not truth and estimate is None:
+        raise ValueError("ibvs_wrong: needs the camera model estimate (K_hat, T_ce_hat, x_hat)")
+    model = _true_estimate(system) if truth else estimate
+    Kv = ctrl.K1 if ibvs.Kv is None else ibvs.Kv
+    options = {"depth": ibvs.depth, "mapping": ibvs.mapping, "gravity": ctrl.gravity}
+    if ibvs.depth == "desired":
+        if q_desired is None:
+            raise ValueError("q_desired: needed for ibvs.depth = 'desired'")
+        # the depths the model gives at the goal, where the desired image was taken
+        probe = ClassicalIBVSController(feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:])
+        options["desired_depth"] = probe.estimated_depths(np.asarray(q_desired, dtype=float))
+    law = ClassicalIBVSController(
+        feature, ctrl.yd, *model, ibvs.lambda_gain, Kv, *gains[1:], **options
+    )
+    theta_hat0 = system.theta.copy() if truth else system.theta_hat0
+    return replace(system, controller=law, theta_hat0=theta_hat0)
+
+
+def baseline_factory(config, controller, ibvs=None):
+    """A picklable ``system -> system`` callable: `with_controller` with the camera
+    estimate and the goal of ``config`` (for `vslib.multirate.noise_latency_study`)."""
+    config = load_config(config)
+    points = config.kind == "points"
+    return partial(
+        with_controller,
+        controller=controller,
+        ibvs=ibvs,
+        estimate=camera_estimate(config) if points else None,
+        q_desired=np.array(config.joints.desired, dtype=float),
+    )
 
 
 # -- measuring a run -----------------------------------------------------------------------
@@ -363,6 +420,18 @@ class Evaluator:
         return record, result
 
 
+def error_curve(system, result):
+    """``(t, error)``: the worst image error (px) at each sample of a run: the largest
+    point error, or for a line the largest distance of the desired chord's end points
+    from the image line (`vslib.imagelines.line_errors`, as `vslib.checks.summarize`)."""
+    if isinstance(system, LineServoSystem):
+        camera = system.camera
+        error = line_errors(result.y, result.yd, camera.width, camera.height)["max_px"]
+    else:
+        error = result.image_error.max(axis=1) if result.t.size else np.zeros(0)
+    return result.t, np.asarray(error, dtype=float)
+
+
 def run_controllers(config, settings, modes=("continuous", "sampled"), durations=None, seed=0):
     """Every applicable controller on experiment ``config`` in each of ``modes``.
 
@@ -373,21 +442,23 @@ def run_controllers(config, settings, modes=("continuous", "sampled"), durations
     -------
     records : dict
         ``records[mode][controller]`` = `run_record`.
-    results : dict
-        ``results[mode][controller]`` = `SimulationResult` (for the figures).
+    curves : dict
+        ``curves[mode][controller]`` = ``(t, error, status)``, `error_curve` and the
+        record's status (for `vslib.figures.plot_controller_comparison`).
     """
     config = load_config(config)
     evaluator = Evaluator(config, settings.held_out_poses, seed)
     durations = durations or {}
-    records, results = {}, {}
+    records, curves = {}, {}
     for mode in modes:
         scale = config.sampled.gain_scale if mode == "sampled" else 1.0
-        records[mode], results[mode] = {}, {}
+        records[mode], curves[mode] = {}, {}
         for name in controller_names(build_system(config)):
             system = build_baseline(config, name, ibvs=settings.ibvs, gain_scale=scale)
             record, result = evaluator.run(system, mode, durations.get(mode))
-            records[mode][name], results[mode][name] = record, result
-    return records, results
+            records[mode][name] = record
+            curves[mode][name] = (*error_curve(system, result), record["status"])
+    return records, curves
 
 
 def gamma_sweep(config, settings, Gammas=None, duration=None, seed=0, evaluator=None, stride=1):
@@ -422,6 +493,10 @@ def policy_runs(config, settings, Gammas, duration=None, seed=0, evaluator=None)
 
 
 # -- region of attraction in the initial estimate (experiment A) --------------------------
+#: The slices of `roa_estimates`.
+ROA_SLICES = ("rotation", "intrinsics", "x_hat")
+
+
 def rotate_about_optical_axis(T_ce, angle_deg):
     """``Rz(angle) T_ce``: the estimated camera turned about its own optical axis."""
     angle = math.radians(angle_deg)
@@ -459,9 +534,10 @@ def roa_estimates(config, roa):
     return grid
 
 
-def region_of_attraction(config, settings, duration=None, stride=1):
+def region_of_attraction(config, settings, duration=None, stride=1, slices=None):
     """Success of each controller of ``settings.roa.controllers`` over `roa_estimates`
-    (every ``stride``-th value of each slice; ``duration`` None: ``roa.duration``).
+    (every ``stride``-th value of each slice; ``duration`` None: ``roa.duration``;
+    ``slices``, e.g. ``["rotation"]``, to run some slices only, in separate workers).
 
     Success: the run completes (no stop) with the image error below
     ``roa.tolerance_px`` at the end (`vslib.checks.summarize` status ``"converged"``:
@@ -486,6 +562,8 @@ def region_of_attraction(config, settings, duration=None, stride=1):
     scale = config.sampled.gain_scale if roa.mode == "sampled" else 1.0
     rows = []
     for slice_name, value, estimate in roa_estimates(config, roa):
+        if slices is not None and slice_name not in slices:
+            continue
         for name in roa.controllers:
             row = {"slice": slice_name, "value": float(value), "controller": name}
             try:
@@ -676,3 +754,162 @@ def in_workers(calls, processes=2):
             name: pool.submit(function, **kwargs) for name, (function, kwargs) in calls.items()
         }
         return {name: future.result() for name, future in futures.items()}
+
+
+# -- tables -----------------------------------------------------------------------------------
+#: The columns of an experiment's table: record key -> heading.
+TABLE_COLUMNS = {
+    "status": "status",
+    "time_to_1px_s": "t(<1 px) s",
+    "final_error_px": "final px",
+    "final_joint_error_rad": "|q-qd| rad",
+    "reprojection_error_px_start": "reproj0 px",
+    "reprojection_error_px_end": "reproj px",
+    "parameter_error_end": "param err",
+    "estimate_change": "|dtheta|/|theta|",
+}
+
+
+def _cell(value):
+    if value is None:
+        return "never"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "inf"
+        return f"{value:.4g}"
+    return str(value)
+
+
+def format_table(rows, columns=None, label="controller"):
+    """A plain-text table: ``rows`` maps a row name to a record (`run_record`, or any
+    dict); ``columns`` maps record keys to headings (default `TABLE_COLUMNS`)."""
+    columns = TABLE_COLUMNS if columns is None else columns
+    header = [label, *columns.values()]
+    body = [
+        [str(name), *(_cell(record.get(key)) for key in columns)] for name, record in rows.items()
+    ]
+    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
+    lines = [
+        "  ".join(text.ljust(width) for text, width in zip(line, widths, strict=True))
+        for line in [header, *body]
+    ]
+    lines.insert(1, "  ".join("-" * width for width in widths))
+    return "\n".join(lines)
+
+
+# -- notebook 06: every study at once ---------------------------------------------------------
+#: The experiments of the tables, in the order of the notebook.
+EXPERIMENTS = ("A", "B", "C", "six_dof")
+
+
+def study_calls(
+    settings,
+    modes=("continuous", "sampled"),
+    experiments=EXPERIMENTS,
+    duration=None,
+    seed=0,
+    grid_stride=1,
+    p3p_starts=None,
+    timing=True,
+):
+    """The independent studies of notebook 06 as ``{name: (function, kwargs)}`` for
+    `in_workers`, the longest first.
+
+    ``A`` (the table of experiment A) is always included; ``timing`` adds the readings of
+    the paper's timing (`vslib.multirate.timing_study`), the stability chart
+    (`vslib.multirate.config_chart`) and the noise-and-latency grid of every point
+    controller in the pybullet plant (`vslib.multirate.noise_latency_study`, the grids
+    of ``data/timing.yaml``). ``duration`` shortens every run; ``grid_stride`` keeps every
+    n-th value of the region-of-attraction and ``Gamma`` grids.
+    """
+    path_A = settings.experiment_path("A")
+    durations = {} if duration is None else dict.fromkeys(modes, duration)
+    Gamma = float(np.max(build_system(path_A).controller.law.Gamma))
+    calls = {}
+    for name in ROA_SLICES:
+        options = {"slices": [name], "stride": grid_stride, "duration": duration}
+        calls[f"roa_{name}"] = (
+            region_of_attraction,
+            {"config": path_A, "settings": settings, **options},
+        )
+    calls["p3p"] = (
+        p3p_study,
+        {"settings": settings, "seed": seed, "starts": p3p_starts, "duration": duration},
+    )
+    for name in ("six_dof", "B", "C", "A"):
+        if name in experiments or name == "A":
+            options = {"modes": modes, "durations": durations, "seed": seed}
+            path = settings.experiment_path(name)
+            calls[name] = (run_controllers, {"config": path, "settings": settings, **options})
+    common = {"config": path_A, "settings": settings, "seed": seed, "duration": duration}
+    calls["sweep"] = (gamma_sweep, {**common, "stride": grid_stride})
+    calls["policies"] = (policy_runs, {**common, "Gammas": [Gamma, 0.01]})
+    if timing:
+        grids = multirate.load_timing_grids()
+        noise = grids.noise_latency
+        factories = {name: baseline_factory(path_A, name, settings.ibvs) for name in CONTROLLERS}
+        calls["timing"] = (
+            multirate.timing_study,
+            {"config": path_A, "duration": duration, "seed": seed},
+        )
+        calls["chart"] = (multirate.config_chart, {"config": path_A})
+        calls["noise"] = (
+            multirate.noise_latency_study,
+            {
+                "config": path_A,
+                "noise_levels_px": noise.pixel_noise_std,
+                "latencies_frames": noise.camera_latency_frames,
+                "controllers": factories,
+                "duration": noise.duration if duration is None else duration,
+                "seed": seed,
+            },
+        )
+    return calls
+
+
+def merge_roa(studies):
+    """The rows of the ``roa_*`` studies of `study_calls`, in slice order."""
+    return [row for name in ROA_SLICES for row in studies.get(f"roa_{name}", [])]
+
+
+#: The keys of each controller in the ``controllers`` entry of notebook 06's summary.
+SUMMARY_CONTROLLER_KEYS = (
+    "time_to_1px_s",
+    "final_error_px",
+    "reprojection_error_px_start",
+    "reprojection_error_px_end",
+    "status",
+)
+#: The keys of each reading in the ``timing`` entry.
+SUMMARY_TIMING_KEYS = ("status", "time_to_1px_s", "final_error_px")
+
+
+def summary_record(studies):
+    """The contract of notebook 06's ``summary.json`` from the results of `study_calls`:
+    ``controllers`` (experiment A, continuous: `SUMMARY_CONTROLLER_KEYS` per controller),
+    ``gamma_sweep`` (``{Gamma, time_to_1px_s, reprojection_error_px_end}`` per value),
+    ``timing`` (`SUMMARY_TIMING_KEYS` per reading; empty without the timing study),
+    ``roa_success_rate`` per controller, ``p3p_wrong_pose_rate`` and ``p3p_starts``, and
+    ``status``: the adaptive controller's on experiment A in continuous time."""
+    records = studies["A"][0]["continuous"]
+    timing = studies.get("timing") or {}
+    return {
+        "status": records["adaptive"]["status"],
+        "controllers": {
+            name: {key: record[key] for key in SUMMARY_CONTROLLER_KEYS}
+            for name, record in records.items()
+        },
+        "gamma_sweep": [
+            {key: row[key] for key in ("Gamma", "time_to_1px_s", "reprojection_error_px_end")}
+            for row in studies["sweep"]
+        ],
+        "timing": {
+            name: None if record is None else {key: record[key] for key in SUMMARY_TIMING_KEYS}
+            for name, record in timing.items()
+        },
+        "roa_success_rate": roa_success_rates(merge_roa(studies)),
+        "p3p_wrong_pose_rate": studies["p3p"]["wrong_pose_rate"],
+        "p3p_starts": studies["p3p"]["starts"],
+    }
