@@ -27,6 +27,12 @@ def grid():
     return vb.load_baselines("data/baselines.yaml")
 
 
+@pytest.fixture(scope="module")
+def small(grid):
+    """The grid file with 10 held-out poses (the studies' tests need no more)."""
+    return grid.model_copy(update={"held_out_poses": 10})
+
+
 def test_grid_file_has_the_issue_grids(grid):
     exponents = grid.gamma_sweep.exponents
     assert len(exponents) >= 10 and min(exponents) == -3 and max(exponents) == 6
@@ -106,9 +112,9 @@ def test_frozen_and_calibrated_runs_keep_their_estimate(grid):
     assert adaptive["reprojection_error_px_start"] > 100  # the paper's estimate is far off
 
 
-def test_run_controllers_returns_a_record_per_controller_and_mode(grid):
+def test_run_controllers_returns_a_record_per_controller_and_mode(small):
     records, curves = vb.run_controllers(
-        A, grid, modes=("continuous", "sampled"), durations={"continuous": 0.1, "sampled": 0.1}
+        A, small, modes=("continuous", "sampled"), durations={"continuous": 0.1, "sampled": 0.1}
     )
     assert list(records) == ["continuous", "sampled"]
     for mode in records:
@@ -188,11 +194,11 @@ def test_p3p_study_counts_its_starts(grid):
     assert case["position_error_m"].shape == case["t"].shape
 
 
-def test_gamma_sweep_and_policies(grid):
-    rows = vb.gamma_sweep(A, grid, duration=0.1, stride=5)
+def test_gamma_sweep_and_policies(small):
+    rows = vb.gamma_sweep(A, small, duration=0.1, stride=5)
     assert [row["Gamma"] for row in rows] == [1e-3, 1e2]
     assert rows[0]["estimate_change"] > rows[1]["estimate_change"]  # a small Gamma learns
-    policies = vb.policy_runs(A, grid, Gammas=[5000.0], duration=0.1)
+    policies = vb.policy_runs(A, small, Gammas=[5000.0], duration=0.1)
     assert [row["policy"] for row in policies] == ["time", "motion"]
 
 
@@ -259,3 +265,100 @@ def test_study_calls_and_format_table(grid):
     lines = text.splitlines()
     assert lines[0].split() == ["controller", "status", "t", "px"]
     assert lines[2].split() == ["adaptive", "converged", "never", "0.0625"]
+
+
+# -- the figures of notebook 06 ----------------------------------------------------------
+def _finite_lines(fig):
+    import matplotlib.pyplot as plt
+
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            assert np.all(np.isfinite(np.asarray(line.get_xydata(), dtype=float))), ax.get_title()
+    plt.close(fig)
+
+
+def test_plot_controller_comparison_marks_a_stopped_run():
+    from vslib import figures
+
+    t = np.linspace(0.0, 1.0, 11)
+    panels = {
+        "continuous mode": {
+            "adaptive": (t, 100 * np.exp(-3 * t), "converged"),
+            "ibvs_wrong": (t[:4], np.array([100.0, 150.0, 200.0, np.nan]), "left_image"),
+        },
+        "sampled mode": {"frozen": (t, np.vstack([50 * np.exp(-t), 40 * np.exp(-t)]).T)},
+    }
+    fig = figures.plot_controller_comparison(panels, title="test")
+    left, right = fig.axes[:2]
+    assert left.get_yscale() == "log" and left.get_title() == "continuous mode"
+    labels = [text.get_text() for text in left.get_legend().get_texts()]
+    assert figures.CONTROLLER_LABELS["adaptive"] in labels
+    assert any("the feature left the image" in label for label in labels)
+    crosses = [line for line in left.get_lines() if line.get_marker() == "x"]
+    assert len(crosses) == 1 and crosses[0].get_xdata()[0] == t[2]  # last finite sample
+    assert right.get_lines()[0].get_ydata()[0] == 50.0  # the worst of two points
+    _finite_lines(fig)
+
+
+def test_plot_gamma_sweep_and_region_of_attraction_skip_missing_values():
+    from vslib import figures
+
+    fig = figures.plot_gamma_sweep(
+        [1e-3, 1.0, 1e3],
+        [80.0, None, 230.0],
+        [2.5, None, 3.2],
+        reprojection_start=200.0,
+        paper_Gamma=5000.0,
+    )
+    top, bottom = fig.axes[:2]
+    assert top.get_xscale() == "log" and bottom.get_xlabel().startswith("estimator gain")
+    assert list(top.get_lines()[0].get_ydata()) == [80.0, 230.0]
+    opened = [line for line in bottom.get_lines() if line.get_markerfacecolor() == "none"]
+    assert len(opened) == 1 and list(opened[0].get_xdata()) == [1.0]
+    _finite_lines(fig)
+    rows = [
+        {
+            "slice": "rotation",
+            "value": 0.0,
+            "controller": "adaptive",
+            "success": True,
+            "status": "converged",
+            "final_error_px": 0.05,
+        },
+        {
+            "slice": "rotation",
+            "value": 90.0,
+            "controller": "adaptive",
+            "success": False,
+            "status": "left_image",
+            "final_error_px": 300.0,
+        },
+        {
+            "slice": "x_hat",
+            "value": -8.0,
+            "controller": "frozen",
+            "success": False,
+            "status": vb.REFUSED,
+            "final_error_px": None,
+        },
+    ]
+    fig = figures.plot_region_of_attraction(rows)
+    assert len(fig.axes) == 2
+    assert fig.axes[0].get_title().endswith("50% of the runs succeed")
+    markers = [line.get_marker() for line in fig.axes[1].get_lines()]
+    assert "v" in markers  # the run that could not start
+    _finite_lines(fig)
+
+
+def test_plot_p3p_case_has_both_pose_errors():
+    from vslib import figures
+
+    t = np.linspace(0.0, 2.0, 21)
+    fig = figures.plot_p3p_case(
+        t, np.exp(-t)[:, None] * [100.0, 90.0, 80.0], 0.07 + 0 * t, 9.0 + 0 * t
+    )
+    top, bottom, twin = fig.axes[:3]
+    assert top.get_yscale() == "log" and len(top.get_lines()) == 4  # 3 points + 1 px
+    assert bottom.get_lines()[0].get_ydata()[0] == pytest.approx(7.0)  # cm
+    assert twin.get_ylabel() == "camera rotation error (deg)"
+    _finite_lines(fig)

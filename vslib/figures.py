@@ -1752,6 +1752,14 @@ _SLICE_LABELS = {
 }
 
 
+#: Titles of the slices of `vslib.baselines.roa_estimates`.
+_SLICE_TITLES = {
+    "rotation": "camera rotation estimate",
+    "intrinsics": "intrinsics estimate",
+    "x_hat": "point position estimate",
+}
+
+
 def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
     """Where each controller stops working: final image error (px, log scale) over the
     slices of initial estimates of `vslib.baselines.region_of_attraction`.
@@ -1801,7 +1809,8 @@ def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
         ax.set_xlabel(_SLICE_LABELS.get(slice_name, _words(str(slice_name))))
         ax.grid(alpha=0.3, which="both")
         rate = np.mean([row["success"] for row in mine]) if mine else 0.0
-        ax.set_title(f"{_words(str(slice_name)).replace('_', ' ')}: {100 * rate:.0f}% success")
+        words = _SLICE_TITLES.get(slice_name, _words(str(slice_name)))
+        ax.set_title(f"{words}: {100 * rate:.0f}% of the runs succeed")
     axes[0, 0].set_ylabel(f"final image error (px, log; below {floor:.2g}: drawn at it)")
     handles = [
         Line2D(
