@@ -359,15 +359,34 @@ def point_interaction_matrix(image, depth, K):
     image = np.atleast_2d(np.asarray(image, dtype=float))
     depth = np.broadcast_to(np.asarray(depth, dtype=float), (image.shape[0],))
     K = np.asarray(K, dtype=float)
-    homogeneous = np.column_stack([image, np.ones(len(image))])
-    normalized = np.linalg.solve(K, homogeneous.T).T
-    x, y = normalized[:, 0], normalized[:, 1]
+    return _interaction(image, depth, K[:2, :2], np.linalg.inv(K))
+
+
+def _interaction(image, depth, K2, K_inv):
+    """`point_interaction_matrix` with ``K_inv`` given (the controller's hot path)."""
+    scale = image @ K_inv[2, :2] + K_inv[2, 2]
+    x = (image @ K_inv[0, :2] + K_inv[0, 2]) / scale
+    y = (image @ K_inv[1, :2] + K_inv[1, 2]) / scale
     inv_z = 1.0 / depth
-    zero = np.zeros_like(x)
-    rows_u = np.column_stack([-inv_z, zero, x * inv_z, x * y, -(1.0 + x * x), y])
-    rows_v = np.column_stack([zero, -inv_z, y * inv_z, 1.0 + y * y, -x * y, -x])
-    normalized_rows = np.stack([rows_u, rows_v], axis=1)  # (S, 2, 6)
-    return (K[:2, :2] @ normalized_rows).reshape(-1, 6)
+    rows = np.zeros((image.shape[0], 2, 6))
+    rows[:, 0, 0] = rows[:, 1, 1] = -inv_z
+    rows[:, 0, 2], rows[:, 1, 2] = x * inv_z, y * inv_z
+    rows[:, 0, 3], rows[:, 1, 4] = x * y, -x * y
+    rows[:, 0, 4], rows[:, 1, 3] = -(1.0 + x * x), 1.0 + y * y
+    rows[:, 0, 5], rows[:, 1, 5] = y, -x
+    return (K2 @ rows).reshape(-1, 6)
+
+
+def _right_inverse_apply(matrix, vector):
+    """``matrix^+ vector``: for a wide matrix of full row rank ``A^T (A A^T)^-1 v`` (one
+    small solve), else (tall, or a near-singular ``A A^T``) the SVD pseudo-inverse."""
+    rows, cols = matrix.shape
+    if rows <= cols:
+        gram = matrix @ matrix.T
+        # the determinant against the trace's power: scale-free, zero when singular
+        if abs(np.linalg.det(gram)) > 1e-12 * (np.trace(gram) / rows) ** rows:
+            return matrix.T @ np.linalg.solve(gram, vector)
+    return np.linalg.pinv(matrix) @ vector
 
 
 def nearest_rotation(matrix):
@@ -466,6 +485,7 @@ class ClassicalIBVSController:
         self.K_hat = np.asarray(K_hat, dtype=float)
         if self.K_hat.shape != (3, 3) or not np.all(np.isfinite(self.K_hat)):
             raise ShapeError(f"K_hat: expected a finite 3 x 3 matrix, got {self.K_hat.shape}")
+        self._K_inv = np.linalg.inv(self.K_hat)
         T_ce_hat = np.asarray(T_ce_hat, dtype=float)
         if T_ce_hat.shape != (4, 4) or not np.all(np.isfinite(T_ce_hat)):
             raise ShapeError(f"T_ce_hat: expected a finite 4 x 4 matrix, got {T_ce_hat.shape}")
@@ -532,38 +552,48 @@ class ClassicalIBVSController:
         return new
 
     def camera_pose(self, q):
-        """The controller's camera pose in the base frame at ``q``: ``(R_bc, p_c, J)``
-        with the arm's geometric Jacobian ``J`` (6 x n)."""
+        """The controller's camera in the base frame at ``q``: ``(R_bc, p_c, Te, J)``,
+        with the end-effector pose ``Te`` and the arm's geometric Jacobian ``J`` (6 x n)."""
         te, jac = self.arm.kinematics(q, check=False)
         rotation = te[:3, :3] @ self._R_ec
         return rotation, te[:3, :3] @ self._t_ec + te[:3, 3], te, jac
 
+    def _camera_jacobian(self, pose):
+        rotation, _, te, jac = pose
+        offset = te[:3, :3] @ self._t_ec  # camera origin from the end-effector origin
+        linear = jac[:3] - skew(offset) @ jac[3:]
+        out = np.empty((6, jac.shape[1]))
+        out[:3] = rotation.T @ linear
+        out[3:] = rotation.T @ jac[3:]
+        return out
+
+    def _depths(self, pose):
+        if self.depth_mode == "desired":
+            return self.desired_depth
+        rotation, origin, _, _ = pose
+        return (self.x_hat - origin) @ rotation[:, 2]
+
     def camera_jacobian(self, q):
         """``J_c_hat`` (6 x n): joint velocities to the camera twist ``[v; omega]`` in
         the controller's camera frame."""
-        rotation, _, te, jac = self.camera_pose(q)
-        offset = te[:3, :3] @ self._t_ec  # camera origin from the end-effector origin
-        linear = jac[:3] - skew(offset) @ jac[3:]
-        return np.vstack([rotation.T @ linear, rotation.T @ jac[3:]])
+        return self._camera_jacobian(self.camera_pose(q))
 
     def estimated_depths(self, q):
         """``Z_hat`` (m, ``(S,)``) of the law: ``x_hat`` in the controller's camera frame
         at ``q`` (``depth="current"``) or ``desired_depth``."""
-        if self.depth_mode == "desired":
-            return self.desired_depth
-        rotation, origin, _, _ = self.camera_pose(q)
-        return (self.x_hat - origin) @ rotation[:, 2]
+        return self._depths(self.camera_pose(q))
 
     def joint_velocity_reference(self, q, y):
         """``qd_ref`` (n,) and ``Z_hat`` (S,) at joints ``q`` and image points ``y``."""
-        depth = self.estimated_depths(q)
-        interaction = point_interaction_matrix(y, depth, self.K_hat)
+        pose = self.camera_pose(q)
+        depth = self._depths(pose)
+        interaction = _interaction(y, depth, self.K_hat[:2, :2], self._K_inv)
         error = (y - self.yd).ravel()
-        jac = self.camera_jacobian(q)
+        jac = self._camera_jacobian(pose)
         if self.mapping == "joint":
-            reference = -self.lambda_gain * (np.linalg.pinv(interaction @ jac) @ error)
+            reference = -self.lambda_gain * _right_inverse_apply(interaction @ jac, error)
         else:
-            twist = -self.lambda_gain * (np.linalg.pinv(interaction) @ error)
+            twist = -self.lambda_gain * _right_inverse_apply(interaction, error)
             reference = np.linalg.pinv(jac) @ twist
         return reference, depth
 
