@@ -85,6 +85,7 @@ lab: $(LAB_STAMP)
 
 bench: venv
 	$(BIN)/python benchmarks/bench_control_step.py
+	$(BIN)/python benchmarks/bench_baselines.py
 
 lint: venv
 	$(BIN)/ruff check .
