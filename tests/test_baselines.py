@@ -362,3 +362,46 @@ def test_plot_p3p_case_has_both_pose_errors():
     assert bottom.get_lines()[0].get_ydata()[0] == pytest.approx(7.0)  # cm
     assert twin.get_ylabel() == "camera rotation error (deg)"
     _finite_lines(fig)
+
+
+def test_summary_record_has_the_contract_keys():
+    """The keys of notebook 06's summary.json named by the issue, from study results."""
+    record = {
+        "time_to_1px_s": 3.2,
+        "final_error_px": 0.06,
+        "reprojection_error_px_start": 201.0,
+        "reprojection_error_px_end": 230.0,
+        "status": "converged",
+        "estimate_change": 1e-4,
+    }
+    studies = {
+        "A": ({"continuous": dict.fromkeys(vb.CONTROLLERS, record)}, {}),
+        "sweep": [{"Gamma": 0.01, **record}],
+        "timing": {"continuous": {**record, "t": np.zeros(2)}, "pybullet_rescaled": None},
+        "roa_rotation": [{"controller": "adaptive", "success": True}],
+        "roa_x_hat": [{"controller": "adaptive", "success": False}],
+        "p3p": {"wrong_pose_rate": 0.5, "starts": 4},
+    }
+    summary = vb.summary_record(studies)
+    assert set(summary) == {
+        "status",
+        "controllers",
+        "gamma_sweep",
+        "timing",
+        "roa_success_rate",
+        "p3p_wrong_pose_rate",
+        "p3p_starts",
+    }
+    assert list(summary["controllers"]) == list(vb.CONTROLLERS)
+    assert set(summary["controllers"]["ibvs_wrong"]) == set(vb.SUMMARY_CONTROLLER_KEYS)
+    assert summary["gamma_sweep"] == [
+        {"Gamma": 0.01, "time_to_1px_s": 3.2, "reprojection_error_px_end": 230.0}
+    ]
+    assert summary["timing"]["continuous"] == {
+        "status": "converged",
+        "time_to_1px_s": 3.2,
+        "final_error_px": 0.06,
+    }
+    assert summary["timing"]["pybullet_rescaled"] is None
+    assert summary["roa_success_rate"] == {"adaptive": 0.5}
+    assert (summary["p3p_wrong_pose_rate"], summary["p3p_starts"]) == (0.5, 4)

@@ -82,7 +82,6 @@ __all__ = [
     "study_calls",
     "merge_roa",
     "SUMMARY_CONTROLLER_KEYS",
-    "SUMMARY_TIMING_KEYS",
     "summary_record",
 ]
 
@@ -852,7 +851,12 @@ def study_calls(
         factories = {name: baseline_factory(path_A, name, settings.ibvs) for name in CONTROLLERS}
         calls["timing"] = (
             multirate.timing_study,
-            {"config": path_A, "duration": duration, "seed": seed},
+            {
+                "config": path_A,
+                "duration": duration,
+                "seed": seed,
+                "extra_readings": multirate.EXTRA_READINGS,
+            },
         )
         calls["chart"] = (multirate.config_chart, {"config": path_A})
         calls["noise"] = (
@@ -882,19 +886,17 @@ SUMMARY_CONTROLLER_KEYS = (
     "reprojection_error_px_end",
     "status",
 )
-#: The keys of each reading in the ``timing`` entry.
-SUMMARY_TIMING_KEYS = ("status", "time_to_1px_s", "final_error_px")
 
 
 def summary_record(studies):
     """The contract of notebook 06's ``summary.json`` from the results of `study_calls`:
     ``controllers`` (experiment A, continuous: `SUMMARY_CONTROLLER_KEYS` per controller),
     ``gamma_sweep`` (``{Gamma, time_to_1px_s, reprojection_error_px_end}`` per value),
-    ``timing`` (`SUMMARY_TIMING_KEYS` per reading; empty without the timing study),
+    ``timing`` (`vslib.multirate.timing_summary`; empty without the timing study),
     ``roa_success_rate`` per controller, ``p3p_wrong_pose_rate`` and ``p3p_starts``, and
     ``status``: the adaptive controller's on experiment A in continuous time."""
     records = studies["A"][0]["continuous"]
-    timing = studies.get("timing") or {}
+    timing = multirate.timing_summary(studies.get("timing") or {})
     return {
         "status": records["adaptive"]["status"],
         "controllers": {
@@ -905,10 +907,7 @@ def summary_record(studies):
             {key: row[key] for key in ("Gamma", "time_to_1px_s", "reprojection_error_px_end")}
             for row in studies["sweep"]
         ],
-        "timing": {
-            name: None if record is None else {key: record[key] for key in SUMMARY_TIMING_KEYS}
-            for name, record in timing.items()
-        },
+        "timing": timing,
         "roa_success_rate": roa_success_rates(merge_roa(studies)),
         "p3p_wrong_pose_rate": studies["p3p"]["wrong_pose_rate"],
         "p3p_starts": studies["p3p"]["starts"],
