@@ -48,6 +48,10 @@ def test_grid_file_has_the_issue_grids(grid):
         ({"ibvs": {"lambda": 1.0, "bogus": 1}}, "ibvs.bogus"),
         ({"roa": {"controllers": ["nobody"]}}, "roa.controllers"),
         ({"gamma_sweep": {"exponents": [0, 1], "duration": 1.0}}, "gamma_sweep.exponents"),
+        ({"ibvs": {"lambda": 1.0, "depth": "future"}}, "ibvs.depth"),
+        ({"p3p": {"controller": "oracle"}}, "p3p.controller"),
+        ({"p3p": {"experiment": "Z"}}, "p3p.experiment"),
+        ({"roa": {"mode": "hybrid"}}, "roa.mode"),
     ],
 )
 def test_bad_grid_file_names_the_key(tmp_path, change, key):
@@ -405,3 +409,15 @@ def test_summary_record_has_the_contract_keys():
     assert summary["timing"]["pybullet_rescaled"] is None
     assert summary["roa_success_rate"] == {"adaptive": 0.5}
     assert (summary["p3p_wrong_pose_rate"], summary["p3p_starts"]) == (0.5, 4)
+
+
+def test_grid_file_choices_are_the_libraries():
+    import typing
+
+    from vslib.control import IBVS_DEPTHS, IBVS_MAPPINGS
+
+    fields = vb.IBVSSettings.model_fields
+    assert typing.get_args(fields["depth"].annotation) == IBVS_DEPTHS
+    assert typing.get_args(fields["mapping"].annotation) == IBVS_MAPPINGS
+    controller = vb.P3PSettings.model_fields["controller"].annotation
+    assert typing.get_args(controller) == vb.CONTROLLERS

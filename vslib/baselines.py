@@ -28,6 +28,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import yaml
@@ -37,8 +38,6 @@ from . import multirate
 from .checks import held_out_poses, identifiable_subspace, reprojection_errors, summarize
 from .config import load_config, validate_config
 from .control import (
-    IBVS_DEPTHS,
-    IBVS_MAPPINGS,
     CalibratedController,
     ClassicalIBVSController,
     FrozenEstimateController,
@@ -54,6 +53,8 @@ __all__ = [
     "POINT_ONLY",
     "REFUSED",
     "BaselinesConfig",
+    "IBVSSettings",
+    "P3PSettings",
     "load_baselines",
     "controller_names",
     "camera_estimate",
@@ -89,8 +90,8 @@ __all__ = [
 CONTROLLERS = ("adaptive", "frozen", "calibrated", "ibvs_true", "ibvs_wrong")
 #: Controllers that need image points (the classical IBVS law is written for points).
 POINT_ONLY = ("ibvs_true", "ibvs_wrong")
-#: Status of a region-of-attraction or P3P run whose estimate cannot even start (an
-#: estimated depth not positive at q0): not a simulator status, it never ran.
+#: Status of a region-of-attraction run whose estimate cannot even start (an estimated
+#: depth not positive at q0): not a simulator status, the run never started.
 REFUSED = "refused_at_start"
 
 
@@ -99,19 +100,18 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
+_Controller = Literal["adaptive", "frozen", "calibrated", "ibvs_true", "ibvs_wrong"]
+_Mode = Literal["continuous", "sampled"]
+
+
 class IBVSSettings(_Section):
-    """Gains of the classical IBVS baseline (our choices)."""
+    """Gains of the classical IBVS baseline (our choices; ``depth`` and ``mapping`` as
+    `vslib.control.IBVS_DEPTHS` and `vslib.control.IBVS_MAPPINGS`)."""
 
     lambda_gain: float = Field(alias="lambda", gt=0)
     Kv: float | None = Field(default=None, gt=0)
-    depth: str = "current"
-    mapping: str = "joint"
-
-    def model_post_init(self, _context):
-        if self.depth not in IBVS_DEPTHS:
-            raise ValueError(f"depth must be one of {IBVS_DEPTHS}")
-        if self.mapping not in IBVS_MAPPINGS:
-            raise ValueError(f"mapping must be one of {IBVS_MAPPINGS}")
+    depth: Literal["current", "desired"] = "current"
+    mapping: Literal["joint", "camera"] = "joint"
 
 
 class GammaSweepSettings(_Section):
@@ -125,8 +125,8 @@ class RoaSettings(_Section):
     x_hat_error_scale: list[float] = Field(min_length=1)
     duration: float = Field(gt=0)
     tolerance_px: float = Field(default=1.0, gt=0)
-    mode: str = "continuous"
-    controllers: list[str] = Field(min_length=1)
+    mode: _Mode = "continuous"
+    controllers: list[_Controller] = Field(min_length=1)
 
 
 class P3PSettings(_Section):
@@ -135,8 +135,8 @@ class P3PSettings(_Section):
     starts: int = Field(gt=0)
     spread_rad: float = Field(gt=0)
     duration: float = Field(gt=0)
-    mode: str = "continuous"
-    controller: str = "adaptive"
+    mode: _Mode = "continuous"
+    controller: _Controller = "adaptive"
     tolerance_px: float = Field(default=1.0, gt=0)
     position_tolerance_m: float = Field(gt=0)
     rotation_tolerance_deg: float = Field(gt=0)
@@ -144,8 +144,6 @@ class P3PSettings(_Section):
 
 class ExperimentRun(_Section):
     file: str
-    continuous_duration: float | None = Field(default=None, gt=0)
-    sampled_duration: float | None = Field(default=None, gt=0)
 
 
 class BaselinesConfig(_Section):
@@ -155,7 +153,7 @@ class BaselinesConfig(_Section):
     held_out_poses: int = Field(gt=0)
     experiments: dict[str, ExperimentRun]
     gamma_sweep: GammaSweepSettings
-    policies: list[str] = Field(min_length=1)
+    policies: list[Literal["time", "motion"]] = Field(min_length=1)
     roa: RoaSettings
     p3p: P3PSettings
     source: str = ""
@@ -189,11 +187,13 @@ def load_baselines(path):
     except ValidationError as error:
         problem = error.errors(include_url=False)[0]
         raise ConfigError(f"{source}: {_dotted(problem['loc'])}: {problem['msg']}") from None
-    for name in settings.roa.controllers + [settings.p3p.controller]:
-        if name not in CONTROLLERS:
-            raise ConfigError(f"{source}: roa.controllers: unknown controller {name!r}")
+    names = sorted(settings.experiments)
+    if "A" not in settings.experiments:
+        raise ConfigError(f"{source}: experiments: needs A (experiment A), has {names}")
     if settings.p3p.experiment not in settings.experiments:
-        raise ConfigError(f"{source}: p3p.experiment: not one of experiments")
+        raise ConfigError(
+            f"{source}: p3p.experiment: {settings.p3p.experiment!r} is not one of {names}"
+        )
     return settings
 
 
