@@ -45,6 +45,8 @@ ORDER = [
     "animations",
     "config",
     "experiments",
+    "multirate",
+    "baselines",
     "outputs",
     "sweeps",
     "runner",

@@ -518,8 +518,8 @@ class AdaptiveLaw:
         return energy
 
     def scaled(self, scale):
-        """The same law with ``Gamma`` multiplied by ``scale``."""
-        return AdaptiveLaw(scale * self.Gamma, self.n_params)
+        """The same law (of the same class) with ``Gamma`` multiplied by ``scale``."""
+        return type(self)(scale * self.Gamma, self.n_params)
 
 
 def _factor(Gamma):

@@ -1757,3 +1757,506 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=7, frameon=False)
     fig.suptitle(title + " (median over held-out poses)")
     return fig
+
+
+# -- multi-rate timing (notebook 06) ----------------------------------------------------
+__all__ += ["plot_timing_readings", "plot_stability_chart", "plot_noise_latency"]  # noqa: PLE0605
+
+#: Colours of the loops of `vslib.multirate.timing_study` (a reading in pybullet takes
+#: the colour of the same loop in the exact plant, dashed).
+_READING_COLOURS = {
+    "continuous": 0,
+    "full_hold_literal": 1,
+    "hybrid_15ms": 2,
+    "hybrid_10ms": 3,
+    "full_hold_rescaled": 4,
+    "rescaled": 4,
+    "hybrid_15ms_analog": 5,
+    "hybrid_10ms_analog": 6,
+    "hybrid_15ms_scaled": 9,
+}
+
+
+def _seconds_text(value):
+    return "never" if value is None else f"{value:.3g} s"
+
+
+def plot_timing_readings(study, threshold=1.0, *, title=None):
+    """Image error (worst point, px, log scale) against time for the readings of the
+    paper's timing, on one axis (`vslib.multirate.timing_study`).
+
+    Parameters
+    ----------
+    study : dict
+        Reading name to a record with arrays ``t``, ``image_error`` and ``status``,
+        ``time_to_1px_s`` and optionally ``label`` (the legend text; default the
+        ``description``, then the name); None entries are skipped. Names starting with
+        ``pybullet_`` are dashed, in the colour of the same loop in the exact plant.
+    threshold : float, optional
+        The dashed reference line (px).
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes, one line per reading, a cross at the last sample of a run that
+        stopped; each label carries the status in words and the time to 1 px.
+    """
+    fig, ax = _subplots(size=(7.5, 6.5))
+    ax.set_yscale("log")
+    drawn_any = False
+    for i, (name, record) in enumerate(study.items()):
+        if record is None:
+            continue
+        t = np.asarray(record["t"], dtype=float)
+        error = np.asarray(record["image_error"], dtype=float).reshape(t.size, -1).max(axis=1)
+        label = record.get("label") or record.get("description") or _words(str(name))
+        status = record.get("status")
+        below = _seconds_text(record.get("time_to_1px_s"))
+        label += f" ({status_words(status)}; < 1 px from {below})"
+        loop = str(name).removeprefix("pybullet_")
+        colour = _colour(_READING_COLOURS.get(loop, i))
+        style = {"ls": "--"} if str(name).startswith("pybullet") else {}
+        lines = _plot_positive(ax, t, error, label=label, color=colour, **style)
+        if not lines:
+            ax.plot([], [], color=colour, label=label, **style)
+        finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+        if finite.size and record.get("simulator_status", status) not in ("completed", None):
+            ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+        drawn_any = drawn_any or bool(finite.size)
+    _one_pixel(ax, threshold)
+    ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run that stopped")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("image error |Δy| (px, log scale)")
+    ax.grid(alpha=0.3, which="both")
+    fig.legend(loc="outside lower center", ncol=1, fontsize=8, frameon=False)
+    ax.set_title(
+        title
+        or "Image error under each reading of the paper's timing (literal gains unless stated)"
+    )
+    return fig
+
+
+def _joint_loop_words(joint_period):
+    if joint_period is None:
+        return "whole law held at the camera period"
+    if joint_period == 0:
+        return "joint loop in continuous time"
+    return f"joint loop every {joint_period * 1e3:g} ms"
+
+
+_UNSTABLE_LEVEL = 0.25  # a light grey of the "Greys" colour map
+_UNSTABLE_FILL = plt.get_cmap("Greys")(_UNSTABLE_LEVEL)
+_UNSTABLE_EDGE = "#ff7f0e"
+
+
+def plot_stability_chart(chart, *, title=None):
+    """The largest stable visual-gain scale of the linearized multi-rate loop over the
+    damping ``K1`` and the camera period (`vslib.multirate.stability_chart`).
+
+    Colour: ``log10`` of the largest stable scale of ``B`` (and ``K3``, ``Gamma``);
+    grey: the joint loop alone is unstable (no visual gain is stable); the orange
+    contour: the scale ``chart["visual_scale"]`` (the configured gains); markers: the
+    chart's marked points (filled: stable at their own scale, open: unstable).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    K1 = np.asarray(chart["K1"], dtype=float)
+    periods_ms = 1e3 * np.asarray(chart["periods"], dtype=float)
+    scale = np.asarray(chart["max_visual_scale"], dtype=float)
+    fig, ax = _subplots(size=(7.5, 4.8))
+    positive = scale > 0
+    shown = np.where(positive, np.log10(np.where(positive, scale, 1.0)), np.nan).T
+    mesh = None
+    if np.any(positive):
+        mesh = ax.pcolormesh(K1, periods_ms, shown, shading="nearest", cmap="viridis")
+        cbar = fig.colorbar(mesh, ax=ax)
+        cbar.set_label("log10 of the largest stable visual-gain scale")
+        level = math.log10(float(chart["visual_scale"]))
+        if K1.size > 1 and periods_ms.size > 1 and np.nanmin(shown) < level < np.nanmax(shown):
+            ax.contour(
+                K1,
+                periods_ms,
+                np.ma.masked_invalid(shown),
+                levels=[level],
+                colors=_UNSTABLE_EDGE,
+                linewidths=2.0,
+            )
+            configured = f"largest scale = {chart['visual_scale']:g} (the gains as configured)"
+            ax.plot([], [], color=_UNSTABLE_EDGE, lw=2.0, label=configured)
+    if np.any(~positive):
+        unstable = np.where(positive, np.nan, _UNSTABLE_LEVEL).T
+        ax.pcolormesh(K1, periods_ms, unstable, shading="nearest", cmap="Greys", vmin=0, vmax=1)
+    for i, mark in enumerate(chart.get("marks", [])):
+        filled = bool(mark["stable"])
+        ax.plot(
+            mark["K1"],
+            1e3 * mark["period"],
+            marker="*",
+            ms=16,
+            mew=1.5,
+            color=_colour(3 + i),
+            mfc=_colour(3 + i) if filled else "none",
+            ls="none",
+            label=f"{mark['label']} ({'stable' if filled else 'unstable'};"
+            f" largest scale {mark['max_visual_scale']:.3g})",
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel("joint damping K1 (N m s/rad, log scale)")
+    ax.set_ylabel("camera period T (ms)")
+    handles, _ = ax.get_legend_handles_labels()
+    if np.any(~positive):
+        handles.append(
+            Patch(facecolor=_UNSTABLE_FILL, edgecolor="0.4", label="joint loop unstable")
+        )
+    fig.legend(handles=handles, loc="outside lower center", ncol=1, fontsize=8, frameon=False)
+    latency = chart.get("latency_frames", 0)
+    late = f", {latency} frame(s) of latency" if latency else ""
+    ax.set_title(title or f"Linearized loop: {_joint_loop_words(chart.get('joint_period'))}{late}")
+    return fig
+
+
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+def plot_noise_latency(study, threshold=1.0, *, title=None):
+    """Final image error and time to 1 px against pixel noise, one line per camera
+    latency (colour) and controller (line style) (`vslib.multirate.noise_latency_study`).
+
+    A run whose error never stays below 1 px has no time to 1 px: it is drawn as an open
+    marker at the run's duration (the dotted line), never as a NaN.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes: the final error (px, log scale, with the 1 px line) and the time to 1 px (s).
+    """
+    noise = np.asarray(study["noise_levels_px"], dtype=float)
+    latencies = list(np.asarray(study["latencies_frames"]).reshape(-1))
+    final = np.asarray(study["final_error_px"], dtype=float)
+    below = np.asarray(study["time_to_1px_s"], dtype=float)
+    duration = float(study["duration_s"])
+    fig, (left, right) = _subplots(1, 2, size=(9.0, 4.2))
+    left.set_yscale("log")
+    never_drawn = False
+    for c, controller in enumerate(study["controllers"]):
+        style = _LINESTYLES[c % len(_LINESTYLES)]
+        for j, frames in enumerate(latencies):
+            colour = _colour(j)
+            label = f"{controller}, latency {int(frames)} frame(s)"
+            _plot_positive(
+                left, noise, final[c, :, j], label=label, color=colour, ls=style, marker="o"
+            )
+            known = np.isfinite(below[c, :, j])
+            for start, stop in _runs(known):
+                right.plot(
+                    noise[start:stop], below[c, start:stop, j], color=colour, ls=style, marker="o"
+                )
+            if np.any(~known):
+                right.plot(noise[~known], np.full(int(np.sum(~known)), duration), ls="none",
+                           marker="o", mfc="none", color=colour, ms=9)  # fmt: skip
+                never_drawn = True
+    _one_pixel(left, threshold)
+    right.axhline(duration, color="0.4", ls=":", lw=1.0, label=f"run end ({duration:g} s)")
+    if never_drawn:
+        right.plot([], [], ls="none", marker="o", mfc="none", color="0.3", ms=9,
+                   label="never below 1 px for good")  # fmt: skip
+    for ax in (left, right):
+        ax.set_xlabel("pixel noise σ (px per coordinate)")
+        ax.grid(alpha=0.3, which="both")
+    left.set_ylabel("final image error (px, log scale)")
+    right.set_ylabel("time to stay below 1 px (s)")
+    right.set_ylim(0.0, 1.08 * duration)
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    reading = study.get("reading", "")
+    fig.suptitle(title or f"Pixel noise and camera latency in the pybullet plant ({reading} gains)")
+    return fig
+
+
+# -- baselines (notebook 06) ------------------------------------------------------------
+__all__ += [  # noqa: PLE0605
+    "CONTROLLER_LABELS",
+    "plot_controller_comparison",
+    "plot_gamma_sweep",
+    "plot_region_of_attraction",
+    "plot_p3p_case",
+]
+
+#: Legend names of the controllers of `vslib.baselines.CONTROLLERS` (their colours follow
+#: this order in every figure).
+CONTROLLER_LABELS = {
+    "adaptive": "adaptive, (38) + (46)",
+    "frozen": "frozen estimate, Γ⁻¹ = 0",
+    "calibrated": "calibrated, true θ",
+    "ibvs_true": "classical IBVS, true calibration",
+    "ibvs_wrong": "classical IBVS, paper's initial calibration",
+}
+
+
+def _controller_style(name, index):
+    """``(label, colour)`` of a controller: `CONTROLLER_LABELS` order, else ``index``."""
+    names = list(CONTROLLER_LABELS)
+    position = names.index(name) if name in names else len(names) + index
+    return CONTROLLER_LABELS.get(name, _words(str(name))), _colour(position)
+
+
+def plot_controller_comparison(panels, threshold=1.0, *, title=None):
+    """Image error (worst feature, px, log scale) against time for every controller on
+    one axis, one axis per panel (e.g. continuous and sampled mode).
+
+    Parameters
+    ----------
+    panels : dict of str to dict
+        Panel title to ``{controller: (t, error) or (t, error, status)}``; ``error`` is
+        ``(T,)`` or ``(T, S)`` (the largest is drawn). Controller names of
+        `CONTROLLER_LABELS` get their words and fixed colours. A run that stopped is
+        marked with a cross at its last sample and its status is added in words.
+    threshold : float, optional
+        The dashed reference line (px).
+    title : str, optional
+        The figure's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per panel, each with its legend below it.
+    """
+    count = max(len(panels), 1)
+    fig, axes = _subplots(1, count, size=(6.2 * count, 5.0), squeeze=False, sharey=True)
+    for ax, (panel, runs) in zip(axes[0], panels.items(), strict=False):
+        ax.set_yscale("log")
+        for index, (name, value) in enumerate(runs.items()):
+            t, error, status = _run(value)
+            t = np.asarray(t, dtype=float)
+            error = np.asarray(error, dtype=float).reshape(t.size, -1).max(axis=1)
+            label, colour = _controller_style(name, index)
+            if status is not None and status not in ("completed", "converged"):
+                label += f" ({status_words(status)})"
+            drawn = _plot_positive(ax, t, error, label=label, color=colour)
+            if not drawn:
+                ax.plot([], [], color=colour, label=label)
+            stopped = status is not None and status not in (
+                "completed",
+                "converged",
+                "not_converged",
+            )
+            finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+            if stopped and finite.size:
+                ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+        _one_pixel(ax, threshold)
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(_words(str(panel)))
+        _legend_below(ax, ncol=1, bbox_to_anchor=(0.5, -0.12))
+    axes[0, 0].set_ylabel("image error, worst feature (px, log scale)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_gamma_sweep(
+    Gamma, reprojection_end, time_to_1px, *, reprojection_start=None, paper_Gamma=None, title=None
+):
+    """What the estimator gain buys: the reprojection error of the final estimate on
+    held-out poses, and the time to 1 px, against ``Gamma`` (log scale).
+
+    Parameters
+    ----------
+    Gamma : array_like, shape (G,)
+    reprojection_end : array_like, shape (G,)
+        Median reprojection error (px) of the final estimate (None or inf: not drawn).
+    time_to_1px : array_like, shape (G,)
+        Seconds (None: never below 1 px, drawn as an open marker at the top).
+    reprojection_start : float, optional
+        The initial estimate's error (px): a dashed reference line.
+    paper_Gamma : float, optional
+        The paper's ``Gamma``: a dotted vertical line.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes sharing the ``Gamma`` axis.
+    """
+    Gamma = np.asarray(Gamma, dtype=float)
+
+    def as_float(values):
+        return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+
+    error, times = as_float(reprojection_end), as_float(time_to_1px)
+    fig, (top, bottom) = _subplots(2, 1, size=(7.0, 5.6, 5.0), sharex=True)
+    shown = np.isfinite(error)
+    top.plot(Gamma[shown], error[shown], "o-", color=_colour(0), label="final estimate")
+    if reprojection_start is not None:
+        top.axhline(
+            reprojection_start, color="0.3", ls="--", lw=1.0, label="initial estimate (paper's)"
+        )
+    top.set_ylabel("reprojection error,\nheld-out poses (px, median)")
+    top.set_ylim(bottom=0)
+    top.set_title(title or "Experiment A: what the estimator gain Γ buys")
+    reached = np.isfinite(times)
+    bottom.plot(Gamma[reached], times[reached], "o-", color=_colour(1), label="time to 1 px")
+    if np.any(~reached):
+        ceiling = np.nanmax(times) if reached.any() else 1.0
+        bottom.plot(
+            Gamma[~reached],
+            np.full((~reached).sum(), ceiling),
+            "o",
+            mfc="none",
+            color=_colour(1),
+            label="never below 1 px (drawn at the top)",
+        )
+    bottom.set_ylabel("time to 1 px (s)")
+    bottom.set_xlabel("estimator gain Γ (log scale)")
+    bottom.set_xscale("log")
+    for ax in (top, bottom):
+        if paper_Gamma is not None:
+            ax.axvline(
+                paper_Gamma, color="0.4", ls=":", lw=1.2, label=f"paper's Γ = {paper_Gamma:g}"
+            )
+        ax.grid(alpha=0.3, which="both")
+        _legend_right(ax)
+    return fig
+
+
+#: Axis words of the slices of `vslib.baselines.roa_estimates`.
+_SLICE_LABELS = {
+    "rotation": "T̂ turned about the optical axis (deg)",
+    "intrinsics": "intrinsics error scale s: K̂ = K + s (K̂_paper − K)",
+    "x_hat": "point error scale s: x̂ = x + s (x̂_paper − x)",
+}
+
+
+#: Titles of the slices of `vslib.baselines.roa_estimates`.
+_SLICE_TITLES = {
+    "rotation": "camera rotation estimate",
+    "intrinsics": "intrinsics estimate",
+    "x_hat": "point position estimate",
+}
+
+
+def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
+    """Where each controller stops working: final image error (px, log scale) over the
+    slices of initial estimates of `vslib.baselines.region_of_attraction`.
+
+    Parameters
+    ----------
+    rows : list of dict
+        With ``slice``, ``value``, ``controller``, ``success``, ``status`` and
+        ``final_error_px`` (None for a run that could not start: drawn at the bottom
+        with a triangle).
+    threshold : float, optional
+        The success tolerance (px): a dashed line.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per slice; filled circles: success, open circles: completed above the
+        tolerance, crosses: stopped (the error when it stopped).
+    """
+    slices = list(dict.fromkeys(row["slice"] for row in rows))
+    names = list(dict.fromkeys(row["controller"] for row in rows))
+    count = max(len(slices), 1)
+    fig, axes = _subplots(1, count, size=(4.6 * count, 4.4), squeeze=False, sharey=True)
+    values = [row["final_error_px"] for row in rows if row["final_error_px"] is not None]
+    floor = min([v for v in values if v > 0] + [threshold]) / 3.0
+    offsets = np.linspace(-0.12, 0.12, max(len(names), 1))
+    for ax, slice_name in zip(axes[0], slices, strict=False):
+        ax.set_yscale("log")
+        mine = [row for row in rows if row["slice"] == slice_name]
+        grid = sorted({row["value"] for row in mine})
+        spacing = float(np.min(np.diff(grid))) if len(grid) > 1 else 1.0
+        for index, name in enumerate(names):
+            label, colour = _controller_style(name, index)
+            for row in (r for r in mine if r["controller"] == name):
+                x = row["value"] + offsets[index] * spacing
+                error = row["final_error_px"]
+                if error is None:
+                    ax.plot(x, floor, "v", color=colour, ms=8)
+                elif row["success"]:
+                    ax.plot(x, max(error, floor), "o", color=colour, ms=7)
+                elif row["status"] in ("completed", "not_converged"):
+                    ax.plot(x, max(error, floor), "o", color=colour, mfc="none", ms=7, mew=1.5)
+                else:
+                    ax.plot(x, max(error, floor), "x", color=colour, ms=8, mew=2)
+        _one_pixel(ax, threshold)
+        ax.set_xlabel(_SLICE_LABELS.get(slice_name, _words(str(slice_name))))
+        ax.grid(alpha=0.3, which="both")
+        rate = np.mean([row["success"] for row in mine]) if mine else 0.0
+        words = _SLICE_TITLES.get(slice_name, _words(str(slice_name)))
+        ax.set_title(f"{words}: {100 * rate:.0f}% of the runs succeed")
+    axes[0, 0].set_ylabel(f"final image error (px, log; below {floor:.2g}: drawn at it)")
+    handles = [
+        Line2D(
+            [], [], color=_controller_style(name, i)[1], lw=6, label=_controller_style(name, i)[0]
+        )
+        for i, name in enumerate(names)
+    ]
+    handles += [
+        Line2D([], [], marker="o", color="0.3", ls="none", label="converged (success)"),
+        Line2D(
+            [], [], marker="o", color="0.3", mfc="none", ls="none", label="completed above 1 px"
+        ),
+        Line2D(
+            [], [], marker="x", color="0.3", ls="none", mew=2, label="stopped (error at the stop)"
+        ),
+        Line2D([], [], marker="v", color="0.3", ls="none", label="could not start"),
+        Line2D([], [], color="0.25", ls="--", label=f"{threshold:g} px"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle(title or "Region of attraction in the initial estimate (experiment A)")
+    return fig
+
+
+def plot_p3p_case(
+    t, image_error, position_error_m, rotation_error_deg, threshold=1.0, *, title=None
+):
+    """One run whose image error goes to zero while the camera pose stays wrong.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+    image_error : array_like, shape (T, S)
+        Per-point image error (px).
+    position_error_m, rotation_error_deg : array_like, shape (T,)
+        The true camera's distance (m) and rotation angle (deg) from its desired pose.
+    threshold : float, optional
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Top: image error per point (log) with the 1 px line; bottom: the camera pose
+        error (cm, left axis; degrees, right axis).
+    """
+    t = np.asarray(t, dtype=float)
+    image_error = np.asarray(image_error, dtype=float).reshape(t.size, -1)
+    fig, (top, bottom) = _subplots(2, 1, size=(7.0, 5.6, 5.0), sharex=True)
+    top.set_yscale("log")
+    for s in range(image_error.shape[1]):
+        _plot_positive(top, t, image_error[:, s], label=f"|Δy|, point {s + 1}", color=_colour(s))
+    _one_pixel(top, threshold)
+    top.set_ylabel("image error (px, log scale)")
+    top.grid(alpha=0.3, which="both")
+    _legend_right(top)
+    top.set_title(title or "Three points: the image converges, the pose does not")
+    position = 100.0 * np.asarray(position_error_m, dtype=float)
+    bottom.plot(t, position, color=_colour(3), label="camera position error (cm)")
+    bottom.set_ylabel("camera position error (cm)")
+    bottom.set_ylim(bottom=0)
+    twin = bottom.twinx()
+    twin.plot(t, rotation_error_deg, color=_colour(4), ls="--", label="camera rotation error (deg)")
+    twin.set_ylabel("camera rotation error (deg)")
+    twin.set_ylim(bottom=0)
+    bottom.set_xlabel("time (s)")
+    bottom.set_xlim(t[0], t[-1])
+    bottom.grid(alpha=0.3)
+    handles = bottom.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
+    _legend_right(bottom, handles=handles)
+    if not _narrow():
+        bottom.get_legend().set_bbox_to_anchor((1.12, 1.0))
+    return fig
