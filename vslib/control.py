@@ -516,7 +516,7 @@ class ClassicalIBVSController:
         self.K1 = as_gain(Kv, self.n, "Kv")
         self.B = as_gain(B, feature.error_size, "B")
         self.K3 = feature_gain(K3, feature, "K3")
-        self.law = FrozenLaw(self.law.Gamma, feature.n_params)
+        self.law = FrozenLaw(Gamma, feature.n_params)
         if depth not in IBVS_DEPTHS:
             raise ValueError(f"depth: must be one of {', '.join(IBVS_DEPTHS)}; got {depth!r}")
         if mapping not in IBVS_MAPPINGS:
