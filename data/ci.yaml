@@ -43,9 +43,8 @@
   grid_stride: 10
   p3p_starts: 1
   processes: 1
-  # the timing and noise studies (vslib.multirate, pybullet and python-control) cost
-  # about 7 s even for 0.3 s runs; tests/test_multirate.py tests them
-  timing: false
+  # the timing readings, chart and noise grid run too (about 3 s more at this size), so
+  # that the summary's timing entry is there in CI as well
   # 0.2 s runs: experiment A's adaptive controller is still far from 1 px (about 3.2 s
   # at full size), so the summary's status is "not_converged".
   expected_status: not_converged

@@ -112,6 +112,15 @@ REQUIRED_KEYS = {
         "centroid_error_px",
         "line_normal_error",
     ],
+    "06_baselines": [
+        "status",
+        "controllers",
+        "gamma_sweep",
+        "timing",
+        "roa_success_rate",
+        "p3p_wrong_pose_rate",
+        "p3p_starts",
+    ],
     "07_robustness": [
         "n_runs",
         "success_rate",
@@ -121,6 +130,54 @@ REQUIRED_KEYS = {
         "wall_time_s",
         "runs_per_s",
     ],
+}
+
+
+def _has(record, keys, where):
+    missing = [key for key in keys if key not in record]
+    assert not missing, f"{where} lacks the keys {missing}"
+
+
+def _contract_06(summary):
+    run_keys = ["time_to_1px_s", "final_error_px", "status"]
+    for name in ("adaptive", "frozen", "calibrated", "ibvs_true", "ibvs_wrong"):
+        _has(summary["controllers"], [name], "controllers")
+        keys = [*run_keys, "reprojection_error_px_start", "reprojection_error_px_end"]
+        _has(summary["controllers"][name], keys, f"controllers.{name}")
+    assert summary["gamma_sweep"], "gamma_sweep is empty"
+    for entry in summary["gamma_sweep"]:
+        _has(entry, ["Gamma", "time_to_1px_s", "reprojection_error_px_end"], "gamma_sweep")
+    readings = (
+        "continuous full_hold_literal hybrid_15ms hybrid_10ms full_hold_rescaled "
+        "pybullet_hybrid_15ms pybullet_rescaled"
+    ).split()
+    for name in readings:
+        _has(summary["timing"], [name], "timing")
+        _has(summary["timing"][name], run_keys, f"timing.{name}")
+    _has(summary["roa_success_rate"], ["adaptive", "frozen"], "roa_success_rate")
+    assert summary["p3p_starts"] >= 1
+
+
+def _contract_07(summary):
+    for key in ("success_rate", "time_to_1px_s_median", "time_to_1px_s_p90", "status_counts"):
+        _has(summary[key], ["adaptive", "frozen", "calibrated"], key)
+
+
+def _contract_08(summary):
+    for policy in ("time", "motion", "information"):
+        _has(summary["rank_stored"], [policy], "rank_stored")
+        _has(summary["rank_stored"][policy], list(summary["rank_generic"]), f"rank_stored.{policy}")
+    variants = summary["reprojection_error_px_end"]
+    assert variants, "no estimator variant"
+    for key in ("time_to_reprojection_1px_s", "time_to_1px_s", "V_max_rise_rel"):
+        _has(summary[key], list(variants), key)
+
+
+#: The nested keys that the issues name (a contract with checks outside the project).
+NESTED_CONTRACTS = {
+    "06_baselines": _contract_06,
+    "07_robustness": _contract_07,
+    "08_identifiability": _contract_08,
 }
 
 
@@ -147,6 +204,8 @@ def test_notebook_runs(notebook_path: Path, runs) -> None:
     )
     missing = [key for key in REQUIRED_KEYS.get(notebook_path.stem, ()) if key not in summary]
     assert not missing, f"summary.json lacks the keys {missing}"
+    if notebook_path.stem in NESTED_CONTRACTS:
+        NESTED_CONTRACTS[notebook_path.stem](summary)
 
 
 @pytest.mark.notebook
