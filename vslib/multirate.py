@@ -68,7 +68,6 @@ from scipy.integrate import solve_ivp
 from .checks import final_window_max, summarize
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, SimulationInputError, VslibError
-from .estimation import FrameSet
 from .experiments import build_point_system
 from .plant_pybullet import SensingOptions, simulate_pybullet
 from .simulate import (
@@ -76,7 +75,7 @@ from .simulate import (
     assemble_result,
     check_start,
     resolve_duration,
-    sampling_instant,
+    run_sampled,
     simulate,
 )
 
@@ -244,7 +243,7 @@ def run_hybrid(system, plant, duration, joint_period=DEFAULT_JOINT_PERIOD):
         As `vslib.simulate.run_sampled`: logged at the camera instants; ``applied`` is the
         torque handed to the plant right after each instant.
     """
-    ctrl, policy = system.controller, system.policy
+    ctrl = system.controller
     period = system.sampling_period
     ticks = _period_ticks(period, joint_period)
     if ticks == 0 and not hasattr(plant, "hold_visual"):
@@ -253,52 +252,16 @@ def run_hybrid(system, plant, duration, joint_period=DEFAULT_JOINT_PERIOD):
             f" {type(plant).__name__} has none (use AnalogJointLoopPlant)"
         )
     read_joints = getattr(plant, "sense_joints", None)
-    steps = int(math.floor(duration / period + 1e-9))
-    frames = FrameSet(system.feature, ctrl.K3, policy.k)
-    theta_hat = np.array(system.theta_hat0, dtype=float)
-    times, states, applied = [], [], []
-    status, message = "completed", f"reached t = {steps * period:g} s"
 
     def joint_law(q, qd):
         return joint_loop_torque(ctrl, q, qd)
 
-    for k in range(steps + 1):
-        t = k * period
-        q, qd = plant.state()
-        state = np.concatenate([q, qd, theta_hat])
-        if not np.all(np.isfinite(state)):
-            status, message = "non_finite", f"non-finite state at t = {t:.4g} s"
-            break
-        reading = plant.sense(t, q, qd)
-        times.append(t)
-        states.append(state)
-        if reading.stop is not None:
-            status, message = reading.stop
-            break
-        if k == steps:
-            break
-        tau, theta_hat_dot, stop = sampling_instant(
-            ctrl, policy, frames, t, reading.q_frame, reading.q, reading.qd,
-            reading.measurement, theta_hat,
-        )  # fmt: skip
-        if stop is None:
-            with np.errstate(all="ignore"):
-                visual = tau - joint_law(reading.q, reading.qd)
-            stop = _advance(plant, tau, visual, joint_law, read_joints, t, period, ticks)
-        if stop is not None:
-            status, message = stop
-            break
-        applied.append(tau)
-        theta_hat = theta_hat + period * theta_hat_dot
-    n = system.arm.n
-    return (
-        np.array(times),
-        np.array(states),
-        frames,
-        status,
-        message,
-        np.array(applied).reshape(-1, n),
-    )
+    def hold(plant, tau, reading, t, period):
+        with np.errstate(all="ignore"):
+            visual = tau - joint_law(reading.q, reading.qd)
+        return tau, _advance(plant, tau, visual, joint_law, read_joints, t, period, ticks)
+
+    return run_sampled(system, plant, duration, hold=hold)
 
 
 def _advance(plant, tau, visual, joint_law, read_joints, t, period, ticks):

@@ -73,6 +73,7 @@ __all__ = [
     "SimulationResult",
     "simulate",
     "run_sampled",
+    "hold_torque",
     "ExactPlant",
     "SensorReading",
     "sampling_instant",
@@ -646,13 +647,24 @@ def sampling_instant(
     return tau, theta_hat_dot, None
 
 
-def run_sampled(system, plant, duration):
+def hold_torque(plant, tau, reading, t, period):
+    """What `run_sampled` does between two instants by default: the whole torque held for
+    the period (`Plant.actuate`). Returns ``(applied torque, None)``: no stop."""
+    return plant.actuate(tau, period), None
+
+
+def run_sampled(system, plant, duration, hold=hold_torque):
     """The sampled (zero-order-hold) loop, for any `vslib.protocols.Plant`.
 
     At each instant ``t_k = k T``: read the true state, stop if it is not finite, read
     the sensors (which may stop the run: the feature left the image, ...), log, store a
     frame if the policy wants it, evaluate the control and adaptive laws on the readings,
     apply the torque held for ``T`` and advance the estimate by one Euler step.
+
+    ``hold(plant, tau, reading, t, period)`` advances the plant over one period and
+    returns ``(applied, stop)``: the torque handed to the plant right after ``t`` and
+    ``None`` or ``(status, message)``. The default, `hold_torque`, holds ``tau``;
+    `vslib.multirate.run_hybrid` passes one that runs a faster joint loop inside.
 
     Returns
     -------
@@ -702,9 +714,12 @@ def run_sampled(system, plant, duration):
             status, message = stop
             break
         try:
-            tau = plant.actuate(tau, period)
+            tau, stop = hold(plant, tau, reading, t, period)
         except _NUMERIC_ERRORS as error:
             status, message = "non_finite", f"the plant blew up after t = {t:.4g} s: {error}"
+            break
+        if stop is not None:
+            status, message = stop
             break
         applied.append(tau)
         theta_hat = theta_hat + period * theta_hat_dot
