@@ -494,14 +494,17 @@ class AdaptiveLaw:
             return self._gamma_inv_diag * vectors
         return vectors @ self.Gamma_inv.T
 
+    def check_estimate(self, theta_hat):
+        """``theta_hat`` as a float array of shape ``(n_params,)``, or `ShapeError`."""
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if theta_hat.shape != (self.n_params,):
+            raise ShapeError(f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}")
+        return theta_hat
+
     def rate(self, regressor_qd, frames, theta_hat, check=True):
         """``dtheta_hat/dt`` from ``Y^T qd`` (already formed) and the frame set."""
         if check:
-            theta_hat = np.asarray(theta_hat, dtype=float)
-            if theta_hat.shape != (self.n_params,):
-                raise ShapeError(
-                    f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}"
-                )
+            theta_hat = self.check_estimate(theta_hat)
         return -self.apply_inverse(regressor_qd + frames.history_term(theta_hat))
 
     def frame_jacobian(self, frames):
@@ -601,11 +604,7 @@ class LeastSquaresLaw(AdaptiveLaw):
     def rate(self, regressor_qd, frames, theta_hat, check=True):
         """``dtheta_hat/dt`` of Eq. (E1)."""
         if check:
-            theta_hat = np.asarray(theta_hat, dtype=float)
-            if theta_hat.shape != (self.n_params,):
-                raise ShapeError(
-                    f"theta_hat: expected shape ({self.n_params},), got {theta_hat.shape}"
-                )
+            theta_hat = self.check_estimate(theta_hat)
         (R, r), (Q, _, _) = self._solved(frames)
         out = -self.apply_inverse(regressor_qd)
         if R.shape[0]:
