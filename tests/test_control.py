@@ -1,6 +1,8 @@
 """Tests of vslib.control: the controller (38)/(61) and the adaptive law (46), rebuilt
 from the feature's public methods."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -229,7 +231,10 @@ def test_point_interaction_matrix_predicts_the_image_velocity(rng):
 
 def test_point_interaction_matrix_matches_machinevision_toolbox():
     """The peer: Corke's machinevision-toolbox, CentralCamera.visjac_p (pixels)."""
-    mvtb = pytest.importorskip("machinevisiontoolbox")
+    if os.environ.get("VSLIB_REQUIRE_PEERS") == "1":  # CI: the `peers` extra is installed
+        import machinevisiontoolbox as mvtb
+    else:
+        mvtb = pytest.importorskip("machinevisiontoolbox")
     camera = mvtb.CentralCamera(f=0.008, rho=(4e-6, 4.2e-6), pp=(340.0, 199.0))
     uv = np.array([[300.0, 200.0], [420.0, 120.0], [10.0, 470.0]])
     depth = np.array([0.7, 1.3, 0.45])
