@@ -282,7 +282,9 @@ def test_noise_latency_study_grid(sensing):
     # noise and latency change the run
     assert len({float(v) for v in study["final_error_px"][0].ravel()}) > 1
     fig = figures.plot_noise_latency(study)
-    assert len(fig.axes) == 2 and fig.axes[0].get_yscale() == "log"
+    # one column per controller: final error (log scale) above, time to 1 px below
+    assert len(fig.axes) == 4 and fig.axes[0].get_yscale() == "log"
+    assert [ax.get_title() for ax in fig.axes[:2]] == ["adaptive, (38) + (46)", "again"]
     plt.close(fig)
 
 

@@ -1922,8 +1922,8 @@ _LINESTYLES = ("-", "--", ":", "-.")
 
 
 def plot_noise_latency(study, threshold=1.0, *, title=None):
-    """Final image error and time to 1 px against pixel noise, one line per camera
-    latency (colour) and controller (line style) (`vslib.multirate.noise_latency_study`).
+    """Final image error and time to 1 px against pixel noise, one column per controller and
+    one line per camera latency (colour) (`vslib.multirate.noise_latency_study`).
 
     A run whose error never stays below 1 px has no time to 1 px: it is drawn as an open
     marker at the run's duration (the dotted line), never as a NaN.
@@ -1931,46 +1931,51 @@ def plot_noise_latency(study, threshold=1.0, *, title=None):
     Returns
     -------
     matplotlib.figure.Figure
-        Two axes: the final error (px, log scale, with the 1 px line) and the time to 1 px (s).
+        Two rows of axes, one column per controller: the final error (px, log scale, with
+        the 1 px line; one scale for all columns) and the time to 1 px (s).
     """
     noise = np.asarray(study["noise_levels_px"], dtype=float)
     latencies = list(np.asarray(study["latencies_frames"]).reshape(-1))
     final = np.asarray(study["final_error_px"], dtype=float)
     below = np.asarray(study["time_to_1px_s"], dtype=float)
     duration = float(study["duration_s"])
-    fig, (left, right) = _subplots(1, 2, size=(9.0, 4.2))
-    left.set_yscale("log")
+    controllers = list(study["controllers"])
+    count = len(controllers)
+    fig, axes = _subplots(
+        2, count, size=(max(4.5, 2.6 * count), 5.2), sharex=True, sharey="row", squeeze=False
+    )
     never_drawn = False
-    for c, controller in enumerate(study["controllers"]):
-        style = _LINESTYLES[c % len(_LINESTYLES)]
+    for c, controller in enumerate(controllers):
+        top, bottom = axes[0, c], axes[1, c]
+        top.set_yscale("log")
         for j, frames in enumerate(latencies):
             colour = _colour(j)
-            label = f"{controller}, latency {int(frames)} frame(s)"
-            _plot_positive(
-                left, noise, final[c, :, j], label=label, color=colour, ls=style, marker="o"
-            )
+            label = f"latency {int(frames)} frame(s)"
+            _plot_positive(top, noise, final[c, :, j], label=label, color=colour, marker="o")
             known = np.isfinite(below[c, :, j])
             for start, stop in _runs(known):
-                right.plot(
-                    noise[start:stop], below[c, start:stop, j], color=colour, ls=style, marker="o"
-                )
+                bottom.plot(noise[start:stop], below[c, start:stop, j], color=colour, marker="o")
             if np.any(~known):
-                right.plot(noise[~known], np.full(int(np.sum(~known)), duration), ls="none",
-                           marker="o", mfc="none", color=colour, ms=9)  # fmt: skip
+                bottom.plot(noise[~known], np.full(int(np.sum(~known)), duration), ls="none",
+                            marker="o", mfc="none", color=colour, ms=9)  # fmt: skip
                 never_drawn = True
-    _one_pixel(left, threshold)
-    right.axhline(duration, color="0.4", ls=":", lw=1.0, label=f"run end ({duration:g} s)")
+        _one_pixel(top, threshold)
+        bottom.axhline(duration, color="0.4", ls=":", lw=1.0, label=f"run end ({duration:g} s)")
+        top.set_title(CONTROLLER_LABELS.get(controller, controller), fontsize=9)
+        bottom.set_xlabel("pixel noise σ (px)")
+        bottom.set_ylim(0.0, 1.08 * duration)
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("final image error\n(px, log scale)")
+    axes[1, 0].set_ylabel("time to stay\nbelow 1 px (s)")
     if never_drawn:
-        right.plot([], [], ls="none", marker="o", mfc="none", color="0.3", ms=9,
-                   label="never below 1 px for good")  # fmt: skip
-    for ax in (left, right):
-        ax.set_xlabel("pixel noise σ (px per coordinate)")
-        ax.grid(alpha=0.3, which="both")
-    left.set_ylabel("final image error (px, log scale)")
-    right.set_ylabel("time to stay below 1 px (s)")
-    right.set_ylim(0.0, 1.08 * duration)
-    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
-    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+        axes[1, 0].plot([], [], ls="none", marker="o", mfc="none", color="0.3", ms=9,
+                        label="never below 1 px for good")  # fmt: skip
+    handles = axes[0, 0].get_legend_handles_labels()[0] + axes[1, 0].get_legend_handles_labels()[0]
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8,
+        frameon=False,
+    )  # fmt: skip
     reading = study.get("reading", "")
     fig.suptitle(title or f"Pixel noise and camera latency in the pybullet plant ({reading} gains)")
     return fig
