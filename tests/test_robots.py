@@ -246,3 +246,18 @@ def test_bad_joint_input_raises_shape_error(arm, call, name):
 def test_generic_dh_rejects_inconsistent_parameters():
     with pytest.raises(ShapeError):
         DHArm([0.0, 0.0], [0.1], [0.0, 0.0])
+
+
+def test_paper_arm_rk4_hold_batch_is_rk4_hold_per_row():
+    """The batched simulator's fused RK4 hold against `vslib.simulate.rk4_hold`, row by
+    row, at states and torques far from rest (|qd| ~ 2 rad/s)."""
+    from vslib.simulate import rk4_hold
+
+    arm = PaperArm()
+    rng = np.random.default_rng(7)
+    Q, Qd, Tau = (rng.uniform(-2.0, 2.0, size=(25, 3)) for _ in range(3))
+    q_end, qd_end = arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4)
+    for i in range(25):
+        q_ref, qd_ref = rk4_hold(arm, Q[i], Qd[i], Tau[i], 0.015, 4)
+        np.testing.assert_allclose(q_end[i], q_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(qd_end[i], qd_ref, rtol=1e-12, atol=1e-12)

@@ -1286,6 +1286,9 @@ def _run(batch, controller, period, steps):
 def _rk4_hold(arm, q, qd, tau, h, substeps):
     """`vslib.simulate.rk4_hold` per run: ``H qdd + C qd + G = tau`` (Eq. (36)) with ``tau``
     held, ``substeps`` classical Runge-Kutta steps of ``h``."""
+    fused = getattr(arm, "rk4_hold_batch", None)
+    if fused is not None:  # the paper's arm: its closed form on contiguous rows
+        return fused(q, qd, tau, h * substeps, substeps)
     n = q.shape[1]
     state = np.concatenate([q, qd], axis=1)
 

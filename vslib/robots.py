@@ -611,6 +611,54 @@ class PaperArm(DHArm):
         )
         return _stack_entries(self._solve_entries(terms, r1, r2, r3), Tau.shape[0], (3,))
 
+    def _accelerations_rows(self, x, tau, out):
+        """``qdd`` of Eq. (36) into ``out[3:]`` (and ``qd`` into ``out[:3]``) for the state
+        rows ``x = (q1, q2, q3, w1, w2, w3)`` (6, T) and torques ``tau`` (3, T): the formulas
+        of `forward_dynamics_batch` with ``C qd`` written out (``C`` is never formed)."""
+        q2, q3, w1, w2, w3 = x[1], x[2], x[3], x[4], x[5]
+        q23 = q2 + q3
+        c2, s2, c3, s3 = np.cos(q2), np.sin(q2), np.cos(q3), np.sin(q3)
+        c23, s23 = np.cos(q23), np.sin(q23)
+        h11 = self.I1 + (self._h11_c2 * c2 + self._h11_c2c23 * c23) * c2 + self._h11_c23 * c23 * c23
+        h22 = self._h22 + self._h22_c3 * c3
+        h23 = self._h23 + 0.5 * self._h22_c3 * c3
+        cross = self._h11_c2c23 * s23
+        a3 = -(cross * c2 + 2.0 * self._h11_c23 * c23 * s23)  # dH11/dq3
+        a2 = a3 - (2.0 * self._h11_c2 * c2 + self._h11_c2c23 * c23) * s2  # dH11/dq2
+        d3 = -self._h22_c3 * s3  # dH22/dq3
+        g3 = self._g23 * c23
+        w11 = w1 * w1
+        r1 = tau[0] - w1 * (a2 * w2 + a3 * w3)
+        r2 = tau[1] + 0.5 * (a2 * w11 - d3 * w3 * (w2 + w2 + w3)) - (self._g2 * c2 + g3)
+        r3 = tau[2] + 0.5 * (a3 * w11 + d3 * w2 * w2) - g3
+        det = h22 * self._h33 - h23 * h23
+        out[:3] = x[3:]
+        out[3] = r1 / h11
+        out[4] = (self._h33 * r2 - h23 * r3) / det
+        out[5] = (h22 * r3 - h23 * r2) / det
+        return out
+
+    def rk4_hold_batch(self, Q, Qd, Tau, period, substeps):
+        """`vslib.simulate.rk4_hold` for every row of ``(Q, Qd, Tau)`` (T, 3): the state
+        ``H qdd + C qd + G = tau`` (Eq. (36)) advanced over ``period`` with ``tau`` held, in
+        ``substeps`` classical Runge-Kutta steps. Returns ``(Q, Qd)`` at the end.
+
+        The batched simulator's hot path: the state is kept as six contiguous rows and
+        `forward_dynamics_batch`'s formulas are evaluated on them with ``C qd`` written out,
+        so an evaluation costs about 60 array operations on ``(T,)`` rows.
+        """
+        h = period / substeps
+        state = np.concatenate([Q, Qd], axis=1).T.copy()  # (6, T)
+        tau = np.ascontiguousarray(np.asarray(Tau, dtype=float).T)
+        k1, k2, k3, k4 = (np.empty_like(state) for _ in range(4))
+        for _ in range(substeps):
+            self._accelerations_rows(state, tau, k1)
+            self._accelerations_rows(state + (0.5 * h) * k1, tau, k2)
+            self._accelerations_rows(state + (0.5 * h) * k2, tau, k3)
+            self._accelerations_rows(state + h * k3, tau, k4)
+            state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return state[:3].T.copy(), state[3:].T.copy()
+
     def forward_dynamics(self, q, qd, tau, check=True):
         """Joint accelerations ``qdd = H^-1 (tau - C qd - G)``; ``check`` as in `kinematics`."""
         if check:
