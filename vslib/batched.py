@@ -888,8 +888,9 @@ class _PointModel:
             out[..., self.index_points[s]] += per_point[..., s, :]
         return out[..., :-1], out[..., -1]
 
-    def control(self, lifted, d_lifted, qd, image, theta_hat, run):
-        """Visual torque (38)/(61), ``Yp^T qd`` (46) and the estimated depths, per run."""
+    def control(self, lifted, d_lifted, qd, image, theta_hat, run, regressor=True):
+        """Visual torque (38)/(61), ``Yp^T qd`` (46) (None without ``regressor``: a law
+        that does not adapt needs none) and the estimated depths, per run."""
         count = lifted.shape[0]
         phi = np.empty((count, self.m + 1))
         phi[:, :-1] = theta_hat
@@ -902,9 +903,11 @@ class _PointModel:
         weights[..., 2] = -np.einsum("nsi,nsi->ns", 0.5 * dy - image, b_dy)
         weights = weights.reshape(count, 1, 3 * self.S)  # minus w_s, stacked
         visual = ((weights @ theta_rows) @ d_lifted)[:, 0, :]
-        rate = (d_lifted @ qd[:, :, None])[:, :, 0]  # dh/dq qd, (N, 13)
-        per_point = (weights[:, 0, :, None] * rate[:, None, :]).reshape(count, self.S, 39)
-        regressor_qd = self._scatter(per_point)[0]
+        regressor_qd = None
+        if regressor:
+            rate = (d_lifted @ qd[:, :, None])[:, :, 0]  # dh/dq qd, (N, 13)
+            per_point = (weights[:, 0, :, None] * rate[:, None, :]).reshape(count, self.S, 39)
+            regressor_qd = self._scatter(per_point)[0]
         depth_hat = (theta_rows[:, 2::3] @ lifted[:, :, None])[:, :, 0]
         return visual, regressor_qd, depth_hat
 
@@ -982,8 +985,9 @@ class _LineModel:
     def _theta_matrix(self, theta_hat):
         return (theta_hat @ self.E_free.T + self.fixed_sign * self.e_fixed).reshape(-1, 3, 18)
 
-    def control(self, lifted, d_lifted, qd, normals, theta_hat, run):
-        """Visual torque (62), ``Yl^T qd`` (66) and ``|b_hat|``, per run."""
+    def control(self, lifted, d_lifted, qd, normals, theta_hat, run, regressor=True):
+        """Visual torque (62), ``Yl^T qd`` (66) (None without ``regressor``) and
+        ``|b_hat|``, per run."""
         count = lifted.shape[0]
         theta_matrix = self._theta_matrix(theta_hat)
         dn = normals - run["yd"]  # (N, 1, 3)
@@ -992,9 +996,11 @@ class _LineModel:
         quadratic = np.einsum("nsi,nsi->ns", dn, b_dn)
         weights = b_dn - normals * (along - 0.5 * quadratic)[..., None]  # (N, 1, 3)
         visual = -((weights @ theta_matrix) @ d_lifted)[:, 0, :]
-        rate = (d_lifted @ qd[:, :, None])[:, :, 0]  # (N, 18)
-        per_theta = weights[:, 0, :, None] * rate[:, None, :]  # (N, 3, 18)
-        regressor_qd = -(per_theta.reshape(count, 54) @ self.E_free)
+        regressor_qd = None
+        if regressor:
+            rate = (d_lifted @ qd[:, :, None])[:, :, 0]  # (N, 18)
+            per_theta = weights[:, 0, :, None] * rate[:, None, :]  # (N, 3, 18)
+            regressor_qd = -(per_theta.reshape(count, 54) @ self.E_free)
         homogeneous = (theta_matrix @ lifted[:, :, None])[:, :, 0]
         depth_hat = np.sqrt(np.sum(homogeneous**2, axis=1))[:, None]
         return visual, regressor_qd, depth_hat
@@ -1199,7 +1205,7 @@ def _run(batch, controller, period, steps):
         lifted, d_lifted = model.lift(q)
         measurement, depth = model.measure(q, lifted, run)
         visual, regressor_qd, depth_hat = model.control(
-            lifted, d_lifted, qd, measurement, theta_hat, run
+            lifted, d_lifted, qd, measurement, theta_hat, run, regressor=adaptive
         )
         tau = arm.gravity_batch(q) - (run["K1"] @ qd[:, :, None])[:, :, 0] + visual
         # what simulate() logs of this sample (assemble_result drops it when not finite)
