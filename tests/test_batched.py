@@ -193,6 +193,24 @@ def test_stopping_runs_agree(systems, configs, name):
         assert np.all(np.isfinite(batch.theta_hat_end[i])) and np.isfinite(batch.final_error_px[i])
 
 
+@pytest.mark.parametrize("name", ["one_point", "line"])
+def test_a_run_has_the_same_bits_in_every_batch(systems, name):
+    """Alone, in a small batch or in a large one, at any place in it: the same numbers to
+    the last bit (what makes a sweep's table independent of its chunks and workers)."""
+    system = systems[name]
+    rng = np.random.default_rng(3)
+    count = 90
+    theta_hat0 = system.theta_hat0 * (1.0 + 0.01 * rng.standard_normal((count, system.theta.size)))
+    batch = BatchedSystems.from_base(system, n_runs=count, theta_hat0=theta_hat0)
+    whole = simulate_batch(batch, duration=DURATION[name])
+    for size, place in ((1, 0), (5, 2), (70, 69)):
+        picked = [(40 - place + j) % count for j in range(size)]
+        part = simulate_batch(batch.take(picked), duration=DURATION[name])
+        for field in ("q_end", "theta_hat_end", "error_trace"):
+            got, expected = getattr(part, field)[place], getattr(whole, field)[40]
+            assert np.array_equal(got, expected, equal_nan=True), (field, size)
+
+
 def test_mixed_batch_runs_do_not_affect_each_other(systems, configs):
     """Runs that stop early leave the others exactly as in a batch without them."""
     system = systems["one_point"]

@@ -82,17 +82,16 @@ def synchronous(tiny_spec):
 
 
 def assert_same_tables(first, second):
-    """Equal tables: the same runs, draws, statuses, messages and flags; the same numbers
-    to 1e-12 (the batched engine may add in another order in a batch of another size:
-    the runs are the same, not always the bits)."""
+    """Identical tables: the same runs, draws, statuses, messages and flags, and the same
+    numbers to the last bit (a run's numbers do not depend on the batch it is in:
+    `vslib.batched.MIN_BATCH`)."""
     assert list(first) == list(second) == list(sweeps.COLUMNS)
     for name in sweeps.COLUMNS:
         a, b = np.asarray(first[name]), np.asarray(second[name])
         if a.dtype == object or b.dtype == object or a.dtype.kind in "biu":
             assert a.tolist() == b.tolist(), name
         else:
-            assert np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True), name
-            assert np.array_equal(np.isnan(a), np.isnan(b)), name
+            assert np.array_equal(a, b, equal_nan=True), name
 
 
 # -- the spec ---------------------------------------------------------------------------

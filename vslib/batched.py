@@ -130,10 +130,13 @@ from .robots import kinematics_batch
 from .simulate import MAX_SAMPLES, resolve_duration
 from .systems import LineServoSystem, PointServoSystem
 
-__all__ = ["CONTROLLERS", "BatchedSystems", "BatchResult", "simulate_batch"]
+__all__ = ["CONTROLLERS", "MIN_BATCH", "BatchedSystems", "BatchResult", "simulate_batch"]
 
 #: Controllers of `simulate_batch` (module docstring).
 CONTROLLERS = ("adaptive", "frozen", "calibrated")
+#: Smallest number of runs the engine advances together (a smaller batch is padded), so
+#: that a run's numbers are the same bits in any batch (tests/test_batched.py checks it).
+MIN_BATCH = 64
 
 
 # -- the runs of a batch ----------------------------------------------------------------
@@ -1140,8 +1143,15 @@ def simulate_batch(systems, duration=None, controller="adaptive", trace_dt=0.1, 
         raise SimulationInputError("tolerance_px: expected a number of pixels") from None
     if not (math.isfinite(tolerance_px) and tolerance_px > 0):
         raise SimulationInputError(f"tolerance_px: must be positive and finite, got {tolerance_px}")
+    count = len(batch)
+    # A smaller batch is padded with copies of its first run: numpy and BLAS take other
+    # code paths for a few rows, which changed a run's numbers in the last bits (below
+    # about 40 rows); from MIN_BATCH rows on, a run's numbers do not depend on the batch.
+    padded = batch
+    if 0 < count < MIN_BATCH:
+        padded = batch.take(np.r_[np.arange(count), np.zeros(MIN_BATCH - count, np.intp)])
     with threadpool_limits(limits=1, user_api="blas"), np.errstate(all="ignore"):
-        outputs = _run(batch, controller, period, steps)
+        outputs = tuple(part[:count] for part in _run(padded, controller, period, steps))
     return _result(batch, controller, outputs, period, steps, trace_dt, tolerance_px, start_wall)
 
 

@@ -4,9 +4,9 @@ A sweep (a YAML file of ``data/sweeps``, read by `load_sweep` into a `SweepSpec`
 base experiment of ``data/experiments``, the distribution of each uncertain quantity, the
 number of runs, the seed, the controllers and the success criterion. Run ``i`` draws its
 perturbations from ``numpy.random.default_rng([seed, i])`` alone (`draw_run`), so a table
-does not depend on how the runs are chunked or on how many workers run them (its numbers
-to round-off: the batched engine may add in another order in a batch of another size,
-about 1e-14 relative after an 8 s run). Each run
+does not depend on how the runs are chunked or on how many workers run them, to the last
+bit (the batched engine gives a run the same numbers in any batch: `vslib.batched.MIN_BATCH`).
+Each run
 perturbs the experiment's initial estimates (the paper's ``K_hat``, ``T_hat``, ``x_hat``:
 a new ``theta_hat(0)`` by `vslib.points.PointFeature.initial_estimate`, Eq. (9)), the
 true camera mount, the true features and the initial joints (`perturbed_system`), and is
