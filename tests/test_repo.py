@@ -64,7 +64,8 @@ def test_ci_run_calls_make_test(repo_root: Path) -> None:
         if line.strip() and not line.lstrip().startswith("#")
     ]
     assert "set -euo pipefail" in commands
-    assert "make test" in commands
+    # the README's test command, with the extras CI adds (the peer toolbox)
+    assert commands[-1] == "make test" or commands[-1].startswith("make test EXTRAS=")
 
 
 def test_make_figures_runs_every_notebook(repo_root):
