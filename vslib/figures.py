@@ -80,6 +80,14 @@ __all__ = [
     "plot_time_to_tolerance",
     "plot_status_counts",
     "plot_reprojection_change",
+    "plot_timing_readings",
+    "plot_stability_chart",
+    "plot_noise_latency",
+    "CONTROLLER_LABELS",
+    "plot_controller_comparison",
+    "plot_gamma_sweep",
+    "plot_region_of_attraction",
+    "plot_p3p_case",
 ]
 
 #: Column width (inches) that `save_figure` scales figures to inside `paper_style`.
@@ -1760,8 +1768,6 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
 
 
 # -- multi-rate timing (notebook 06) ----------------------------------------------------
-__all__ += ["plot_timing_readings", "plot_stability_chart", "plot_noise_latency"]  # noqa: PLE0605
-
 #: Colours of the loops of `vslib.multirate.timing_study` (a reading in pybullet takes
 #: the colour of the same loop in the exact plant, dashed).
 _READING_COLOURS = {
@@ -1982,14 +1988,6 @@ def plot_noise_latency(study, threshold=1.0, *, title=None):
 
 
 # -- baselines (notebook 06) ------------------------------------------------------------
-__all__ += [  # noqa: PLE0605
-    "CONTROLLER_LABELS",
-    "plot_controller_comparison",
-    "plot_gamma_sweep",
-    "plot_region_of_attraction",
-    "plot_p3p_case",
-]
-
 #: Legend names of the controllers of `vslib.baselines.CONTROLLERS` (their colours follow
 #: this order in every figure).
 CONTROLLER_LABELS = {
