@@ -9,7 +9,7 @@ PYTEST_ARGS ?=
 NOTEBOOKS_ARGS ?=
 # Extra arguments of `jupyter lab` for `make lab`, e.g. LAB_ARGS="--no-browser --port 8890".
 LAB_ARGS ?=
-EXTRAS := test,pybullet,notebooks,book,sweeps
+EXTRAS := test,pybullet,notebooks,book,sweeps,fast
 
 # The venv has the pybullet extra: its tests must run, not skip (tests/conftest.py).
 export VSLIB_REQUIRE_EXTRAS := 1

@@ -22,4 +22,4 @@ dependencies:
   - tqdm=4.70.1
   - pip
   - pip:
-      - -e .[test,notebooks,book,lab,pybullet,sweeps]
+      - -e .[test,notebooks,book,lab,pybullet,sweeps,fast]

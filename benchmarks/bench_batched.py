@@ -11,7 +11,9 @@ rescaled gains (``sampled.gain_scale``), the sampled duration (8 s). In interlea
   runs differ), wall and CPU seconds, on one BLAS thread.
 
 Reported: medians, runs per second, the per-run cost and the ratio of the single-run loop
-to the batch per run (the goal is at least 100 at N = 1000). Also the cost of building one
+to the batch per run (the goal is at least 100 at N = 1000); with numba installed (the
+``fast`` extra) also the numpy path alone and numba's warm-up in a fresh process (compiling,
+and loading from its cache). Also the cost of building one
 system from its configuration (`vslib.experiments.build_point_system`, with and without
 reading the YAML) against `BatchedSystems.from_base` per run, and the largest difference
 between the batch's first run and the single run (a sanity check; the tests check 1e-12).
@@ -22,8 +24,11 @@ Numbers, not asserts. Run with ``make bench`` or
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 from vslib.batched import BatchedSystems, simulate_batch  # noqa: E402
 from vslib.config import load_config  # noqa: E402
 from vslib.experiments import build_point_system  # noqa: E402
+from vslib.kernels import NUMBA_VARIABLE, compiled  # noqa: E402
 from vslib.simulate import ExactPlant, run_sampled, simulate  # noqa: E402
 
 CONFIG = ROOT / "data" / "experiments" / "one_point.yaml"
@@ -62,6 +68,44 @@ def build_costs(config, repeat=20):
     return statistics.median(loaded), statistics.median(from_file)
 
 
+WARM_UP = """
+import time
+start = time.perf_counter()
+import numpy as np
+from vslib.robots import PaperArm
+arm = PaperArm()
+loaded = time.perf_counter()
+arm.rk4_hold_batch(np.zeros((64, 3)), np.zeros((64, 3)), np.zeros((64, 3)), 0.015, 4)
+print(time.perf_counter() - loaded)
+"""
+
+
+def numba_warm_up(cache_dir=None):
+    """Seconds of the first compiled call in a fresh process: numba's compilation (with an
+    empty ``cache_dir``) or the load from its cache (``None``: the cache beside vslib)."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    run = subprocess.run(
+        [sys.executable, "-c", WARM_UP], capture_output=True, text=True, check=True, env=env,
+        cwd=ROOT,
+    )  # fmt: skip
+    return float(run.stdout.strip().splitlines()[-1])
+
+
+def without_numba(function):
+    """``function()`` with the numpy paths (`vslib.kernels.NUMBA_VARIABLE` = 0)."""
+    old = os.environ.get(NUMBA_VARIABLE)
+    os.environ[NUMBA_VARIABLE] = "0"
+    try:
+        return function()
+    finally:
+        if old is None:
+            del os.environ[NUMBA_VARIABLE]
+        else:
+            os.environ[NUMBA_VARIABLE] = old
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000, help="runs in the batch (N)")
@@ -78,7 +122,8 @@ def main(argv=None):
     perturbed[0] = system.theta_hat0
     batch_systems = BatchedSystems.from_base(system, theta_hat0=perturbed)
 
-    loop_cpu, simulate_cpu, batch_cpu, batch_wall = [], [], [], []
+    numba = compiled("rk4_hold") is not None
+    loop_cpu, simulate_cpu, batch_cpu, batch_wall, numpy_cpu = [], [], [], [], []
     simulate_batch(batch_systems.take(slice(0, 2)), duration=0.1)  # warm-up (imports, caches)
     for _ in range(args.rounds):
         with threadpool_limits(limits=1, user_api="blas"):
@@ -89,6 +134,11 @@ def main(argv=None):
         seconds, wall, batch = cpu(lambda: simulate_batch(batch_systems, duration=duration))
         batch_cpu.append(seconds)
         batch_wall.append(wall)
+        if numba:
+            seconds, _, _ = without_numba(
+                lambda: cpu(lambda: simulate_batch(batch_systems, duration=duration))
+            )
+            numpy_cpu.append(seconds)
 
     loop, whole = statistics.median(loop_cpu), statistics.median(simulate_cpu)
     per_run_cpu = statistics.median(batch_cpu) / args.runs
@@ -108,6 +158,19 @@ def main(argv=None):
         f"  ratio single-run loop / batch per run: {loop / per_run_cpu:.0f}x "
         f"(simulate() / batch: {whole / per_run_cpu:.0f}x; goal >= 100x at N = 1000)"
     )
+    if numba:
+        numpy_run = statistics.median(numpy_cpu) / args.runs
+        with tempfile.TemporaryDirectory() as empty:
+            first = numba_warm_up(empty)
+        cached = numba_warm_up()
+        print(
+            f"  with numba (the fast extra; the numbers above): the numpy path alone"
+            f" {numpy_run * 1e3:.3f} ms CPU per run ({loop / numpy_run:.0f}x); numba's warm-up"
+            f" in a fresh process: {first:.2f} s compiling, {cached:.2f} s from its cache"
+            f" (once per process: {first / args.runs * 1e3:.2f} ms per run of this batch)"
+        )
+    else:
+        print("  numba is not installed (the fast extra): the numpy path")
     statuses, counts = np.unique(batch.status, return_counts=True)
     print(f"  statuses in the batch: {dict(zip(statuses.tolist(), counts.tolist(), strict=True))}")
     t, states = single[0], single[1]

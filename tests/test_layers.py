@@ -19,6 +19,7 @@ ORDER = [
     "errors",
     "linalg",
     "gains",
+    "kernels",
     "protocols",
     "urdf",
     "robots",
@@ -73,6 +74,7 @@ LAZY_ALLOWED = {
     "dask",
     "distributed",
     "IPython",
+    "numba",
     "pyarrow",
     "tqdm",
 }

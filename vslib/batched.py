@@ -24,7 +24,10 @@ run
    and advances the estimate by one Euler step.
 
 A run that stops is frozen with its own status (one of `vslib.simulate.STATUSES`) and
-message while the others go on.
+message while the others go on. A run's numbers do not depend on the batch it is in (a
+batch below `MIN_BATCH` runs is padded), so a sweep's table is the same bits whatever its
+chunks. The loop is numpy over the batch axis; with numba installed (the ``fast`` extra)
+the RK4 hold of the paper's arm runs compiled (`vslib.kernels`), with the same bits.
 
 What is batched (per run)
 -------------------------
@@ -900,7 +903,7 @@ class _PointModel:
         phi[:, -1] = self.fixed_sign
         theta_rows = phi[:, self.index_rows]  # (N, 3 S, 13)
         dy = image - run["yd"]
-        b_dy = (run["B"][:, None] @ dy[..., None])[..., 0]  # B dy_s, (N, S, 2)
+        b_dy = np.einsum("nij,nsj->nsi", run["B"], dy)  # B dy_s, (N, S, 2)
         weights = np.empty((count, self.S, 3))
         weights[..., :2] = -b_dy
         weights[..., 2] = -np.einsum("nsi,nsi->ns", 0.5 * dy - image, b_dy)
@@ -911,7 +914,7 @@ class _PointModel:
             rate = (d_lifted @ qd[:, :, None])[:, :, 0]  # dh/dq qd, (N, 13)
             per_point = (weights[:, 0, :, None] * rate[:, None, :]).reshape(count, self.S, 39)
             regressor_qd = self._scatter(per_point)[0]
-        depth_hat = (theta_rows[:, 2::3] @ lifted[:, :, None])[:, :, 0]
+        depth_hat = np.einsum("nsc,nc->ns", theta_rows[:, 2::3], lifted)
         return visual, regressor_qd, depth_hat
 
     def estimation(self, lifted, image):
@@ -1073,11 +1076,15 @@ def _finite_rows(*arrays):
     """Which rows (runs) of all ``arrays`` are finite."""
     finite = None
     for array in arrays:
+        if math.isfinite(array.sum()):  # then every entry is finite: no row to look at
+            continue
         flat = array.reshape(array.shape[0], -1)
         rows = np.isfinite(flat.sum(axis=1))  # a non-finite entry makes its row's sum so
         if not rows.all():  # and so may an overflowing sum of finite entries: look closer
             rows[~rows] = np.all(np.isfinite(flat[~rows]), axis=1)
         finite = rows if finite is None else finite & rows
+    if finite is None:
+        return np.ones(arrays[0].shape[0], dtype=bool)
     return finite
 
 
@@ -1217,7 +1224,7 @@ def _run(batch, controller, period, steps):
         visual, regressor_qd, depth_hat = model.control(
             lifted, d_lifted, qd, measurement, theta_hat, run, regressor=adaptive
         )
-        tau = arm.gravity_batch(q) - (run["K1"] @ qd[:, :, None])[:, :, 0] + visual
+        tau = arm.gravity_batch(q) - np.einsum("nij,nj->ni", run["K1"], qd) + visual
         # what simulate() logs of this sample (assemble_result drops it when not finite)
         logged = ~stopped & _finite_rows(measurement, depth, depth_hat, tau)
         err = model.error_px(measurement, run)

@@ -1,0 +1,57 @@
+"""The optional compiled kernels (numba, the `fast` extra) against the numpy paths: the
+same operations in the same order, so the same bits (`vslib.kernels`)."""
+
+import os
+
+import numpy as np
+import pytest
+
+from vslib import kernels
+from vslib.batched import BatchedSystems, simulate_batch
+from vslib.config import load_config
+from vslib.experiments import build_system
+from vslib.robots import PaperArm
+
+if os.environ.get("VSLIB_REQUIRE_EXTRAS") == "1":  # make test installs the fast extra
+    import numba  # noqa: F401
+else:
+    pytest.importorskip("numba")
+
+
+def numpy_path(monkeypatch, function):
+    """``function()`` with the numpy paths (``VSLIB_NUMBA=0``)."""
+    with monkeypatch.context() as patch:
+        patch.setenv(kernels.NUMBA_VARIABLE, "0")
+        assert kernels.compiled("rk4_hold") is None
+        return function()
+
+
+def test_the_compiled_rk4_hold_gives_the_numpy_bits(monkeypatch):
+    arm = PaperArm()
+    rng = np.random.default_rng(11)
+    Q, Qd, Tau = (rng.uniform(-3.0, 3.0, size=(200, 3)) for _ in range(3))
+    assert kernels.compiled("rk4_hold") is not None
+    fast = arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4)
+    slow = numpy_path(monkeypatch, lambda: arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4))
+    for got, expected in zip(fast, slow, strict=True):
+        assert np.array_equal(got, expected)
+    # and a hold that blows up gives the same non-finite entries
+    with np.errstate(all="ignore"):  # as in the batched simulator
+        wild = arm.rk4_hold_batch(Q, 1e150 * Qd, Tau, 0.015, 4)
+        tame = numpy_path(monkeypatch, lambda: arm.rk4_hold_batch(Q, 1e150 * Qd, Tau, 0.015, 4))
+    assert not np.all(np.isfinite(wild[1]))
+    assert np.array_equal(wild[1], tame[1], equal_nan=True)
+
+
+@pytest.mark.parametrize("name", ["one_point", "three_points", "line"])
+def test_the_batched_engine_gives_the_same_bits_with_and_without_numba(monkeypatch, name):
+    cfg = load_config(f"data/experiments/{name}.yaml")
+    system = build_system(cfg).with_gains(cfg.sampled.gain_scale)
+    rng = np.random.default_rng(5)
+    theta_hat0 = system.theta_hat0 * (1.0 + 0.02 * rng.standard_normal((80, system.theta.size)))
+    batch = BatchedSystems.from_base(system, n_runs=80, theta_hat0=theta_hat0)
+    fast = simulate_batch(batch, duration=0.6)
+    slow = numpy_path(monkeypatch, lambda: simulate_batch(batch, duration=0.6))
+    assert list(fast.status) == list(slow.status)
+    for field in ("q_end", "theta_hat_end", "error_trace", "final_error_px"):
+        assert np.array_equal(getattr(fast, field), getattr(slow, field), equal_nan=True), field
