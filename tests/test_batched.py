@@ -538,3 +538,20 @@ def test_full_gains(systems):
     full = BatchedSystems.from_base(system, K3=[2 * c.K3], Gamma=[Gamma])
     close(full.K3[0], 2 * c.K3, "K3 full")
     close(full.Gamma_inv[0], np.linalg.inv(Gamma), "Gamma_inv")
+
+
+def test_from_base_refuses_a_line_whose_fixed_product_changes_sign(systems):
+    """As `LineFeature.true_parameters` does: the truth's fixed product must have the
+    estimate's sign (a perturbed line direction can flip it)."""
+    base = systems["line"]
+    rng = np.random.default_rng(0)
+    directions = base.line_direction + rng.normal(0.0, 0.6, size=(200, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    points = base.line_point + rng.normal(0.0, 0.05, size=(200, 3))
+    with pytest.raises(SingularEstimateError, match=r"line_direction: run \d+: .*sign"):
+        BatchedSystems.from_base(base, line_point=points, line_direction=directions)
+    # small perturbations keep the sign, and the batch is built
+    batch = BatchedSystems.from_base(
+        base, line_point=base.line_point + 1e-3 * rng.normal(size=(5, 3)),
+    )  # fmt: skip
+    assert len(batch) == 5

@@ -619,7 +619,14 @@ class BatchedSystems:
         if "theta" in given:
             out["theta"] = _per_run(given["theta"], count, (m,), "theta")
         elif geometry:
-            out["theta"] = _true_parameters(template, out)
+            out["theta"], fixed_values = _true_parameters(template, out)
+            bad = np.flatnonzero(np.sign(fixed_values) != feature.fixed_sign)
+            if lines and bad.size:  # as LineFeature.true_parameters refuses it
+                raise SingularEstimateError(
+                    f"line_direction: run {bad[0]}: the truth's fixed product {feature.fixed}"
+                    f" has the sign {np.sign(fixed_values[bad[0]]):+.0f}, the estimate's"
+                    f" {feature.fixed_sign:+.0f}: they must agree (the sign rule of vslib.lines)"
+                )
         else:
             out["theta"] = np.repeat(template.theta, count, axis=0)
         out["yd"] = _goals(template, out, given, count)
@@ -647,7 +654,8 @@ def _line_layout(feature):
 
 def _true_parameters(template, out):
     """The true ``theta`` of each run from its camera and features (Eq. (9) for points,
-    Remark 2 for a line), without the sign checks of ``true_parameters``."""
+    Remark 2 for a line), and the unscaled fixed product of each run (``pz``, or the line's
+    fixed product) for the sign checks that ``true_parameters`` makes."""
     feature = template.feature
     M = out["M"]
     count = M.shape[0]
@@ -664,7 +672,7 @@ def _true_parameters(template, out):
         phi = np.empty((count, feature.n_params + 1))
         for s in range(feature.n_points):
             phi[:, index[s].ravel()] = theta_matrices[:, s].reshape(count, 39)
-        return phi[:, :-1] / np.abs(phi[:, -1:])
+        return phi[:, :-1] / np.abs(phi[:, -1:]), phi[:, -1]
     names = feature.product_names()
     free = [names.index(name) for name in feature.parameter_names()]
     fixed = names.index(feature.fixed)
@@ -674,7 +682,7 @@ def _true_parameters(template, out):
             for i in range(count)
         ]
     )
-    return phi[:, free] / np.abs(phi[:, fixed : fixed + 1])
+    return phi[:, free] / np.abs(phi[:, fixed : fixed + 1]), phi[:, fixed]
 
 
 def _measure_points(lifted, M, points):
