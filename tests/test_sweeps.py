@@ -24,7 +24,9 @@ from vslib.checks import held_out_poses, reprojection_errors, reprojection_error
 from vslib.config import load_config
 from vslib.errors import ConfigError
 from vslib.experiments import build_system
+from vslib.imagelines import image_line_segment
 from vslib.simulate import simulate
+from vslib.systems import LineServoSystem
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = REPO_ROOT / "data" / "experiments"
@@ -246,16 +248,43 @@ def test_a_draw_out_of_view_is_not_started():
     assert problem is not None and "image" in problem  # it leaves the image at the start
 
 
+def per_pose_reprojection_errors(system, theta_hat, poses):
+    """A reference for `reprojection_errors_batch`, pose by pose, against the images the
+    true camera gives (`system.measure`, the pinhole projection) instead of the truth's
+    parameters."""
+    feature = system.feature
+    lines = isinstance(system, LineServoSystem)
+    errors = np.full(len(poses), np.inf)
+    for i, q in enumerate(poses):
+        truth, _ = system.measure(q)
+        if lines:
+            normal = feature.b(q, theta_hat)
+            segment = image_line_segment(truth[0], system.camera.width, system.camera.height)
+            size = np.hypot(normal[0], normal[1])
+            if segment is not None and size > 0:
+                ends = np.column_stack([segment, np.ones(2)])
+                errors[i] = np.max(np.abs(ends @ normal)) / size
+        else:
+            homogeneous = feature.homogeneous(q, theta_hat)
+            if np.all(homogeneous[:, 2] > 0):
+                predicted = homogeneous[:, :2] / homogeneous[:, 2:]
+                errors[i] = np.max(np.linalg.norm(predicted - truth, axis=1))
+    return errors
+
+
 @pytest.mark.parametrize("name", ["one_point", "three_points", "line"])
-def test_batched_reprojection_errors_equal_the_loop(name):
+def test_batched_reprojection_errors_equal_a_per_pose_reference(name):
     system = build_system(EXPERIMENTS / f"{name}.yaml")
     poses = held_out_poses(system, count=12, seed=1)
     rng = np.random.default_rng(0)
     scale = np.abs(system.theta_hat0) + 1e-3
     estimates = system.theta_hat0 + 0.3 * scale * rng.standard_normal((6, system.feature.n_params))
     estimates = np.vstack([estimates, system.theta_hat0, system.theta])
-    loop = np.array([reprojection_errors(system, theta_hat, poses) for theta_hat in estimates])
+    with np.errstate(all="ignore"):
+        loop = np.array([per_pose_reprojection_errors(system, e, poses) for e in estimates])
     batch = reprojection_errors_batch(system, estimates, poses)
+    # one row of the batch is reprojection_errors
+    assert np.array_equal(reprojection_errors(system, estimates[0], poses), batch[0])
     assert np.array_equal(np.isinf(loop), np.isinf(batch))
     finite = np.isfinite(loop)
     assert finite.mean() > 0.5

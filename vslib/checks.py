@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import GainError, ShapeError, SimulationInputError
-from .imagelines import image_line_segment, line_errors
+from .imagelines import line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose, lift_line_pose_batch
 from .lyapunov import FrameTerms
@@ -123,36 +123,13 @@ def reprojection_errors(system, theta_hat, poses):
     as `vslib.imagelines.line_errors` measures the servo error. A pose at which the model
     puts a point behind its camera, or predicts no line, gets ``inf``: summarize the result
     with medians or quantiles (`numpy.median` of an array with a few ``inf`` is finite).
+    One row of `reprojection_errors_batch`.
 
     Returns
     -------
     ndarray, shape (P,)
     """
-    feature = system.feature
-    theta_hat = np.asarray(theta_hat, dtype=float)
-    poses = np.atleast_2d(np.asarray(poses, dtype=float))
-    errors = np.full(len(poses), np.inf)
-    width, height = system.camera.width, system.camera.height
-    lines = isinstance(system, LineServoSystem)
-    with np.errstate(all="ignore"):
-        for i, q in enumerate(poses):
-            truth, _ = system.measure(q)
-            if lines:
-                normal = feature.theta_matrix(theta_hat) @ lift_line_pose(system.arm, q)[0]
-                segment = image_line_segment(truth[0], width, height)
-                size = math.hypot(normal[0], normal[1])
-                if segment is None or not size > 0:
-                    continue
-                ends = np.column_stack([segment, np.ones(2)])
-                errors[i] = float(np.max(np.abs(ends @ normal)) / size)
-            else:
-                homogeneous = feature.homogeneous(q, theta_hat)
-                depth = homogeneous[:, 2]
-                if np.all(depth > 0):
-                    predicted = homogeneous[:, :2] / depth[:, None]
-                    errors[i] = float(np.max(np.linalg.norm(predicted - truth, axis=1)))
-    errors[~np.isfinite(errors)] = np.inf
-    return errors
+    return reprojection_errors_batch(system, np.atleast_2d(theta_hat), poses)[0]
 
 
 def reprojection_errors_batch(system, theta_hat, poses, theta=None):

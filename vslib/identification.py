@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import RANK_RTOL, lyapunov_checks, random_frames, reprojection_errors, time_below
+from .checks import RANK_RTOL, lyapunov_checks, random_frames, reprojection_errors_batch, time_below
 from .estimation import FrameSet
 
 __all__ = [
@@ -195,7 +195,7 @@ def reprojection_along(system, result, poses, count=40):
     where the model puts a feature behind its camera counts as ``inf``).
     """
     picks = np.unique(np.linspace(0, result.t.size - 1, min(count, result.t.size)).astype(int))
-    errors = np.array([reprojection_errors(system, result.theta_hat[i], poses) for i in picks])
+    errors = reprojection_errors_batch(system, result.theta_hat[picks], poses)
     return result.t[picks], np.median(errors, axis=1), np.max(errors, axis=1)
 
 
