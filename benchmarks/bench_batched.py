@@ -70,13 +70,13 @@ def build_costs(config, repeat=20):
 
 WARM_UP = """
 import time
-start = time.perf_counter()
 import numpy as np
+from vslib.kernels import compiled
 from vslib.robots import PaperArm
-arm = PaperArm()
-loaded = time.perf_counter()
-arm.rk4_hold_batch(np.zeros((64, 3)), np.zeros((64, 3)), np.zeros((64, 3)), 0.015, 4)
-print(time.perf_counter() - loaded)
+arm, rows = PaperArm(), np.zeros((64, 3))
+start = time.perf_counter()
+compiled("rk4_hold")(rows, rows, rows, 0.015, 4, arm.dynamics_constants, rows.copy(), rows.copy())
+print(time.perf_counter() - start)
 """
 
 

@@ -26,19 +26,26 @@ def numpy_path(monkeypatch, function):
         return function()
 
 
-def test_the_compiled_rk4_hold_gives_the_numpy_bits(monkeypatch):
+def compiled_hold(arm, Q, Qd, Tau, period, substeps):
+    kernel = kernels.compiled("rk4_hold")
+    assert kernel is not None
+    Q_out, Qd_out = np.empty_like(Q), np.empty_like(Qd)
+    kernel(Q, Qd, Tau, period, substeps, arm.dynamics_constants, Q_out, Qd_out)
+    return Q_out, Qd_out
+
+
+def test_the_compiled_rk4_hold_gives_the_numpy_bits():
     arm = PaperArm()
     rng = np.random.default_rng(11)
     Q, Qd, Tau = (rng.uniform(-3.0, 3.0, size=(200, 3)) for _ in range(3))
-    assert kernels.compiled("rk4_hold") is not None
-    fast = arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4)
-    slow = numpy_path(monkeypatch, lambda: arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4))
+    fast = compiled_hold(arm, Q, Qd, Tau, 0.015, 4)
+    slow = arm.rk4_hold_batch(Q, Qd, Tau, 0.015, 4)
     for got, expected in zip(fast, slow, strict=True):
         assert np.array_equal(got, expected)
     # and a hold that blows up gives the same non-finite entries
     with np.errstate(all="ignore"):  # as in the batched simulator
-        wild = arm.rk4_hold_batch(Q, 1e150 * Qd, Tau, 0.015, 4)
-        tame = numpy_path(monkeypatch, lambda: arm.rk4_hold_batch(Q, 1e150 * Qd, Tau, 0.015, 4))
+        wild = compiled_hold(arm, Q, 1e150 * Qd, Tau, 0.015, 4)
+        tame = arm.rk4_hold_batch(Q, 1e150 * Qd, Tau, 0.015, 4)
     assert not np.all(np.isfinite(wild[1]))
     assert np.array_equal(wild[1], tame[1], equal_nan=True)
 

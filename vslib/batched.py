@@ -126,6 +126,7 @@ from threadpoolctl import threadpool_limits
 from .errors import GainError, ShapeError, SimulationInputError, SingularEstimateError
 from .estimation import MotionThresholdPolicy, TimeSpacedPolicy
 from .imagelines import image_line_segment
+from .kernels import compiled
 from .linalg import cross_rows
 from .lines import LineFeature, lift_line_pose_batch
 from .points import PointFeature, lift_pose_batch
@@ -1317,6 +1318,13 @@ def _run(batch, controller, period, steps):
 def _rk4_hold(arm, q, qd, tau, h, substeps):
     """`vslib.simulate.rk4_hold` per run: ``H qdd + C qd + G = tau`` (Eq. (36)) with ``tau``
     held, ``substeps`` classical Runge-Kutta steps of ``h``."""
+    constants = getattr(arm, "dynamics_constants", None)
+    kernel = compiled("rk4_hold") if constants is not None else None
+    if kernel is not None:  # numba (the `fast` extra): the same steps, run by run
+        q_end, qd_end = np.empty_like(q), np.empty_like(qd)
+        kernel(*(np.ascontiguousarray(a) for a in (q, qd, tau)), h * substeps, substeps,
+               constants, q_end, qd_end)  # fmt: skip
+        return q_end, qd_end
     fused = getattr(arm, "rk4_hold_batch", None)
     if fused is not None:  # the paper's arm: its closed form on contiguous rows
         return fused(q, qd, tau, h * substeps, substeps)

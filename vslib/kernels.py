@@ -2,10 +2,11 @@
 
 The sampled simulator of many runs (`vslib.batched`) spent half of its time in the RK4
 hold of the paper's arm (Eq. (36) with the torque held over a camera period): about 60
-numpy operations per evaluation, 16 evaluations per camera period. This module holds that
-loop as a plain Python function written for numba, one run at a time, with the same
-operations in the same order as the numpy path (`vslib.robots.PaperArm.rk4_hold_batch`),
-so the two give the same bits (tests check it). (The history term ``S theta_hat + s`` of
+numpy operations per evaluation, 16 evaluations per camera period. This module compiles
+that loop with numba, one run at a time: the stages of the numpy path
+(`vslib.robots.PaperArm.rk4_hold_batch`) around the same accelerations
+(`vslib.robots.paper_arm_accelerations`, on floats here, on rows there), so the two give
+the same bits (tests check it). (The history term ``S theta_hat + s`` of
 (46) stays with BLAS: a compiled loop was no faster.)
 
 numba is optional (the ``fast`` extra): `compiled` returns None without it, or when the
@@ -16,8 +17,9 @@ next to this file; `benchmarks/bench_batched.py` reports that warm-up.
 
 from __future__ import annotations
 
-import math
 import os
+
+from .robots import paper_arm_accelerations
 
 __all__ = ["NUMBA_VARIABLE", "compiled"]
 
@@ -25,29 +27,6 @@ __all__ = ["NUMBA_VARIABLE", "compiled"]
 NUMBA_VARIABLE = "VSLIB_NUMBA"
 
 _KERNELS = {}
-
-
-def _accelerations(q2, q3, w1, w2, w3, t0, t1, t2, k):
-    """``qdd`` of the paper's arm, Eq. (36): the formulas of
-    `vslib.robots.PaperArm.rk4_hold_batch` for one run (same operations, same order);
-    ``k`` is `vslib.robots.PaperArm.dynamics_constants`."""
-    q23 = q2 + q3
-    c2, s2, c3, s3 = math.cos(q2), math.sin(q2), math.cos(q3), math.sin(q3)
-    c23, s23 = math.cos(q23), math.sin(q23)
-    h11 = k[0] + (k[1] * c2 + k[2] * c23) * c2 + k[3] * c23 * c23
-    h22 = k[4] + k[5] * c3
-    h23 = k[6] + 0.5 * k[5] * c3
-    cross = k[2] * s23
-    a3 = -(cross * c2 + 2.0 * k[3] * c23 * s23)
-    a2 = a3 - (2.0 * k[1] * c2 + k[2] * c23) * s2
-    d3 = -k[5] * s3
-    g3 = k[9] * c23
-    w11 = w1 * w1
-    r1 = t0 - w1 * (a2 * w2 + a3 * w3)
-    r2 = t1 + 0.5 * (a2 * w11 - d3 * w3 * (w2 + w2 + w3)) - (k[8] * c2 + g3)
-    r3 = t2 + 0.5 * (a3 * w11 + d3 * w2 * w2) - g3
-    det = h22 * k[7] - h23 * h23
-    return r1 / h11, (k[7] * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det
 
 
 def _rk4_hold(Q, Qd, Tau, period, substeps, k, Q_out, Qd_out):
@@ -82,7 +61,7 @@ def _rk4_hold(Q, Qd, Tau, period, substeps, k, Q_out, Qd_out):
         Qd_out[i, 0], Qd_out[i, 1], Qd_out[i, 2] = x3, x4, x5
 
 
-_accelerations_kernel = _accelerations
+_accelerations_kernel = paper_arm_accelerations
 
 
 def compiled(name):
@@ -97,6 +76,6 @@ def compiled(name):
             _KERNELS["unavailable"] = True
             return None
         global _accelerations_kernel
-        _accelerations_kernel = numba.njit(cache=True)(_accelerations)
+        _accelerations_kernel = numba.njit(cache=True)(paper_arm_accelerations)
         _KERNELS["rk4_hold"] = numba.njit(cache=True)(_rk4_hold)
     return _KERNELS.get(name)

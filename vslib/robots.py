@@ -40,6 +40,7 @@ without them (the pybullet arms' dynamics) is evaluated sample by sample (`over_
 
 from __future__ import annotations
 
+import functools
 import math
 import tempfile
 from pathlib import Path
@@ -47,7 +48,6 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ShapeError
-from .kernels import compiled
 from .linalg import SKEW_BASIS, as_joint_vector, cross_rows
 from .urdf import dh_to_urdf, import_pybullet, load_torque_controlled
 
@@ -59,6 +59,7 @@ __all__ = [
     "ROBOT_MODELS",
     "ROBOT_DOF",
     "christoffel_coriolis",
+    "paper_arm_accelerations",
     "inverse_pose_columns",
     "inverse_pose_derivatives",
     "inverse_pose_derivatives_batch",
@@ -213,6 +214,34 @@ class DHArm:
             [cross_rows(axes, lever).transpose(0, 2, 1), axes.transpose(0, 2, 1)], axis=1
         )
         return frames[:, -1], jac
+
+
+def paper_arm_accelerations(q2, q3, w1, w2, w3, t0, t1, t2, k):
+    """``qdd = H^-1 (tau - C qd - G)`` of the paper's arm (Eq. (36)) with ``C qd`` written
+    out (``C`` is never formed): floats for one run, or ``(T,)`` arrays for many.
+
+    ``q1`` does not enter; ``k`` is `PaperArm.dynamics_constants`. The same operations in
+    the same order serve `PaperArm.rk4_hold_batch` (on arrays) and the compiled kernel of
+    `vslib.kernels` (on floats), so the two give the same bits. Returns
+    ``(qdd1, qdd2, qdd3)``.
+    """
+    q23 = q2 + q3
+    c2, s2, c3, s3 = np.cos(q2), np.sin(q2), np.cos(q3), np.sin(q3)
+    c23, s23 = np.cos(q23), np.sin(q23)
+    h11 = k[0] + (k[1] * c2 + k[2] * c23) * c2 + k[3] * c23 * c23
+    h22 = k[4] + k[5] * c3
+    h23 = k[6] + 0.5 * k[5] * c3
+    cross = k[2] * s23
+    a3 = -(cross * c2 + 2.0 * k[3] * c23 * s23)  # dH11/dq3
+    a2 = a3 - (2.0 * k[1] * c2 + k[2] * c23) * s2  # dH11/dq2
+    d3 = -k[5] * s3  # dH22/dq3
+    g3 = k[9] * c23
+    w11 = w1 * w1
+    r1 = t0 - w1 * (a2 * w2 + a3 * w3)
+    r2 = t1 + 0.5 * (a2 * w11 - d3 * w3 * (w2 + w2 + w3)) - (k[8] * c2 + g3)
+    r3 = t2 + 0.5 * (a3 * w11 + d3 * w2 * w2) - g3
+    det = h22 * k[7] - h23 * h23
+    return r1 / h11, (k[7] * r2 - h23 * r3) / det, (h22 * r3 - h23 * r2) / det
 
 
 class PaperArm(DHArm):
@@ -612,12 +641,13 @@ class PaperArm(DHArm):
         )
         return _stack_entries(self._solve_entries(terms, r1, r2, r3), Tau.shape[0], (3,))
 
-    @property
+    @functools.cached_property
     def dynamics_constants(self):
-        """The constants of the closed-form ``H``, ``G`` (Eq. (36)) as the compiled kernel
-        of `vslib.kernels` reads them: ``I1``, the coefficients of ``H11`` (``c2^2``,
-        ``c2 c23``, ``c23^2``), ``H22`` (constant, ``c3``), ``H23``, ``H33``, ``G2``, ``G23``."""
-        return np.array(
+        """The constants of the closed-form ``H``, ``G`` (Eq. (36)) as
+        `paper_arm_accelerations` reads them: ``I1``, the coefficients of ``H11``
+        (``c2^2``, ``c2 c23``, ``c23^2``), ``H22`` (constant, ``c3``), ``H23``, ``H33``,
+        ``G2``, ``G23`` (computed once; read-only)."""
+        constants = np.array(
             [
                 self.I1,
                 self._h11_c2,
@@ -631,32 +661,17 @@ class PaperArm(DHArm):
                 self._g23,
             ]
         )
+        constants.flags.writeable = False
+        return constants
 
     def _accelerations_rows(self, x, tau, out):
         """``qdd`` of Eq. (36) into ``out[3:]`` (and ``qd`` into ``out[:3]``) for the state
-        rows ``x = (q1, q2, q3, w1, w2, w3)`` (6, T) and torques ``tau`` (3, T): the formulas
-        of `forward_dynamics_batch` with ``C qd`` written out (``C`` is never formed)."""
-        q2, q3, w1, w2, w3 = x[1], x[2], x[3], x[4], x[5]
-        q23 = q2 + q3
-        c2, s2, c3, s3 = np.cos(q2), np.sin(q2), np.cos(q3), np.sin(q3)
-        c23, s23 = np.cos(q23), np.sin(q23)
-        h11 = self.I1 + (self._h11_c2 * c2 + self._h11_c2c23 * c23) * c2 + self._h11_c23 * c23 * c23
-        h22 = self._h22 + self._h22_c3 * c3
-        h23 = self._h23 + 0.5 * self._h22_c3 * c3
-        cross = self._h11_c2c23 * s23
-        a3 = -(cross * c2 + 2.0 * self._h11_c23 * c23 * s23)  # dH11/dq3
-        a2 = a3 - (2.0 * self._h11_c2 * c2 + self._h11_c2c23 * c23) * s2  # dH11/dq2
-        d3 = -self._h22_c3 * s3  # dH22/dq3
-        g3 = self._g23 * c23
-        w11 = w1 * w1
-        r1 = tau[0] - w1 * (a2 * w2 + a3 * w3)
-        r2 = tau[1] + 0.5 * (a2 * w11 - d3 * w3 * (w2 + w2 + w3)) - (self._g2 * c2 + g3)
-        r3 = tau[2] + 0.5 * (a3 * w11 + d3 * w2 * w2) - g3
-        det = h22 * self._h33 - h23 * h23
+        rows ``x = (q1, q2, q3, w1, w2, w3)`` (6, T) and torques ``tau`` (3, T)
+        (`paper_arm_accelerations` on rows)."""
         out[:3] = x[3:]
-        out[3] = r1 / h11
-        out[4] = (self._h33 * r2 - h23 * r3) / det
-        out[5] = (h22 * r3 - h23 * r2) / det
+        out[3], out[4], out[5] = paper_arm_accelerations(
+            x[1], x[2], x[3], x[4], x[5], tau[0], tau[1], tau[2], self.dynamics_constants
+        )
         return out
 
     def rk4_hold_batch(self, Q, Qd, Tau, period, substeps):
@@ -666,18 +681,9 @@ class PaperArm(DHArm):
 
         The batched simulator's hot path: the state is kept as six contiguous rows and
         `forward_dynamics_batch`'s formulas are evaluated on them with ``C qd`` written out,
-        so an evaluation costs about 60 array operations on ``(T,)`` rows. With numba (the
-        ``fast`` extra) the same operations run compiled, run by run (`vslib.kernels`):
-        the same bits, about 2.5 times faster.
+        so an evaluation costs about 60 array operations on ``(T,)`` rows. `vslib.kernels`
+        compiles the same steps with numba (the ``fast`` extra), run by run.
         """
-        kernel = compiled("rk4_hold")
-        if kernel is not None:  # numba (the `fast` extra): the same operations, run by run
-            Q = np.ascontiguousarray(Q, dtype=float)
-            Qd = np.ascontiguousarray(Qd, dtype=float)
-            Tau = np.ascontiguousarray(Tau, dtype=float)
-            Q_out, Qd_out = np.empty_like(Q), np.empty_like(Qd)
-            kernel(Q, Qd, Tau, float(period), int(substeps), self.dynamics_constants, Q_out, Qd_out)
-            return Q_out, Qd_out
         h = period / substeps
         state = np.concatenate([Q, Qd], axis=1).T.copy()  # (6, T)
         tau = np.ascontiguousarray(np.asarray(Tau, dtype=float).T)
