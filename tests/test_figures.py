@@ -5,6 +5,7 @@ no offset tick labels; save writes both files."""
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from PIL import Image
 from matplotlib.figure import Figure
 
 from vslib import figures
@@ -275,6 +276,26 @@ def test_saving_lays_the_figure_out_once_and_keeps_its_layout_engine(tmp_path):
     figures.save_figure(fig, "fig99_layout", output_dir=tmp_path)
     assert len(calls) == 1  # not once per draw of the two files
     assert fig.get_layout_engine() is engine
+    plt.close(fig)
+
+
+def test_each_file_is_drawn_once_and_framed_as_a_tight_box(tmp_path):
+    fig, axes = plt.subplots(1, 2, layout="constrained")
+    for ax in axes:
+        ax.plot([0, 1], [0, 1], label="a line")
+        ax.set_title("a title that takes room")
+    fig.legend(loc="outside lower center")
+    draws = []
+    draw = fig.draw
+    fig.draw = lambda renderer: draws.append(1) or draw(renderer)
+    saved = figures.save_figure(fig, "fig99_once", output_dir=tmp_path)
+    assert len(draws) == 3  # one to lay out and measure, one per file (was 5: "tight" measures per file)
+    del fig.draw
+    reference = tmp_path / "reference.png"
+    fig.savefig(reference, dpi=figures.PNG_DPI, bbox_inches="tight")
+    with Image.open(saved.png) as image, Image.open(reference) as tight_image:
+        ours, tight = image.size, tight_image.size
+    assert abs(ours[0] - tight[0]) <= 2 and abs(ours[1] - tight[1]) <= 2, (ours, tight)
     plt.close(fig)
 
 

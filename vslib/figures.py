@@ -39,6 +39,7 @@ import weakref
 from pathlib import Path
 from typing import NamedTuple
 
+import matplotlib as mpl
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.lines import Line2D
@@ -173,19 +174,25 @@ def _show_png(fig, png_path):
 
 @contextlib.contextmanager
 def _layout_once(fig):
-    """Run ``fig``'s layout engine (constrained layout) once and keep its result for the
-    files written inside the block: each ``savefig`` with a tight bounding box draws the
-    figure twice, and the layout is about half of every draw."""
+    """Lay ``fig`` out once and yield its tight bounding box (inches, padded by
+    ``savefig.pad_inches``) for the files written inside the block.
+
+    A ``savefig`` with ``bbox_inches="tight"``, or on a figure with a layout engine
+    (constrained layout), draws the figure twice: once to lay it out and measure it, once
+    to render. Here the layout engine runs once, the box is measured once, and the engine
+    is detached inside the block, so each file costs one draw.
+    """
     engine = fig.get_layout_engine()
-    if engine is None:
-        yield
-        return
     fig.draw_without_rendering()
-    fig.set_layout_engine("none")
+    bbox = fig.get_tightbbox().padded(mpl.rcParams["savefig.pad_inches"])
+    # set_layout_engine(None) detaches the engine only where no rcParam asks for one
+    with mpl.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+        fig.set_layout_engine(None)
     try:
-        yield
+        yield bbox
     finally:
-        fig.set_layout_engine(engine)
+        if engine is not None:
+            fig.set_layout_engine(engine)
 
 
 def save_figure(fig, name, output_dir="figures"):
@@ -217,11 +224,11 @@ def save_figure(fig, name, output_dir="figures"):
     if width is not None:
         old_width, old_height = fig.get_size_inches()
         fig.set_size_inches(width, old_height * width / old_width)
-    with _layout_once(fig):
+    with _layout_once(fig) as bbox:
         if "pdf" in formats:
-            fig.savefig(pdf_path, bbox_inches="tight")
+            fig.savefig(pdf_path, bbox_inches=bbox)
         if "png" in formats:
-            fig.savefig(png_path, dpi=PNG_DPI, bbox_inches="tight")
+            fig.savefig(png_path, dpi=PNG_DPI, bbox_inches=bbox)
     if "png" in formats and _shown_inline():
         _show_png(fig, png_path)
     return SavedFigure(
