@@ -7,7 +7,9 @@ and size, small enough that 120 frames stay under 2 MB, and a player with its fr
 embedded and no CDN reference. No figure is left open with pyplot.
 """
 
+import base64
 import dataclasses
+import io
 import re
 
 import matplotlib.pyplot as plt
@@ -74,6 +76,11 @@ def check_html(anim):
     assert re.search(r'value="once"[^>]*\bchecked\b', html)
     assert not re.search(r'value="(loop|reflect)"[^>]*\bchecked\b', html)
     assert len(html.encode()) < HTML_BYTES_PER_FRAME * anim.n_frames
+    # the player shows the frames themselves: the first embedded PNG is frame 0
+    encoded = re.search(r'data:image/png;base64,([^"]+)"', html).group(1)
+    data = base64.b64decode(re.sub(r"[^A-Za-z0-9+/=]", "", encoded))  # JS line breaks
+    with Image.open(io.BytesIO(data)) as first:
+        np.testing.assert_array_equal(np.asarray(first.convert("RGB")), anim.frame(0))
 
 
 # -- frame selection ---------------------------------------------------------------------
@@ -248,6 +255,34 @@ def test_frames_synthetic(tmp_path):
         rgb = np.asarray(gif.convert("RGB"))
     red = (rgb[..., 0] > 150) & (rgb[..., 1] < 80) & (rgb[..., 2] < 80)
     assert red.sum() > 50
+
+
+def blitted_and_redrawn(make):
+    """Frames of two copies of one animation: drawn by blitting, and by full redraws."""
+    blitted, redrawn = make(), make()
+    assert blitted.animated  # every animate_* function names its moving artists
+    redrawn.animated = ()
+    return blitted.frames(), redrawn.frames()
+
+
+@pytest.mark.parametrize("kind", ["points", "line", "frames"])
+def test_blitted_frames_are_the_redrawn_frames(kind):
+    t, y, goal = synthetic_points(T=8)
+    n = np.array([horizontal(v) for v in np.linspace(400.0, 240.0, 8)])
+    makers = {
+        "points": lambda: animate_image_plane(t, y, goal, WIDTH, HEIGHT, y_predicted=y + 15.0),
+        "line": lambda: animate_image_line(
+            t, n, horizontal(240.0), WIDTH, HEIGHT, n_predicted=n[::-1]
+        ),
+        "frames": lambda: animate_frames(synthetic_images(T=8), t, y=y[:, :2] / 4, yd=goal[0] / 4),
+    }
+    blitted, redrawn = blitted_and_redrawn(makers[kind])
+    assert len(blitted) == len(redrawn) == 8
+    for index, (a, b) in enumerate(zip(blitted, redrawn, strict=True)):
+        # the same picture but where a moving artist crosses the axes frame or a tick
+        differing = np.any(a != b, axis=2).mean()
+        assert differing < 1e-3, f"frame {index}: {differing:.2%} of the pixels differ"
+    assert not np.array_equal(blitted[0], blitted[-1])  # and the frames do change
 
 
 def test_frames_reject_bad_images():

@@ -5,8 +5,8 @@ no offset tick labels; save writes both files."""
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from PIL import Image
 from matplotlib.figure import Figure
+from PIL import Image
 
 from vslib import figures
 from vslib.simulate import STATUSES
@@ -289,7 +289,8 @@ def test_each_file_is_drawn_once_and_framed_as_a_tight_box(tmp_path):
     draw = fig.draw
     fig.draw = lambda renderer: draws.append(1) or draw(renderer)
     saved = figures.save_figure(fig, "fig99_once", output_dir=tmp_path)
-    assert len(draws) == 3  # one to lay out and measure, one per file (was 5: "tight" measures per file)
+    # one to lay out and measure, one per file (was 5: "tight" measured again per file)
+    assert len(draws) == 3
     del fig.draw
     reference = tmp_path / "reference.png"
     fig.savefig(reference, dpi=figures.PNG_DPI, bbox_inches="tight")

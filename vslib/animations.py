@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import math
 import re
+import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
 import matplotlib as mpl
 import numpy as np
-from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter, writers
+from matplotlib.animation import FFMpegWriter, FuncAnimation, HTMLWriter, PillowWriter, writers
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -98,7 +99,10 @@ class ImageAnimation:
     GIF (and an MP4 where ffmpeg is available); `frame` gives one frame as an RGB array.
     The frames are drawn once (`frames`, cached): the GIF is written from them with
     Pillow and the player shows them as images, so a notebook that shows and saves an
-    animation draws each frame once.
+    animation draws each frame once. Given the ``animated`` artists (those ``draw``
+    changes), the rest of the figure is drawn once and each frame draws only them over
+    it (blitting): the same picture, except where an animated artist crosses a static
+    one drawn above it (the axes frame, ticks).
 
     Attributes
     ----------
@@ -107,9 +111,11 @@ class ImageAnimation:
     times : ndarray, shape (n_frames,)
         The time (s) each frame shows.
     fps, dpi : float
+    animated : tuple of matplotlib.artist.Artist
+        The artists ``draw`` changes; empty: every frame is a full redraw.
     """
 
-    def __init__(self, figure, draw, times, fps=FPS, dpi=DPI):
+    def __init__(self, figure, draw, times, fps=FPS, dpi=DPI, animated=()):
         if fps <= 0:
             raise ValueError(f"fps must be positive, not {fps!r}")
         if dpi <= 0:
@@ -119,6 +125,7 @@ class ImageAnimation:
         self.fps = float(fps)
         self.dpi = float(dpi)
         self._draw = draw
+        self.animated = tuple(animated)
         self._html = None
         self._frames = None
 
@@ -160,13 +167,37 @@ class ImageAnimation:
         """Every frame as an RGB array ``(height, width, 3)`` of uint8, drawn once."""
         if self._frames is None:
             canvas = FigureCanvasAgg(self.figure)
+            if self.animated:
+                self._frames = self._blitted_frames(canvas)
+            else:
+                frames = []
+                for index in range(self.n_frames):
+                    self._draw(index)
+                    canvas.draw()
+                    frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+                self._frames = frames
+        return self._frames
+
+    def _blitted_frames(self, canvas):
+        """The frames with the static part of the figure drawn once: per frame, the
+        background is restored and only the animated artists are drawn, by z-order."""
+        order = sorted(self.animated, key=lambda artist: artist.get_zorder())
+        for artist in order:
+            artist.set_animated(True)
+        try:
+            canvas.draw()  # everything but the animated artists
+            background = canvas.copy_from_bbox(self.figure.bbox)
             frames = []
             for index in range(self.n_frames):
+                canvas.restore_region(background)
                 self._draw(index)
-                canvas.draw()
+                for artist in order:
+                    self.figure.draw_artist(artist)
                 frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
-            self._frames = frames
-        return self._frames
+        finally:
+            for artist in order:
+                artist.set_animated(False)
+        return frames
 
     def frame(self, index):
         """Frame ``index`` as an RGB array ``(height, width, 3)`` of uint8."""
@@ -174,36 +205,27 @@ class ImageAnimation:
             raise IndexError(f"frame {index} of an animation of {self.n_frames} frames")
         return self.frames()[index % self.n_frames]
 
-    def _image_animation(self):
-        """A `FuncAnimation` that shows the cached frames as images (cheap to redraw)."""
-        frames = self.frames()
-        height, width = frames[0].shape[:2]
-        figure = Figure(figsize=(width / self.dpi, height / self.dpi), dpi=self.dpi)
-        ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
-        ax.set_axis_off()
-        image = ax.imshow(frames[0], interpolation="nearest")
-
-        def show(index):
-            image.set_data(frames[index])
-            return (image,)
-
-        return FuncAnimation(
-            figure, show, frames=len(frames), interval=1000.0 / self.fps, repeat=False
-        )
+    def _write(self, writer, path):
+        """Feed the cached frames to a matplotlib movie ``writer`` (into ``path``)."""
+        _CachedFrames(self.frames(), self.dpi).write(writer, path)
 
     def html(self):
         """The JS/HTML player: frames embedded as PNG, played once, no CDN reference.
 
-        matplotlib's player (``FuncAnimation.to_jshtml``) loads its button icons from a
-        CDN; that link is replaced by a small stylesheet drawing them with characters.
+        The player is matplotlib's (`matplotlib.animation.HTMLWriter`, as
+        ``FuncAnimation.to_jshtml`` makes it), fed the cached frames; the CDN link of its
+        button icons is replaced by a small stylesheet drawing them with characters.
         """
         if self._html is None:
-            # to_jshtml embeds frames only up to animation.embed_limit (MB): raise it so
-            # that a large animation is never cut silently.
-            with self._rc(), mpl.rc_context({"animation.embed_limit": 200.0}):
-                text = self._image_animation().to_jshtml(
-                    fps=self.fps, embed_frames=True, default_mode="once"
+            with tempfile.TemporaryDirectory() as folder, self._rc():
+                # PNG frames (the rc above); embed_limit (MB) raised so that a large
+                # animation is never cut silently
+                writer = HTMLWriter(
+                    fps=self.fps, embed_frames=True, default_mode="once", embed_limit=200.0
                 )
+                path = Path(folder) / "player.html"
+                self._write(writer, path)
+                text = path.read_text(encoding="utf-8")
             text = _STYLESHEET_LINK.sub("", text)
             self._html = f'<div class="vslib-animation">{_ICON_STYLE}{text}</div>'
         return self._html
@@ -217,7 +239,11 @@ class ImageAnimation:
         output_dir = Path(output_dir)
         output_dir.mkdir(parents=True, exist_ok=True)
         gif = output_dir / f"{name}.gif"
-        images = [Image.fromarray(frame) for frame in self.frames()]
+        # one palette per frame by fast octree: a few of these plots' colours, not photos
+        images = [
+            Image.fromarray(frame).quantize(method=Image.Quantize.FASTOCTREE)
+            for frame in self.frames()
+        ]
         images[0].save(
             gif,
             save_all=True,
@@ -228,11 +254,44 @@ class ImageAnimation:
         mp4 = None
         if writers.is_available("ffmpeg"):
             mp4 = output_dir / f"{name}.mp4"
-            with self._rc():
-                self._image_animation().save(
-                    mp4, writer=FFMpegWriter(fps=self.fps, codec="h264"), dpi=self.dpi
-                )
+            self._write(FFMpegWriter(fps=self.fps, codec="h264"), mp4)
         return SavedAnimation(gif, mp4)
+
+
+class _CachedFrames:
+    """Cached frames posed as the figure a matplotlib movie writer saves: ``savefig``
+    writes the current frame (raw RGBA for a pipe, else through Pillow) instead of
+    drawing one."""
+
+    def __init__(self, frames, dpi):
+        self.frames = frames
+        self.dpi = dpi
+        height, width = frames[0].shape[:2]
+        self._inches = np.array([width / dpi, height / dpi])
+        self._index = 0
+
+    def get_size_inches(self):
+        return self._inches.copy()
+
+    def set_size_inches(self, width, height=None, forward=True):
+        # writers call it with the size they read (h264 wants even pixel counts, which
+        # _new_figure gives); any other size would need a new drawing
+        if not np.allclose([width, height], self._inches):
+            raise ValueError(f"the frames are {self._inches} in, not ({width}, {height})")
+
+    def savefig(self, sink, format=None, dpi=None, **kwargs):
+        frame = self.frames[self._index]
+        if format == "rgba":
+            alpha = np.full(frame.shape[:2] + (1,), 255, dtype=np.uint8)
+            sink.write(np.concatenate([frame, alpha], axis=2).tobytes())
+        else:
+            Image.fromarray(frame).save(sink, format=format)
+
+    def write(self, writer, path):
+        with writer.saving(self, path, self.dpi):
+            for index in range(len(self.frames)):
+                self._index = index
+                writer.grab_frame()
 
 
 def save_animation(anim, name, output_dir="figures"):
@@ -537,7 +596,8 @@ def animate_image_plane(
 
     draw(0)
     fig.tight_layout()
-    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi)
+    moving = [a for group in artists for a in group if a is not None] + [label]
+    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi, animated=moving)
 
 
 # -- the image plane: a line -----------------------------------------------------------
@@ -648,7 +708,7 @@ def animate_image_line(
 
     draw(0)
     fig.tight_layout()
-    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi)
+    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi, animated=[current, guess, label])
 
 
 # -- rendered camera images ------------------------------------------------------------
@@ -704,10 +764,10 @@ def animate_frames(
     ax.set_xlim(-0.5, width - 0.5)
     ax.set_ylim(height - 0.5, -0.5)
     colours = _colours()
-    rings = []
+    rings, goals = [], []
     if goal is not None:
         for s, g in enumerate(goal):
-            ax.plot(*g, "s", mfc="none", mec=colours[s % len(colours)], ms=10, mew=2.0)
+            goals += ax.plot(*g, "s", mfc="none", mec=colours[s % len(colours)], ms=10, mew=2.0)
     if path is not None:
         for s in range(path.shape[1]):
             colour = colours[s % len(colours)]
@@ -724,4 +784,6 @@ def animate_frames(
 
     draw(0)
     fig.tight_layout()
-    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi)
+    # the picture changes, and what is drawn over it (goals, frame) is drawn again over it
+    over = [picture, *goals, *rings, *ax.spines.values(), label]
+    return ImageAnimation(fig, draw, times, fps=fps, dpi=dpi, animated=over)
