@@ -54,8 +54,11 @@ test-fast: venv
 # that halves the time); each is named as it starts and as it ends. The longest ones
 # start first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
 FIGURES_ORDER := 06_baselines 07_robustness 05_pybullet 08_identifiability 01_one_point 04_six_dof 03_line 02_three_points
+# After the default run, every number the README quotes is checked against the new
+# summaries (docs/numbers.yaml, docs/numbers.py): a run that changes one fails here.
 figures: venv
 	$(BIN)/vslib notebooks -j 2 $(if $(strip $(NOTEBOOKS_ARGS)),$(NOTEBOOKS_ARGS),$(FIGURES_ORDER))
+	$(if $(strip $(NOTEBOOKS_ARGS)),,$(BIN)/python docs/numbers.py figures/summaries)
 
 # The README shows a few of the figures from docs/img/ (committed, about 1 MB); after
 # `make figures`, this refreshes them from figures/.

@@ -1,0 +1,97 @@
+# The numbers the README quotes, each tied to the full-size run that gives it: `in` the
+# document, its `text` with {placeholders}, `from` the notebook whose summary.json holds the
+# values, and each value as `key[:format]` (docs/numbers.py explains the syntax).
+# `make figures` checks every phrase against the new summaries (python docs/numbers.py);
+# tests/test_docs_numbers.py checks that every phrase is still in its document.
+
+# -- Prop. 3 and the 3-DOF arm (notebook 01) ---------------------------------------------
+- in: README.md
+  text: "at most **{generic} of the {n}** parameters are identifiable"
+  from: 01_one_point
+  values: {generic: generic_identifiability_rank, n: n_params}
+- in: README.md
+  text: "{frames} frames along a servo trajectory identify far fewer ({rank} in the continuous run of experiment A, {sampled} in the sampled one)"
+  from: 01_one_point
+  values: {frames: n_frames, rank: "identifiability_rank_by_mode/continuous", sampled: "identifiability_rank_by_mode/sampled"}
+- in: README.md
+  text: "the sampled mode with all four gains multiplied by `{scale}`"
+  from: 01_one_point
+  values: {scale: "sampled_gain_scale:.0e"}
+
+# -- lines (notebook 03) -------------------------------------------------------------------
+- in: README.md
+  text: "At most {six} can be identified on a generic 6-DOF arm"
+  from: 03_line
+  values: {six: rank_minimal_6dof}
+- in: README.md
+  text: "and {three} on the paper's 3-DOF arm; the paper's {paper}"
+  from: 03_line
+  values: {three: rank_paper, paper: n_params_paper}
+- in: README.md
+  text: "taken literally, B = 5 moves the joints at about {speed} rad/s"
+  from: 03_line
+  values: {speed: "joint_speed_scale_at_B5_rad_s:.1e"}
+- in: README.md
+  text: "instead of {t} s to reach 1 px"
+  from: 03_line
+  values: {t: "time_to_1px_s:.1f"}
+- in: README.md
+  text: "only about a quarter ({pct} %) of forward-facing configurations see it"
+  from: 03_line
+  values: {pct: "estimate_visible_fraction_forward*100:.0f"}
+- in: README.md
+  text: "({cm} cm and {deg} deg from it)"
+  from: 03_line
+  values: {cm: "estimate_distance_to_true_line_m*100:.1f", deg: "estimate_angle_to_true_line_deg:.1f"}
+
+# -- three points (notebook 02) ------------------------------------------------------------
+- in: README.md
+  text: "the final errors are {low}-{high} px after 5 s"
+  from: 02_three_points
+  values: {low: "final_error_per_point_px[min]:.2f", high: "final_error_per_point_px[max]:.2f"}
+- in: README.md
+  text: "the arm stops {dq} rad from the desired joints along a direction the image barely sees (time constant {tau} s)"
+  from: 02_three_points
+  values: {dq: "final_joint_error:.3f", tau: "slowest_time_constant_s:.0f"}
+- in: README.md
+  text: "with the true parameters the run ends at {px} px"
+  from: 02_three_points
+  values: {px: "calibrated_final_error_px:.2f"}
+- in: README.md
+  text: "both end at {px} px"
+  from: 02_three_points
+  values: {px: "other_start_final_error_px:.2f"}
+- in: README.md
+  text: "both end at {px} px"
+  from: 02_three_points
+  values: {px: "other_start_calibrated_final_error_px:.2f"}
+- in: README.md
+  text: "{frames} frames identify {rank} of the {n} shared parameters"
+  from: 02_three_points
+  values: {frames: n_frames, rank: identifiability_rank, n: n_params}
+
+# -- the PUMA 560 (notebook 04) ------------------------------------------------------------
+- in: README.md
+  text: "(slowest time constants at the goal {slow} s and {next} s; {px} px after 8 s)"
+  from: 04_six_dof
+  values: {slow: "time_constants_s[0]:.0f", next: "time_constants_s[1]:.0f", px: "final_error_px:.1f"}
+- in: README.md
+  text: "a point's error climbs back by up to {rise} px"
+  from: 04_six_dof
+  values: {rise: "largest_error_rise_px:.0f"}
+- in: README.md
+  text: "they are below 1 px from {t} s on ({px} px at 8 s)"
+  from: 04_six_dof
+  values: {t: "stiff_visual_gains/time_to_1px_s:.1f", px: "stiff_visual_gains/final_error_px:.2f"}
+- in: README.md
+  text: "Random frames reach the full rank {rank} with 15 frames"
+  from: 04_six_dof
+  values: {rank: "random_ranks/spread 0.05, 15 frames"}
+- in: README.md
+  text: "({rank} with the {frames} stored frames)"
+  from: 04_six_dof
+  values: {rank: identifiability_rank, frames: n_frames}
+- in: README.md
+  text: "(largest stable common gain scale {scale} for the links alone)"
+  from: 04_six_dof
+  values: {scale: "max_stable_gain_scale:.1e"}
