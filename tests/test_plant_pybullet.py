@@ -196,6 +196,51 @@ def test_rendered_closed_loop_measures_the_point_within_a_third_of_a_pixel(sampl
     assert plant.realtime_factor > 0
 
 
+@pytest.mark.parametrize("experiment", ["one_point", "three_points", "six_dof"])
+def test_marker_windows_give_the_pixels_of_the_whole_image(experiment, rng):
+    from vslib.plant_pybullet.scene import POINT_COLOURS
+    from vslib.vision import colour_mask
+
+    system = build_point_system(CONFIG.parent / f"{experiment}.yaml")
+    with Scene.for_system(system) as world:
+        seen = 0
+        for _ in range(12):
+            world.reset(system.q0 + rng.normal(0.0, 0.02, system.arm.n))
+            full, windowed = world.render(), world.render_markers()
+            inside = np.any(windowed != 255, axis=2)
+            # the rendered windows hold the full image's pixels (but for rare single levels)
+            if inside.any():
+                assert np.mean(np.any(windowed != full, axis=2)[inside]) < 1e-3
+            for s in range(len(world.marker_positions)):
+                mask = colour_mask(full, POINT_COLOURS[s])
+                seen += bool(mask.any())
+                np.testing.assert_array_equal(colour_mask(windowed, POINT_COLOURS[s]), mask)
+        assert seen >= 8  # the markers were in view, not only absent from both images
+        np.testing.assert_array_equal(world.render_markers(), world.render_markers())
+
+
+def test_a_scene_with_a_bar_renders_the_whole_image_for_points(system):
+    with Scene.for_system(system, lines=[([0.3, 0.0, 0.2], [0.0, 1.0, 0.0])]) as world:
+        world.reset(system.q0)
+        assert world.marker_windows() is None
+        np.testing.assert_array_equal(world.render_markers(), world.render())
+
+
+def test_windowed_rendering_leaves_a_closed_loop_run_unchanged(cfg, monkeypatch):
+    system = build_point_system(CONFIG.parent / "three_points.yaml").with_gains(
+        cfg.sampled.gain_scale
+    )
+    sensing = SensingOptions.ideal(features="rendered")
+    windowed = simulate_pybullet(system, duration=0.3, sensing=sensing.replace(render_windows=True))
+    calls = []
+    monkeypatch.setattr(Scene, "render_markers", lambda *a: calls.append(1))
+    whole = simulate_pybullet(system, duration=0.3, sensing=sensing)
+    assert not calls  # off by default
+    assert windowed.status == whole.status == "completed"
+    for name in ("q", "y", "y_detected", "tau", "theta_hat"):
+        np.testing.assert_array_equal(getattr(windowed, name), getattr(whole, name))
+
+
 def test_result_round_trip(sampled_system, tmp_path):
     plant = simulate_pybullet(sampled_system, duration=0.09, sensing=SensingOptions.ideal())
     plant.save(tmp_path)

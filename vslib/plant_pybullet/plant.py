@@ -111,6 +111,12 @@ class PointMeasurement:
     behind = "a point is behind the camera"
     left = "a point left the image"
 
+    @staticmethod
+    def capture(scene, windows=False):
+        """The image the trackers read: the whole camera image, or with ``windows`` only
+        the markers' windows (`Scene.render_markers`; ``SensingOptions.render_windows``)."""
+        return scene.render_markers() if windows else scene.render()
+
     def __init__(self, system, tracker_options):
         self.trackers = [
             BlobTracker(POINT_COLOURS[s % len(POINT_COLOURS)], **tracker_options)
@@ -140,6 +146,12 @@ class LineMeasurement:
     kind = "line"
     behind = "the line's reference point is behind the camera"
     left = "the line left the image"
+
+    @staticmethod
+    def capture(scene, windows=False):
+        """The image the tracker reads: the whole camera image (a bar crosses the view,
+        so ``windows`` is not used)."""
+        return scene.render()
 
     def __init__(self, system, tracker_options):
         self.tracker = LineTracker(LINE_COLOUR, **tracker_options)
@@ -247,7 +259,7 @@ class PybulletPlant:
             captured = true_image
         else:
             tick = time.perf_counter()
-            rgb = self.scene.render()
+            rgb = measurement.capture(self.scene, self.sensing.render_windows)
             tock = time.perf_counter()
             try:
                 captured = measurement.detect(rgb)

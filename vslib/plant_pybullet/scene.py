@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import invert_transform
+from ..camera import Camera, invert_transform
 from ..systems import LineServoSystem
 from ..urdf import import_pybullet, load_torque_controlled, write_urdf
 
@@ -35,6 +35,9 @@ PHYSICS_DT = 1e-3
 #: Offsets (px) of TinyRenderer's pixel grid against the pinhole model (see module doc).
 ROW_OFFSET = 1.0
 COLUMN_OFFSET = 0.0
+#: Pixels added around each point marker's apparent radius by `Scene.marker_windows`: more
+#: than the coarse search step of `vslib.vision.blob_centroid` and the pixel-grid offsets.
+WINDOW_PAD_PX = 12
 #: Colours of the point markers, as the channels that are "on" (see `vslib.vision`).
 POINT_COLOURS = ("r", "g", "rb", "rg", "gb")
 #: Colour of the line bars.
@@ -181,6 +184,7 @@ class Scene:
         except Exception:
             self.close()
             raise
+        self._row_offset, self._col_offset = float(row_offset), float(col_offset)
         self.projection = opengl_projection(camera, self.near, self.far, row_offset, col_offset)
         self._projection_list = self.projection.T.ravel().tolist()
 
@@ -203,7 +207,8 @@ class Scene:
             self.body = load_torque_controlled(p, path, cid)
         self.joints = list(range(self.n))
         self.ee_link = self.n  # the fixed "ee" link: DH frame n
-        self.point_bodies = []
+        self.point_bodies, self.marker_positions = [], []
+        self.sphere_radius = float(sphere_radius)
         markers = np.asarray(points, dtype=float).reshape(-1, 3)
         for s, x in enumerate(markers):
             shape = p.createVisualShape(
@@ -212,6 +217,7 @@ class Scene:
                 rgbaColor=_RGBA[POINT_COLOURS[s % len(POINT_COLOURS)]],
                 physicsClientId=cid,
             )
+            self.marker_positions.append(x.copy())
             self.point_bodies.append(
                 p.createMultiBody(
                     baseMass=0.0,
@@ -324,6 +330,7 @@ class Scene:
 
     def set_marker_position(self, index, x):
         """Move point marker ``index`` to the base-frame position ``x`` (tests, occlusions)."""
+        self.marker_positions[index] = np.asarray(x, dtype=float).copy()
         self._p.resetBasePositionAndOrientation(
             self.point_bodies[index],
             np.asarray(x, dtype=float).tolist(),
@@ -421,6 +428,83 @@ class Scene:
         )
         shape = (self.camera.height, self.camera.width, 4)
         return np.asarray(rgba, dtype=np.uint8).reshape(shape)[..., :3]
+
+    def marker_windows(self, camera_pose=None, pad=WINDOW_PAD_PX):
+        """Pixel windows ``(r0, r1, c0, c1)`` that hold the image of each point marker.
+
+        Each marker's centre is projected with the rendering camera's own matrices; the
+        half-width is the sphere's apparent radius ``f R / (z - R)`` (``f`` the larger focal
+        length in pixels), times 1.5 for the elongation of an off-axis sphere, plus ``pad``
+        pixels. Windows are clipped to the image (one outside it is dropped). None where
+        a window cannot be trusted: a marker within twice its radius of the near plane,
+        or a scene with line bars (another coloured object the windows would miss).
+        """
+        if self.line_bodies or not self.marker_positions:
+            return None
+        pose = self.camera_pose() if camera_pose is None else camera_pose
+        width, height = self.camera.width, self.camera.height
+        view = opengl_view(pose)
+        focal = 0.5 * max(self.projection[0, 0] * width, self.projection[1, 1] * height)
+        radius = self.sphere_radius
+        windows = []
+        for x in self.marker_positions:
+            eye = view @ np.r_[x, 1.0]
+            depth = -eye[2]  # OpenGL looks down -z
+            if depth - radius <= self.near + radius:
+                return None
+            clip = self.projection @ eye
+            u = (clip[0] / clip[3] + 1.0) * 0.5 * width
+            v = (1.0 - clip[1] / clip[3]) * 0.5 * height
+            half = 1.5 * focal * radius / (depth - radius) + pad
+            r0, r1 = max(math.floor(v - half), 0), min(math.ceil(v + half) + 1, height)
+            c0, c1 = max(math.floor(u - half), 0), min(math.ceil(u + half) + 1, width)
+            if r0 < r1 and c0 < c1:
+                windows.append((r0, r1, c0, c1))
+        return windows
+
+    def render_markers(self, camera_pose=None):
+        """The camera image (H, W, 3) uint8 rendered only in the `marker_windows`, white
+        elsewhere: what a point marker's detection sees, at a fraction of `render`'s cost.
+
+        A window is rendered by the same camera with its principal point shifted, so its
+        pixels are those of the full image (tested: identical but for rare single-level
+        differences on an edge). Falls back to `render` where `marker_windows` is None.
+        """
+        pose = self.camera_pose() if camera_pose is None else camera_pose
+        windows = self.marker_windows(pose)
+        if windows is None:
+            return self.render(pose)
+        self._place_housing(pose)
+        camera = self.camera
+        image = np.full((camera.height, camera.width, 3), 255, dtype=np.uint8)
+        view = opengl_view(pose).T.ravel().tolist()
+        for r0, r1, c0, c1 in windows:
+            window = Camera(
+                camera.au,
+                camera.av,
+                camera.u0 - c0,
+                camera.v0 - r0,
+                camera.T_ec,
+                width=c1 - c0,
+                height=r1 - r0,
+                skew=camera.skew,
+            )
+            projection = opengl_projection(
+                window, self.near, self.far, self._row_offset, self._col_offset
+            )
+            _, _, rgba, _, _ = self._p.getCameraImage(
+                c1 - c0,
+                r1 - r0,
+                viewMatrix=view,
+                projectionMatrix=projection.T.ravel().tolist(),
+                renderer=self._p.ER_TINY_RENDERER,
+                shadow=0,
+                flags=self._p.ER_NO_SEGMENTATION_MASK,
+                physicsClientId=self.client,
+            )
+            pixels = np.asarray(rgba, dtype=np.uint8).reshape(r1 - r0, c1 - c0, 4)
+            image[r0:r1, c0:c1] = pixels[..., :3]
+        return image
 
     def render_overview(self, eye, target, width=800, height=600, fov_deg=40.0, up=(0, 0, 1)):
         """An outside view of the whole setup (arm, camera, features), RGB (H, W, 3).

@@ -85,6 +85,12 @@ class SensingOptions:
         pair an image with the joints read when it was taken (a time-stamped camera).
     torque_limits : ndarray or None
         Symmetric limits (N m) on the applied torque (`torque_limits_from_power`).
+    render_windows : bool
+        With rendered point features, render only a window around each marker
+        (`vslib.plant_pybullet.Scene.render_markers`) instead of the whole image: about
+        ten times cheaper, the same pixels but for a rare edge pixel of a marker (a
+        0.02 px change of one centroid now and then). Off by default; the one-option
+        runs of `sensing_variants` use it. A line is always measured on the whole image.
     """
 
     features: str = "rendered"
@@ -94,6 +100,7 @@ class SensingOptions:
     pixel_noise_std: float = 0.0
     camera_latency_frames: int = 0
     torque_limits: np.ndarray | None = None
+    render_windows: bool = False
 
     def __post_init__(self):
         if self.features not in SENSING_FEATURES:
@@ -149,8 +156,12 @@ class SensingOptions:
 
 def sensing_variants(full, pixel_noise_std=0.5):
     """One option at a time: ideal sensing (rendered features), each option of ``full``
-    alone, then all of ``full``. Returns ``{label: SensingOptions}``."""
-    ideal = SensingOptions.ideal(features="rendered")
+    alone, then all of ``full``. Returns ``{label: SensingOptions}``.
+
+    The one-option runs render only the markers' windows (``render_windows``: none of
+    them is sensitive to a rare edge pixel, tested); "all of the config" is ``full``
+    itself, whose chattering run is (it ends at another error after one pixel's change)."""
+    ideal = SensingOptions.ideal(features="rendered").replace(render_windows=True)
     return {
         "ideal joints, rendered image": ideal,
         "encoder quantization": ideal.replace(encoder_resolution=full.encoder_resolution),
