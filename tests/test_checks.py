@@ -348,3 +348,36 @@ def test_identifiable_subspace_has_the_generic_rank_and_ignores_unseen_direction
     seen = vt[0]
     assert subspace.relative_error(system.theta, system.theta + size * seen) > 1e-3
     assert subspace.relative_error(system.theta, system.theta_hat0) > 0.1
+
+
+# -- the stacked forms against one sample at a time ---------------------------------------
+EXPERIMENTS_DIR = Path(__file__).resolve().parents[1] / "data" / "experiments"
+
+
+@pytest.mark.parametrize("experiment", ["one_point", "three_points", "six_dof"])
+def test_ranks_along_are_the_ranks_of_each_sample(experiment):
+    system = build_point_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
+    result = simulate(system, mode="continuous", duration=0.3)
+    rank_a, rank_x = vslib.checks.ranks_along(system, result)
+    n = system.arm.n
+    for i in range(0, result.t.size, 7):
+        interaction = system.feature.interaction_matrix(result.q[i], result.y[i], system.theta)
+        jac = system.feature.point_jacobian(result.q[i], system.points).reshape(-1, 3, n)
+        assert rank_a[i] == min(np.linalg.matrix_rank(b) for b in interaction.reshape(-1, 2, n))
+        assert rank_x[i] == min(np.linalg.matrix_rank(b) for b in jac)
+
+
+@pytest.mark.parametrize("experiment, count", [("one_point", 40), ("six_dof", 30)])
+def test_random_frames_keep_the_configurations_drawn_one_at_a_time(experiment, count):
+    system = build_point_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
+    ours, reference = np.random.default_rng(5), np.random.default_rng(5)
+    frame_q, frame_y = vslib.checks.random_frames(system, count, ours)
+    kept = []
+    while len(kept) < count:
+        q = system.q0 + reference.uniform(-0.3, 0.3, size=system.arm.n)
+        image, depth = system.measure(q)
+        if np.all(depth > 0) and system.image_clearance(image) >= 0:
+            kept.append(q)
+    np.testing.assert_array_equal(frame_q, kept)
+    np.testing.assert_array_equal(frame_y, [system.measure(q)[0] for q in kept])
+    assert ours.random() == reference.random()  # the generator is left where the loop leaves it

@@ -7,6 +7,7 @@ Checks read arrays (a `SimulationResult`) and return numbers; they never plot.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose, lift_line_pose_batch
 from .lyapunov import FrameTerms
 from .points import lift_pose_batch
+from .robots import inverse_pose_derivatives_batch
 from .simulate import STOP_STATUSES, simulate
 from .systems import LineServoSystem
 
@@ -78,19 +80,40 @@ def random_frames(system, n_frames, rng, spread=0.3):
 
     Returns ``(frame_q, frame_y)``. Used for the generic identifiability rank: frames far
     apart, as opposed to the frames a servo trajectory provides.
+
+    The candidates ``q0 + U(-spread, spread)`` are drawn one configuration after the
+    other from ``rng``, the first ``n_frames`` in view are kept, and ``rng`` is left just
+    after the last one kept. A point system tests blocks of candidates at once
+    (`PointServoSystem.measure_batch`), a line system one by one; both keep the same
+    configurations.
     """
-    frame_q, frame_y = [], []
-    tries = 0
+    n_frames, n = int(n_frames), system.arm.n
+    limit = 1000 * n_frames
+    batched = hasattr(system, "image_clearance_batch")
+    frame_q, tries = [], 0
     while len(frame_q) < n_frames:
-        tries += 1
-        if tries > 1000 * n_frames:
+        if tries >= limit:
             raise RuntimeError("could not find configurations that keep the points in view")
-        q = system.q0 + rng.uniform(-spread, spread, size=system.arm.n)
-        image, depth = system.measure(q)
-        if np.all(depth > 0) and system.image_clearance(image) >= 0:
-            frame_q.append(q)
-            frame_y.append(image)
-    return np.array(frame_q), np.array(frame_y)
+        if not batched:
+            tries += 1
+            q = system.q0 + rng.uniform(-spread, spread, size=n)
+            image, depth = system.measure(q)
+            if np.all(depth > 0) and system.image_clearance(image) >= 0:
+                frame_q.append(q)
+            continue
+        size = min(max(64, 4 * (n_frames - len(frame_q))), limit - tries)
+        candidates = system.q0 + copy.deepcopy(rng).uniform(-spread, spread, size=(size, n))
+        images, depths = system.measure_batch(candidates)
+        in_view = np.all(depths > 0, axis=1) & (system.image_clearance_batch(images) >= 0)
+        kept = np.flatnonzero(in_view)[: n_frames - len(frame_q)]
+        used = size if len(frame_q) + kept.size < n_frames else int(kept[-1]) + 1
+        rng.uniform(-spread, spread, size=(used, n))  # advance rng past the candidates used
+        frame_q.extend(candidates[kept])
+        tries += used
+    frame_q = np.array(frame_q).reshape(-1, n)
+    # the images of the kept configurations as one at a time gives them (same bits)
+    frame_y = np.array([system.measure(q)[0] for q in frame_q])
+    return frame_q, frame_y
 
 
 def held_out_poses(system, count=200, seed=0, spread=0.3):
@@ -275,19 +298,23 @@ def ranks_along(system, result):
     """Ranks of ``A`` (Property 3) and ``d(R x + xi)/dq`` (Prop. 1) at each logged sample.
 
     Returns ``(rank_A, rank_dXdq)``, arrays of shape ``(T,)`` (the smallest over points).
+    Both matrices are built for every sample at once (`PointFeature.closed_loop_terms_batch`,
+    `vslib.robots.inverse_pose_derivatives_batch`) and ranked as one stack, with
+    ``numpy.linalg.matrix_rank``'s tolerance for each matrix.
     """
     feature = system.feature
-    rank_a = np.empty(result.t.size, dtype=int)
-    rank_x = np.empty(result.t.size, dtype=int)
-    for i, q in enumerate(result.q):
-        image = result.y[i]
-        interaction = feature.interaction_matrix(q, image, system.theta).reshape(
-            -1, 2, system.arm.n
-        )
-        rank_a[i] = min(np.linalg.matrix_rank(block) for block in interaction)
-        jac = np.reshape(feature.point_jacobian(q, system.points), (-1, 3, system.arm.n))
-        rank_x[i] = min(np.linalg.matrix_rank(block) for block in jac)
-    return rank_a, rank_x
+    count, n_points = result.t.size, feature.n_points
+    if count == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    Q = np.asarray(result.q, dtype=float)
+    images = np.asarray(result.y, dtype=float).reshape(count, n_points, 2)
+    interaction, _, _ = feature.closed_loop_terms_batch(Q, images, system.theta)
+    _, _, d_rotation, d_xi = inverse_pose_derivatives_batch(system.arm, Q)
+    points = np.asarray(system.points, dtype=float).reshape(n_points, 3)
+    jac = np.einsum("tkjl,sl->tsjk", d_rotation, points) + d_xi.transpose(0, 2, 1)[:, None]
+    rank_a = np.linalg.matrix_rank(interaction).min(axis=1)
+    rank_x = np.linalg.matrix_rank(jac).min(axis=1)
+    return rank_a.astype(int), rank_x.astype(int)
 
 
 def lyapunov_checks(result):

@@ -146,6 +146,17 @@ class PointServoSystem(ServoSystem):
         depth = homogeneous[..., 2]
         return homogeneous[..., :2] / depth[..., None], depth
 
+    def image_clearance_batch(self, images):
+        """`image_clearance` of each row of ``images`` (T, S, 2): ``(T,)`` px."""
+        images = np.asarray(images, dtype=float)
+        width, height = self.camera.width, self.camera.height
+        u, v = images[..., 0], images[..., 1]
+        nearest = np.minimum(
+            np.minimum(u.min(axis=-1), width - u.max(axis=-1)),
+            np.minimum(v.min(axis=-1), height - v.max(axis=-1)),
+        )
+        return nearest - self.image_margin
+
     def image_clearance(self, image):
         """Smallest distance (px) of the image points to the border, less the margin."""
         width, height = self.camera.width, self.camera.height
