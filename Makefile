@@ -90,6 +90,7 @@ bench: venv
 	$(BIN)/python benchmarks/bench_batched.py
 	$(BIN)/python benchmarks/bench_sweeps.py
 	$(BIN)/python benchmarks/bench_baselines.py
+	$(BIN)/python benchmarks/bench_outputs.py
 
 lint: venv
 	$(BIN)/ruff check .

@@ -135,3 +135,31 @@ def assemble_per_sample(system, frames, t, states, status, message, mode, wall, 
         wall_time_s=wall,
         **arrays,
     )
+
+
+def ranks_per_sample(system, result):
+    """`vslib.checks.ranks_along` one sample at a time: the smallest rank over the points
+    of ``A`` (``feature.interaction_matrix``) and of ``d(R x + xi)/dq``
+    (``feature.point_jacobian``) at each logged sample."""
+    feature, n = system.feature, system.arm.n
+    rank_a = np.empty(result.t.size, dtype=int)
+    rank_x = np.empty(result.t.size, dtype=int)
+    for i, q in enumerate(result.q):
+        interaction = feature.interaction_matrix(q, result.y[i], system.theta).reshape(-1, 2, n)
+        rank_a[i] = min(np.linalg.matrix_rank(block) for block in interaction)
+        jac = np.reshape(feature.point_jacobian(q, system.points), (-1, 3, n))
+        rank_x[i] = min(np.linalg.matrix_rank(block) for block in jac)
+    return rank_a, rank_x
+
+
+def random_frames_one_at_a_time(system, n_frames, rng, spread=0.3):
+    """`vslib.checks.random_frames` one candidate at a time: ``q0 + U(-spread, spread)``
+    drawn from ``rng``, kept when every point is in front of the camera and in the image."""
+    frame_q, frame_y = [], []
+    while len(frame_q) < n_frames:
+        q = system.q0 + rng.uniform(-spread, spread, size=system.arm.n)
+        image, depth = system.measure(q)
+        if np.all(depth > 0) and system.image_clearance(image) >= 0:
+            frame_q.append(q)
+            frame_y.append(image)
+    return np.array(frame_q), np.array(frame_y)

@@ -3,6 +3,7 @@
 `lyapunov_checks` and `error_rise`."""
 
 import dataclasses
+import sys
 import types
 from pathlib import Path
 
@@ -26,6 +27,9 @@ from vslib.errors import GainError, ShapeError, SimulationInputError
 from vslib.experiments import build_point_system, build_system
 from vslib.robots import PaperArm
 from vslib.simulate import STOP_STATUSES, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from per_sample_reference import random_frames_one_at_a_time, ranks_per_sample  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -358,13 +362,11 @@ EXPERIMENTS_DIR = Path(__file__).resolve().parents[1] / "data" / "experiments"
 def test_ranks_along_are_the_ranks_of_each_sample(experiment):
     system = build_point_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
     result = simulate(system, mode="continuous", duration=0.3)
-    rank_a, rank_x = vslib.checks.ranks_along(system, result)
-    n = system.arm.n
-    for i in range(0, result.t.size, 7):
-        interaction = system.feature.interaction_matrix(result.q[i], result.y[i], system.theta)
-        jac = system.feature.point_jacobian(result.q[i], system.points).reshape(-1, 3, n)
-        assert rank_a[i] == min(np.linalg.matrix_rank(b) for b in interaction.reshape(-1, 2, n))
-        assert rank_x[i] == min(np.linalg.matrix_rank(b) for b in jac)
+    ours = vslib.checks.ranks_along(system, result)
+    reference = ranks_per_sample(system, result)
+    np.testing.assert_array_equal(ours[0], reference[0])
+    np.testing.assert_array_equal(ours[1], reference[1])
+    assert ours[0].min() == 2 and ours[1].min() == 3
 
 
 @pytest.mark.parametrize("experiment, count", [("one_point", 40), ("six_dof", 30)])
@@ -372,12 +374,7 @@ def test_random_frames_keep_the_configurations_drawn_one_at_a_time(experiment, c
     system = build_point_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
     ours, reference = np.random.default_rng(5), np.random.default_rng(5)
     frame_q, frame_y = vslib.checks.random_frames(system, count, ours)
-    kept = []
-    while len(kept) < count:
-        q = system.q0 + reference.uniform(-0.3, 0.3, size=system.arm.n)
-        image, depth = system.measure(q)
-        if np.all(depth > 0) and system.image_clearance(image) >= 0:
-            kept.append(q)
-    np.testing.assert_array_equal(frame_q, kept)
-    np.testing.assert_array_equal(frame_y, [system.measure(q)[0] for q in kept])
+    kept_q, kept_y = random_frames_one_at_a_time(system, count, reference)
+    np.testing.assert_array_equal(frame_q, kept_q)
+    np.testing.assert_array_equal(frame_y, kept_y)
     assert ours.random() == reference.random()  # the generator is left where the loop leaves it
