@@ -262,6 +262,10 @@ def test_study_calls_and_format_table(grid):
         "policies",
     }
     assert all(callable(function) for function, _ in calls.values())
+    # handed out costliest first, every study ranked
+    every = vb.study_calls(grid)
+    assert list(every) == list(vb.STUDY_ORDER)
+    assert list(calls) == [name for name in vb.STUDY_ORDER if name in calls]
     text = vb.format_table(
         {"adaptive": {"status": "converged", "time_to_1px_s": None, "final_error_px": 0.0625}},
         {"status": "status", "time_to_1px_s": "t", "final_error_px": "px"},

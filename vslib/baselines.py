@@ -801,6 +801,14 @@ def format_table(rows, columns=None, label="controller"):
 # -- notebook 06: every study at once ---------------------------------------------------------
 #: The experiments of the tables, in the order of the notebook.
 EXPERIMENTS = ("A", "B", "C", "six_dof")
+#: The studies of `study_calls` from the costliest down (CPU seconds at full size, measured
+#: one at a time: timing 16, p3p 12, six_dof 7, roa_rotation 7, noise 6, sweep 4, the rest
+#: 3 or less), so that `in_workers` hands out the long ones first and its workers finish
+#: close together.
+STUDY_ORDER = (
+    "timing", "p3p", "six_dof", "roa_rotation", "noise", "sweep", "roa_intrinsics",
+    "roa_x_hat", "C", "B", "A", "policies", "chart",
+)  # fmt: skip
 
 
 def study_calls(
@@ -814,7 +822,7 @@ def study_calls(
     timing=True,
 ):
     """The independent studies of notebook 06 as ``{name: (function, kwargs)}`` for
-    `in_workers`, the longest first.
+    `in_workers`, the longest first (`STUDY_ORDER`).
 
     ``A`` (the table of experiment A) is always included; ``timing`` adds the readings of
     the paper's timing (`vslib.multirate.timing_study`), the stability chart
@@ -870,7 +878,8 @@ def study_calls(
                 "seed": seed,
             },
         )
-    return calls
+    rank = {name: index for index, name in enumerate(STUDY_ORDER)}
+    return dict(sorted(calls.items(), key=lambda item: rank.get(item[0], len(rank))))
 
 
 def merge_roa(studies):
