@@ -467,8 +467,10 @@ class Scene:
         elsewhere: what a point marker's detection sees, at a fraction of `render`'s cost.
 
         A window is rendered by the same camera with its principal point shifted, so its
-        pixels are those of the full image (tested: identical but for rare single-level
-        differences on an edge). Falls back to `render` where `marker_windows` is None.
+        pixels are those of the whole image but for a rare pixel on a marker's edge, which
+        the shifted projection's rounding rasterizes the other way (tested: the markers'
+        colour masks equal the whole image's at random poses). Falls back to `render` where
+        `marker_windows` is None.
         """
         pose = self.camera_pose() if camera_pose is None else camera_pose
         windows = self.marker_windows(pose)
