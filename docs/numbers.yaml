@@ -95,3 +95,31 @@
   text: "(largest stable common gain scale {scale} for the links alone)"
   from: 04_six_dof
   values: {scale: "max_stable_gain_scale:.1e"}
+- in: README.md
+  text: "(at 1 s they are still {low}-{high} px away)"
+  from: 02_three_points
+  values: {low: "errors_at_1s_px[min]:.0f", high: "errors_at_1s_px[max]:.0f"}
+- in: README.md
+  text: "{zero} columns are identically zero on this arm"
+  from: 02_three_points
+  values: {zero: zero_columns}
+- in: README.md
+  text: "(`|p_l| = au av |u_y|`, about {pl})"
+  from: 03_line
+  values: {pl: "fixed_parameter_magnitude:.1e"}
+- in: README.md
+  text: "with 1e5 it is still about {px} px away after 10 s, and 1e6 needs {t} s"
+  from: 03_line
+  values: {px: "gamma_study/1e+05/final_error_px:.0f", t: "gamma_study/1e+06/time_to_1px_s:.1f"}
+- in: README.md
+  text: "(the joint paths still differ by only {gap} rad)"
+  from: 03_line
+  values: {gap: "joint_path_gap_paper_minimal_rad:.1e"}
+- in: README.md
+  text: "differ by a factor of {low}-{high} along the run"
+  from: 03_line
+  values: {low: "L_singular_value_ratio_min:.0f", high: "L_singular_value_ratio_max:.0f"}
+- in: README.md
+  text: "in the first {t} s a point's error climbs back"
+  from: 04_six_dof
+  values: {t: "last_error_rise_s:.1f"}
