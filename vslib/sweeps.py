@@ -160,6 +160,15 @@ SWEEP_STATUSES = (*STATUSES, NOT_STARTED)
 MAX_RUNS = 1_000_000
 MAX_CHUNK = 100_000
 MAX_POSES = 10_000
+#: The numeric outcome columns of the table (NaN where a run has none).
+_NUMBERS = (
+    "stop_time_s",
+    "time_to_1px_s",
+    "final_error_px",
+    "joint_error_rad",
+    "reprojection_error_px_start",
+    "reprojection_error_px_end",
+)
 #: Columns of the table, in order: the run, its draw (one size column per quantity of
 #: `UNCERTAINTIES`; ``axis`` the quantity perturbed in the ``axes`` design, ``"all"`` in
 #: the ``joint`` one), the controller, and the outcome.
@@ -172,12 +181,7 @@ COLUMNS = (
     *UNCERTAINTIES,
     "status",
     "message",
-    "stop_time_s",
-    "time_to_1px_s",
-    "final_error_px",
-    "joint_error_rad",
-    "reprojection_error_px_start",
-    "reprojection_error_px_end",
+    *_NUMBERS,
     "success",
 )
 _NAME = re.compile(r"[A-Za-z0-9_]+")
@@ -721,16 +725,6 @@ def _empty_part(problems):
     part["message"] = np.array([None if p is None else words.get(p, p) for p in problems], object)
     part["stop_time_s"][part["status"] == "estimated_depth_nonpositive"] = 0.0
     return part
-
-
-_NUMBERS = (
-    "stop_time_s",
-    "time_to_1px_s",
-    "final_error_px",
-    "joint_error_rad",
-    "reprojection_error_px_start",
-    "reprojection_error_px_end",
-)
 
 
 # -- the sweep --------------------------------------------------------------------------
