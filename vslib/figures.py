@@ -358,6 +358,15 @@ def _plot_positive(ax, x, values, label=None, **style):
     return lines
 
 
+def _mark_last_sample(ax, t, error, colour, mark=True):
+    """A cross at the last positive finite sample of ``error`` (where a run's curve on a
+    log axis ends) when ``mark``; True when ``error`` has such a sample."""
+    finite = np.flatnonzero(np.isfinite(error) & (error > 0))
+    if mark and finite.size:
+        ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+    return bool(finite.size)
+
+
 def _one_pixel(ax, threshold=1.0):
     """The dashed ``threshold`` px reference line, labelled ``"1 px"`` (for 1)."""
     return ax.axhline(threshold, color="0.25", ls="--", lw=1.0, label=f"{threshold:g} px")
@@ -1155,10 +1164,8 @@ def plot_mode_comparison(results, threshold=1.0, *, title=None):
         if status is not None and status != "completed":
             text += f" (stopped: {status_words(status)})"
         drawn = _plot_positive(ax, t, error, label=text, color=_colour(i))
-        finite = np.flatnonzero(np.isfinite(error) & (error > 0))
-        if finite.size:
-            ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=_colour(i), ms=8, mew=2)
-        elif not drawn:  # keep the run in the legend
+        _mark_last_sample(ax, t, error, _colour(i))
+        if not drawn:  # no positive sample: keep the run in the legend
             ax.plot([], [], color=_colour(i), label=text)
     _one_pixel(ax, threshold)
     ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run")
@@ -1833,10 +1840,8 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
         lines = _plot_positive(ax, t, error, label=label, color=colour, **style)
         if not lines:
             ax.plot([], [], color=colour, label=label, **style)
-        finite = np.flatnonzero(np.isfinite(error) & (error > 0))
-        if finite.size and record.get("simulator_status", status) not in ("completed", None):
-            ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
-        drawn_any = drawn_any or bool(finite.size)
+        stopped = record.get("simulator_status", status) not in ("completed", None)
+        drawn_any = _mark_last_sample(ax, t, error, colour, mark=stopped) or drawn_any
     _one_pixel(ax, threshold)
     ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run that stopped")
     ax.set_xlabel("time (s)")
@@ -2053,9 +2058,7 @@ def plot_controller_comparison(panels, threshold=1.0, *, title=None):
                 "converged",
                 "not_converged",
             )
-            finite = np.flatnonzero(np.isfinite(error) & (error > 0))
-            if stopped and finite.size:
-                ax.plot(t[finite[-1:]], error[finite[-1:]], "x", color=colour, ms=8, mew=2)
+            _mark_last_sample(ax, t, error, colour, mark=stopped)
         _one_pixel(ax, threshold)
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3, which="both")
