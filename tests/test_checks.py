@@ -369,12 +369,22 @@ def test_ranks_along_are_the_ranks_of_each_sample(experiment):
     assert ours[0].min() == 2 and ours[1].min() == 3
 
 
-@pytest.mark.parametrize("experiment, count", [("one_point", 40), ("six_dof", 30)])
+@pytest.mark.parametrize("experiment, count", [("one_point", 40), ("six_dof", 30), ("line", 30)])
 def test_random_frames_keep_the_configurations_drawn_one_at_a_time(experiment, count):
-    system = build_point_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
+    system = build_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
     ours, reference = np.random.default_rng(5), np.random.default_rng(5)
     frame_q, frame_y = vslib.checks.random_frames(system, count, ours)
     kept_q, kept_y = random_frames_one_at_a_time(system, count, reference)
     np.testing.assert_array_equal(frame_q, kept_q)
     np.testing.assert_array_equal(frame_y, kept_y)
     assert ours.random() == reference.random()  # the generator is left where the loop leaves it
+
+
+@pytest.mark.parametrize("experiment", ["three_points", "line"])
+def test_image_clearance_batch_is_the_clearance_of_each_row(experiment):
+    system = build_system(EXPERIMENTS_DIR / f"{experiment}.yaml")
+    Q = system.q0 + np.random.default_rng(2).uniform(-0.08, 0.08, size=(40, system.arm.n))
+    images, _ = system.measure_batch(Q)
+    clearance = system.image_clearance_batch(images)
+    assert clearance.shape == (40,) and (clearance < 0).any() and (clearance >= 0).any()
+    np.testing.assert_array_equal(clearance, [system.image_clearance(image) for image in images])

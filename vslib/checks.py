@@ -83,24 +83,15 @@ def random_frames(system, n_frames, rng, spread=0.3):
 
     The candidates ``q0 + U(-spread, spread)`` are drawn one configuration after the
     other from ``rng``, the first ``n_frames`` in view are kept, and ``rng`` is left just
-    after the last one kept. A point system tests blocks of candidates at once
-    (`PointServoSystem.measure_batch`), a line system one by one; both keep the same
-    configurations.
+    after the last one kept, as a loop over single draws would leave it; the candidates
+    are tested in blocks (``system.measure_batch``, ``system.image_clearance_batch``).
     """
     n_frames, n = int(n_frames), system.arm.n
     limit = 1000 * n_frames
-    batched = hasattr(system, "image_clearance_batch")
     frame_q, tries = [], 0
     while len(frame_q) < n_frames:
         if tries >= limit:
             raise RuntimeError("could not find configurations that keep the points in view")
-        if not batched:
-            tries += 1
-            q = system.q0 + rng.uniform(-spread, spread, size=n)
-            image, depth = system.measure(q)
-            if np.all(depth > 0) and system.image_clearance(image) >= 0:
-                frame_q.append(q)
-            continue
         size = min(max(64, 4 * (n_frames - len(frame_q))), limit - tries)
         candidates = system.q0 + copy.deepcopy(rng).uniform(-spread, spread, size=(size, n))
         images, depths = system.measure_batch(candidates)

@@ -233,3 +233,7 @@ class LineServoSystem(ServoSystem):
             normals[0], self.camera.width, self.camera.height, margin=self.image_margin
         )
         return chord - self.min_chord_px
+
+    def image_clearance_batch(self, normals):
+        """`image_clearance` of each row of ``normals`` (T, 1, 3): ``(T,)`` px."""
+        return np.array([self.image_clearance(row) for row in np.asarray(normals, dtype=float)])

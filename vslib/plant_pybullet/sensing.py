@@ -158,9 +158,9 @@ def sensing_variants(full, pixel_noise_std=0.5):
     """One option at a time: ideal sensing (rendered features), each option of ``full``
     alone, then all of ``full``. Returns ``{label: SensingOptions}``.
 
-    The one-option runs render only the markers' windows (``render_windows``: none of
-    them is sensitive to a rare edge pixel, tested); "all of the config" is ``full``
-    itself, whose chattering run is (it ends at another error after one pixel's change)."""
+    The one-option runs render only the markers' windows (``render_windows``: notebook
+    05's full-size runs end at the same numbers either way); "all of the config" is
+    ``full`` itself, whose chattering run ends at another error after one pixel's change."""
     ideal = SensingOptions.ideal(features="rendered").replace(render_windows=True)
     return {
         "ideal joints, rendered image": ideal,
