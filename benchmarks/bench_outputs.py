@@ -1,8 +1,9 @@
 """CPU cost of what the notebooks spend their time on, each beside its baseline.
 
-- saving a figure: `vslib.figures.save_figure` (laid out and measured once, one draw per
-  file: three draws) against matplotlib's plain ``savefig`` of the PDF and the PNG with
-  ``bbox_inches="tight"`` (each file laid out, measured and drawn again);
+- saving a figure: `vslib.figures.save_figure` (one draw per file: the PNG's lays the
+  figure out and measures it, the PDF is drawn in that layout) against matplotlib's plain
+  ``savefig`` of the PDF and the PNG with ``bbox_inches="tight"`` (each file laid out,
+  measured and drawn again: four draws);
 - the frames of an animation: blitted (`ImageAnimation` with its moving artists) against
   a full redraw of every frame (the same animation with ``animated = ()``);
 - the JS player: `ImageAnimation.html` (matplotlib's HTMLWriter fed the cached frames)
@@ -18,11 +19,13 @@ Run: ``python benchmarks/bench_outputs.py`` (``make bench`` runs it too).
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 import matplotlib
 
@@ -64,17 +67,22 @@ def interleaved(pairs, rounds=ROUNDS):
     return {name: (statistics.median(a), statistics.median(b)) for name, (a, b) in times.items()}
 
 
-def figure_pair(result, folder):
+def figure_pair(result, folder, formats=figures.FIGURE_FORMATS):
+    """save_figure against savefig(bbox_inches="tight") of the same files."""
+
     def make():
         return figures.plot_image_error(result.t, result.y, result.yd)
 
     def ours():
-        figures.save_figure(make(), "ours", folder)
+        with mock.patch.dict(os.environ, {figures.FIGURE_FORMATS_VARIABLE: ",".join(formats)}):
+            figures.save_figure(make(), "ours", folder)
 
     def baseline():
         fig = make()
-        fig.savefig(folder / "old.pdf", bbox_inches="tight")
-        fig.savefig(folder / "old.png", dpi=figures.PNG_DPI, bbox_inches="tight")
+        if "pdf" in formats:
+            fig.savefig(folder / "old.pdf", bbox_inches="tight")
+        if "png" in formats:
+            fig.savefig(folder / "old.png", dpi=figures.PNG_DPI, bbox_inches="tight")
 
     return ours, baseline
 
@@ -149,7 +157,10 @@ def main():
     run_a = simulate(one_point, mode="continuous")
     run_puma = simulate(six_dof, mode="continuous", duration=2.0)
     with tempfile.TemporaryDirectory() as folder:
-        pairs = {"save_figure (PDF + PNG)": figure_pair(run_a, Path(folder))}
+        pairs = {
+            "save_figure (PDF + PNG)": figure_pair(run_a, Path(folder)),
+            "save_figure (PNG, the CI runs)": figure_pair(run_a, Path(folder), ("png",)),
+        }
         pairs |= animation_pairs(six_dof, run_puma)
         try:
             scene, pair = render_pair(one_point)

@@ -279,24 +279,65 @@ def test_saving_lays_the_figure_out_once_and_keeps_its_layout_engine(tmp_path):
     plt.close(fig)
 
 
-def test_each_file_is_drawn_once_and_framed_as_a_tight_box(tmp_path):
+def _tight_figure():
     fig, axes = plt.subplots(1, 2, layout="constrained")
     for ax in axes:
         ax.plot([0, 1], [0, 1], label="a line")
         ax.set_title("a title that takes room")
     fig.legend(loc="outside lower center")
+    return fig
+
+
+def test_each_file_is_drawn_once_and_framed_as_a_tight_box(tmp_path):
+    fig = _tight_figure()
     draws = []
     draw = fig.draw
     fig.draw = lambda renderer: draws.append(1) or draw(renderer)
     saved = figures.save_figure(fig, "fig99_once", output_dir=tmp_path)
-    # one to lay out and measure, one per file (was 5: "tight" measured again per file)
-    assert len(draws) == 3
+    # one draw lays out and renders the PNG, one draws the PDF (savefig with "tight" per
+    # file: 4, one to measure and one to render each)
+    assert len(draws) == 2
     del fig.draw
+    tight, whole = tmp_path / "tight.png", tmp_path / "whole.png"
+    _tight_figure().savefig(tight, dpi=figures.PNG_DPI, bbox_inches="tight")
+    fig.savefig(whole, dpi=figures.PNG_DPI)  # the whole figure, laid out the same way
+    plt.close(fig)
+    with Image.open(saved.png) as image, Image.open(tight) as tight_image:
+        assert image.info["dpi"] == pytest.approx((figures.PNG_DPI, figures.PNG_DPI), abs=0.05)
+        ours, size = np.asarray(image), tight_image.size
+    assert abs(ours.shape[1] - size[0]) <= 2 and abs(ours.shape[0] - size[1]) <= 2
+    with Image.open(whole) as image:
+        drawn = np.asarray(image)
+
+    # the file is the figure's own pixels: the whole drawing, shifted by the box's corner,
+    # with the face colour where the padding reaches past the figure's edge
+    def first_inked(pixels, axis):
+        return int(np.argmax((pixels[..., :3] < 250).any(axis=(2, axis))))
+
+    dy = first_inked(ours, 1) - first_inked(drawn, 1)
+    dx = first_inked(ours, 0) - first_inked(drawn, 0)
+    rows = slice(max(dy, 0), min(ours.shape[0], drawn.shape[0] + dy))
+    cols = slice(max(dx, 0), min(ours.shape[1], drawn.shape[1] + dx))
+    inner = ours[rows, cols]
+    assert inner.shape[0] > 0.9 * drawn.shape[0] and inner.shape[1] > 0.9 * drawn.shape[1]
+    np.testing.assert_array_equal(
+        inner, drawn[rows.start - dy : rows.stop - dy, cols.start - dx : cols.stop - dx]
+    )
+    outside = np.ones(ours.shape[:2], bool)
+    outside[rows, cols] = False
+    assert (ours[outside] == 255).all()  # white face colour
+
+
+def test_a_figure_reaching_past_its_edge_is_saved_whole(tmp_path):
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    ax.text(1.3, 0.5, "beyond the right edge", transform=ax.transAxes)
+    saved = figures.save_figure(fig, "fig99_beyond", output_dir=tmp_path)
     reference = tmp_path / "reference.png"
     fig.savefig(reference, dpi=figures.PNG_DPI, bbox_inches="tight")
     with Image.open(saved.png) as image, Image.open(reference) as tight_image:
-        ours, tight = image.size, tight_image.size
-    assert abs(ours[0] - tight[0]) <= 2 and abs(ours[1] - tight[1]) <= 2, (ours, tight)
+        assert image.size == tight_image.size  # wider than the figure, as savefig makes it
+        assert image.size[0] > fig.get_figwidth() * figures.PNG_DPI
     plt.close(fig)
 
 
@@ -662,4 +703,16 @@ def test_figure_formats_from_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv(FIGURE_FORMATS_VARIABLE, "png,svg")
     with pytest.raises(ValueError, match="svg"):
         save_figure(fig, "bad", tmp_path)
+    plt.close(fig)
+
+
+def test_a_figure_with_an_animated_artist_is_saved_with_it(tmp_path):
+    # a draw for the screen leaves animated artists out; savefig, and so save_figure, keep them
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1], color="red", linewidth=8, animated=True)
+    saved = figures.save_figure(fig, "fig99_animated", output_dir=tmp_path)
+    with Image.open(saved.png) as image:
+        pixels = np.asarray(image.convert("RGB"), dtype=int)
+    red = (pixels[..., 0] > 200) & (pixels[..., 1] < 80) & (pixels[..., 2] < 80)
+    assert red.sum() > 1000
     plt.close(fig)

@@ -172,24 +172,86 @@ def _show_png(fig, png_path):
     plt.close(fig)
 
 
-@contextlib.contextmanager
-def _layout_once(fig):
-    """Lay ``fig`` out once and yield its tight bounding box (inches, padded by
-    ``savefig.pad_inches``) for the files written inside the block.
+def _tight_box(fig, renderer=None):
+    """The tight bounding box of ``fig`` (inches), padded by ``savefig.pad_inches``, as
+    ``savefig(bbox_inches="tight")`` measures it."""
+    return fig.get_tightbbox(renderer).padded(mpl.rcParams["savefig.pad_inches"])
 
-    A ``savefig`` with ``bbox_inches="tight"``, or on a figure with a layout engine
-    (constrained layout), draws the figure twice: once to lay it out and measure it, once
-    to render. Here the layout engine runs once, the box is measured once, and the engine
-    is detached inside the block, so each file costs one draw.
+
+def _has_animated_artists(fig):
+    """True if an artist of ``fig`` or of one of its axes is animated. (``findobj`` would
+    look deeper, but it makes every axis build its ticks: seconds on a notebook.)"""
+    artists = [*fig.get_children(), *(a for ax in fig.axes for a in ax.get_children())]
+    return any(artist.get_animated() for artist in artists)
+
+
+def _write_png_cropped(fig, png_path):
+    """Draw ``fig`` once at `PNG_DPI` on an Agg canvas (its layout engine runs in that
+    draw), crop the pixels to its tight box and write them to ``png_path``.
+
+    ``savefig(bbox_inches="tight")`` draws twice: once to lay out and measure, once to
+    render the box. Here one draw does both, and the file is the same picture but for a
+    shift of at most half a pixel (the box's corner is rounded to a pixel).
+
+    Returns ``(box, written)``: the padded tight box (inches, measured at `PNG_DPI`, as
+    savefig measures it), and False where nothing was written because the crop does not
+    apply: an artist reaches outside the figure (the box is then larger than the drawn
+    pixels). The box is None, and nothing drawn, where an artist is animated (a draw for
+    the screen leaves those out, a saved file has them).
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if _has_animated_artists(fig):
+        return None, False
+    original_canvas, original_dpi = fig.canvas, fig.dpi
+    canvas = original_canvas if isinstance(original_canvas, FigureCanvasAgg) else None
+    try:
+        if canvas is None:
+            canvas = FigureCanvasAgg(fig)  # attaches itself; the original comes back below
+        fig.set_dpi(PNG_DPI)
+        canvas.draw()
+        renderer = canvas.get_renderer()
+        dpi, height = PNG_DPI, renderer.height
+        pixels = np.asarray(canvas.buffer_rgba())
+        content = fig.get_tightbbox(renderer)
+        # The padding may reach past the figure's edge: there savefig shows the figure's
+        # face colour, and so does this
+        box = content.padded(mpl.rcParams["savefig.pad_inches"])
+        if (
+            content.x0 * dpi < -0.5
+            or height - content.y1 * dpi < -0.5
+            or content.x1 * dpi > pixels.shape[1] + 0.5
+            or height - content.y0 * dpi > pixels.shape[0] + 0.5
+        ):
+            return box, False
+        left, top = round(box.x0 * dpi), round(height - box.y1 * dpi)
+        width, rows = int(box.width * dpi), int(box.height * dpi)
+        face = np.round(255 * np.asarray(mpl.colors.to_rgba(fig.get_facecolor()))).astype(np.uint8)
+        image = np.empty((rows, width, 4), dtype=np.uint8)
+        image[:] = face
+        src_rows = slice(max(top, 0), min(top + rows, pixels.shape[0]))
+        src_cols = slice(max(left, 0), min(left + width, pixels.shape[1]))
+        image[
+            src_rows.start - top : src_rows.stop - top, src_cols.start - left : src_cols.stop - left
+        ] = pixels[src_rows, src_cols]
+        mpl.image.imsave(png_path, image, format="png", dpi=dpi)
+        return box, True
+    finally:
+        fig.set_dpi(original_dpi)
+        if fig.canvas is not original_canvas:
+            fig.set_canvas(original_canvas)
+
+
+@contextlib.contextmanager
+def _layout_detached(fig):
+    """Detach the layout engine of ``fig`` inside the block (the figure is laid out
+    already), so that each file drawn there costs one draw; attached again after."""
     engine = fig.get_layout_engine()
-    fig.draw_without_rendering()
-    bbox = fig.get_tightbbox().padded(mpl.rcParams["savefig.pad_inches"])
     # set_layout_engine(None) detaches the engine only where no rcParam asks for one
     with mpl.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
         fig.set_layout_engine(None)
     try:
-        yield bbox
+        yield
     finally:
         if engine is not None:
             fig.set_layout_engine(engine)
@@ -199,7 +261,10 @@ def save_figure(fig, name, output_dir="figures"):
     """Save ``fig`` as ``name.pdf`` and ``name.png`` (`PNG_DPI`) into ``output_dir``.
 
     Inside `paper_style` the figure is first scaled to the journal column width, its
-    aspect ratio kept. `FIGURE_FORMATS_VARIABLE` can restrict the formats. In a notebook
+    aspect ratio kept. `FIGURE_FORMATS_VARIABLE` can restrict the formats. Each file
+    costs one draw: the PNG's draw also lays the figure out and measures its tight box
+    (the file is the drawn pixels, cropped to it), and the PDF is drawn once in that
+    layout and box; ``savefig(bbox_inches="tight")`` draws twice per file. In a notebook
     with the inline backend the saved PNG is what the cell shows (the figure is then
     closed): one rendering serves the file and the notebook, instead of two.
 
@@ -224,10 +289,16 @@ def save_figure(fig, name, output_dir="figures"):
     if width is not None:
         old_width, old_height = fig.get_size_inches()
         fig.set_size_inches(width, old_height * width / old_width)
-    with _layout_once(fig) as bbox:
+    # One draw lays the figure out and renders the PNG, cropped to the tight box; the PDF
+    # is then drawn once in that layout, inside the same box.
+    bbox, png_written = _write_png_cropped(fig, png_path) if "png" in formats else (None, False)
+    if bbox is None:
+        fig.draw_without_rendering()
+        bbox = _tight_box(fig)
+    with _layout_detached(fig):
         if "pdf" in formats:
             fig.savefig(pdf_path, bbox_inches=bbox)
-        if "png" in formats:
+        if "png" in formats and not png_written:
             fig.savefig(png_path, dpi=PNG_DPI, bbox_inches=bbox)
     if "png" in formats and _shown_inline():
         _show_png(fig, png_path)
