@@ -42,6 +42,7 @@ from typing import NamedTuple
 import matplotlib as mpl
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator, ScalarFormatter
@@ -199,8 +200,6 @@ def _write_png_cropped(fig, png_path):
     pixels). The box is None, and nothing drawn, where an artist is animated (a draw for
     the screen leaves those out, a saved file has them).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     if _has_animated_artists(fig):
         return None, False
     original_canvas, original_dpi = fig.canvas, fig.dpi
