@@ -8,11 +8,19 @@ runs' summaries) and fails, naming each phrase, where a document does not contai
 rendered text. ``make figures`` runs it after the notebooks, so a number in the README
 that a regenerated run no longer gives stops the run instead of going stale.
 
+An entry's ``from`` may also name a configuration file of the repository (a path ending
+in ``.yaml``, e.g. ``data/experiments/line.yaml``): the values are then read from that
+file, for the settings the prose quotes (a gain, a period, a run count). Those need no
+run, so the tests check them on every ``make test``; `check` reads the summaries only for
+the entries that name a notebook.
+
 A value is ``key``, ``key:spec`` (a format spec, e.g. ``.2f``), with ``/`` between the
-keys of a nested summary entry and ``[i]`` (or ``[min]``, ``[max]``) for an item of a
-list, and an optional ``*factor`` before the spec (``fraction*100:.0f`` for a percentage).
-Exponents are written short (``1.5e-4``, not ``1.5e-04``). Whitespace is compared
-collapsed, so a phrase may wrap anywhere in the document.
+keys of a nested entry and ``[i]`` (or ``[min]``, ``[max]``) for an item of a list, an
+optional ``1/`` before the key for the reciprocal (``1/joint_period*0.001:.0f``: a period
+in s quoted as a rate in kHz) and an optional ``*factor`` before the spec
+(``fraction*100:.0f`` for a percentage). Exponents are written short (``1.5e-4``, not
+``1.5e-04``). Whitespace is compared collapsed, so a phrase may wrap anywhere in the
+document.
 """
 
 from __future__ import annotations
@@ -30,10 +38,21 @@ HERE = Path(__file__).resolve().parent
 REPO_ROOT = HERE.parent
 REGISTRY = HERE / "numbers.yaml"
 _VALUE = re.compile(
-    r"^(?P<path>[^*:\[]+)(?:\[(?P<index>-?\d+|min|max)\])?"
+    r"^(?P<reciprocal>1/)?(?P<path>[^*:\[]+)(?:\[(?P<index>-?\d+|min|max)\])?"
     r"(?:\*(?P<factor>[\d.eE+-]+))?(?::(?P<spec>.+))?$"
 )
 _PLACEHOLDER = re.compile(r"\{(\w+)\}")
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """YAML without YAML 1.1's booleans, so that the configs' ``true:`` (the true camera,
+    the true features) stays the key ``"true"``."""
+
+
+_ConfigLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
 
 
 @dataclass(frozen=True)
@@ -47,6 +66,11 @@ class Entry:
 
     def names(self):
         return _PLACEHOLDER.findall(self.text)
+
+    @property
+    def from_config(self):
+        """True if the values come from a configuration file, not a run's summary."""
+        return self.notebook.endswith(".yaml")
 
 
 def load_registry(path=REGISTRY):
@@ -82,17 +106,19 @@ def value_of(summary, spec):
     value = summary
     for key in match["path"].split("/"):
         if not isinstance(value, dict) or key not in value:
-            raise KeyError(f"no {key!r} (of {match['path']!r}) in the summary")
+            raise KeyError(f"no {key!r} (of {match['path']!r}) in its source")
         value = value[key]
     index = match["index"]
     if index in ("min", "max"):
         value = min(value) if index == "min" else max(value)
     elif index is not None:
         value = value[int(index)]
-    if match["factor"] is not None:
-        value = value * float(match["factor"])
     if value is None:
         raise ValueError(f"{spec!r} is null in the summary")
+    if match["reciprocal"]:
+        value = 1.0 / value
+    if match["factor"] is not None:
+        value = value * float(match["factor"])
     return re.sub(r"e([+-])0*(\d)", r"e\1\2", format(value, match["spec"] or "")).replace("e+", "e")
 
 
@@ -117,11 +143,19 @@ def check(entries, summaries_dir, root=None):
     summaries, documents, problems = {}, {}, []
     for entry in entries:
         if entry.notebook not in summaries:
-            path = Path(summaries_dir) / f"{entry.notebook}.json"
-            if not path.is_file():
-                problems.append(f"{entry.text!r}: no summary {path}")
-                continue
-            summaries[entry.notebook] = json.loads(path.read_text(encoding="utf-8"))
+            if entry.from_config:
+                path = Path(root) / entry.notebook
+                if not path.is_file():
+                    problems.append(f"{entry.text!r}: no configuration file {path}")
+                    continue
+                with path.open(encoding="utf-8") as stream:
+                    summaries[entry.notebook] = yaml.load(stream, Loader=_ConfigLoader)  # noqa: S506
+            else:
+                path = Path(summaries_dir) / f"{entry.notebook}.json"
+                if not path.is_file():
+                    problems.append(f"{entry.text!r}: no summary {path}")
+                    continue
+                summaries[entry.notebook] = json.loads(path.read_text(encoding="utf-8"))
         if entry.document not in documents:
             documents[entry.document] = collapse((Path(root) / entry.document).read_text("utf-8"))
         try:
@@ -132,9 +166,8 @@ def check(entries, summaries_dir, root=None):
         if expected not in documents[entry.document]:
             found = re.search(pattern(entry), documents[entry.document])
             now = f"it reads {found.group(0)!r}" if found else "the phrase is not there"
-            problems.append(
-                f"{entry.document}: the run of {entry.notebook} gives {expected!r}; {now}"
-            )
+            source = entry.notebook if entry.from_config else f"the run of {entry.notebook}"
+            problems.append(f"{entry.document}: {source} gives {expected!r}; {now}")
     return problems
 
 
@@ -153,7 +186,10 @@ def main(argv=None):
             file=sys.stderr,
         )
         return 1
-    print(f"all {len(entries)} quoted phrases agree with the summaries in {args.summaries}")
+    print(
+        f"all {len(entries)} quoted phrases agree with the summaries in {args.summaries}"
+        " and with the configuration files"
+    )
     return 0
 
 

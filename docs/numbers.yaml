@@ -1,8 +1,9 @@
 # The numbers the README quotes, each tied to the full-size run that gives it: `in` the
 # document, its `text` with {placeholders}, `from` the notebook whose summary.json holds the
-# values, and each value as `key[:format]` (docs/numbers.py explains the syntax).
-# `make figures` checks every phrase against the new summaries (python docs/numbers.py);
-# tests/test_docs_numbers.py checks that every phrase is still in its document.
+# values (or the configuration file, for a setting the prose quotes), and each value as
+# `key[:format]` (docs/numbers.py explains the syntax). `make figures` checks every phrase
+# against the new summaries (python docs/numbers.py); tests/test_docs_numbers.py checks
+# that every phrase is still in its document, and the settings against their files.
 
 # -- Prop. 3 and the 3-DOF arm (notebook 01) ---------------------------------------------
 - in: README.md
@@ -123,3 +124,63 @@
   text: "in the first {t} s a point's error climbs back"
   from: 04_six_dof
   values: {t: "last_error_rise_s:.1f"}
+- in: README.md
+  text: "adapts the block of Theta that multiplies R about {ratio} times faster"
+  from: 03_line
+  values: {ratio: "theta_R_block_rate_ratio_paper_minimal:.1f"}
+- in: README.md
+  text: "**Lines: {paper} products overcount, and {minimal} combinations are all there is.**"
+  from: 03_line
+  values: {paper: n_products_paper, minimal: rank_products_6dof}
+- in: README.md
+  text: "({frames} frames suffice, not the paper's 54)"
+  from: 03_line
+  values: {frames: frames_reaching_rank_6dof}
+- in: README.md
+  text: "With `B`, `K3` and `Gamma` {scale} times larger"
+  from: 04_six_dof
+  values: {scale: "stiff_visual_gains/gain_scale:g"}
+- in: README.md
+  text: "which equals the literal gains on an arm {heavier} times heavier"
+  from: 01_one_point
+  values: {heavier: "1/sampled_gain_scale:.0f"}
+
+# -- the Monte-Carlo sweeps (notebook 07): the size of each of the three ------------------
+- in: README.md
+  text: "Over {n} perturbed starts each"
+  from: 07_robustness
+  values: {n: n_runs}
+- in: README.md
+  text: "Over {n} perturbed starts each"
+  from: 07_robustness
+  values: {n: "three_points/n_runs"}
+- in: README.md
+  text: "Over {n} perturbed starts each"
+  from: 07_robustness
+  values: {n: "line/n_runs"}
+
+# -- settings the prose quotes, from the configuration files (checked by make test) --------
+- in: README.md
+  text: "the paper's `K1 = {K1}` is unstable under its own {ms} ms hold"
+  from: data/experiments/one_point.yaml
+  values: {K1: "gains/K1", ms: "sampling_period*1000:.0f"}
+- in: README.md
+  text: "Held at {ms} ms, the literal gains diverge"
+  from: data/experiments/one_point.yaml
+  values: {ms: "sampling_period*1000:.0f"}
+- in: README.md
+  text: "(looking along link 3, {behind} cm behind the tip and {side} cm to its side"
+  from: data/experiments/one_point.yaml
+  values: {behind: "camera/true/T_ec/translation[0]*-100:.0f", side: "camera/true/T_ec/translation[2]*100:.0f"}
+- in: README.md
+  text: "and so they do with a {rate} kHz digital joint loop"
+  from: data/timing.yaml
+  values: {rate: "1/joint_period*0.001:.0f"}
+- in: README.md
+  text: "we choose `B = {B}`"
+  from: data/experiments/line.yaml
+  values: {B: "gains/B:.0e"}
+- in: README.md
+  text: "Gamma is not given; we use {Gamma}"
+  from: data/experiments/line.yaml
+  values: {Gamma: "gains/Gamma:.0e"}

@@ -31,9 +31,11 @@ def test_every_registered_phrase_is_in_its_document():
     assert not missing, f"phrases no longer in their document: {missing}"
 
 
-def test_every_notebook_named_exists():
+def test_every_notebook_and_file_named_exists():
     stems = {path.stem for path in (REPO_ROOT / "notebooks").glob("*.ipynb")}
-    assert {entry.notebook for entry in numbers.load_registry()} <= stems
+    entries = numbers.load_registry()
+    assert {entry.notebook for entry in entries if not entry.from_config} <= stems
+    assert all((REPO_ROOT / entry.notebook).is_file() for entry in entries if entry.from_config)
 
 
 @pytest.fixture
@@ -109,3 +111,35 @@ def test_main_exits_non_zero_on_a_disagreement(tiny, capsys, monkeypatch):
     (summaries / "01_x.json").write_text(json.dumps(summary), encoding="utf-8")
     assert numbers.main([str(summaries), "--registry", str(registry)]) == 1
     assert "1 of 3 quoted numbers disagree" in capsys.readouterr().err
+
+
+def test_the_settings_the_readme_quotes_agree_with_the_configuration_files():
+    # these need no run: every make test checks them (a changed gain must change the prose)
+    entries = [entry for entry in numbers.load_registry() if entry.from_config]
+    assert len(entries) >= 5
+    assert numbers.check(entries, summaries_dir=None) == []
+
+
+def test_a_configuration_file_source_and_a_reciprocal(tmp_path):
+    (tmp_path / "doc.md").write_text("Held at 15 ms, a 1 kHz loop, 3 cm behind.\n")
+    (tmp_path / "exp.yaml").write_text(
+        "sampling_period: 0.015\njoint_period: 0.001\n"
+        "camera:\n  true:\n    translation: [-0.03, 0.0, 0.02]\n"  # YAML 1.1 reads true: as a bool
+    )
+    registry = tmp_path / "numbers.yaml"
+    registry.write_text(
+        """
+- {in: doc.md, text: "Held at {ms} ms, a {k} kHz loop", from: exp.yaml,
+   values: {ms: "sampling_period*1000:.0f", k: "1/joint_period*0.001:.0f"}}
+- {in: doc.md, text: "{cm} cm behind", from: exp.yaml,
+   values: {cm: "camera/true/translation[0]*-100:.0f"}}
+"""
+    )
+    entries = numbers.load_registry(registry)
+    assert all(entry.from_config for entry in entries)
+    assert numbers.check(entries, summaries_dir=None, root=tmp_path) == []
+    (tmp_path / "exp.yaml").write_text("sampling_period: 0.027\njoint_period: 0.001\n")
+    problems = numbers.check(entries, summaries_dir=None, root=tmp_path)
+    assert "exp.yaml gives 'Held at 27 ms, a 1 kHz loop'" in problems[0]
+    assert "it reads 'Held at 15 ms, a 1 kHz loop'" in problems[0]
+    assert "no 'camera'" in problems[1]
