@@ -3,6 +3,7 @@
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -89,3 +90,16 @@ def test_readme_images_exist_and_are_the_listed_ones(repo_root):
     for path in shown:
         assert (repo_root / path).is_file(), path
         assert path.removeprefix("docs/img/") in listed.split(), path
+
+
+def test_the_repository_passes_ruff(repo_root: Path) -> None:
+    """`make lint`, in the test suite: the code, the tests and the notebooks' cells."""
+    ruff = Path(sys.executable).parent / "ruff"  # the venv's, pinned
+    if not ruff.exists():
+        pytest.skip("ruff is not installed (the test extra)")
+    for command in (
+        [ruff, "check", "--no-cache", "."],
+        [str(ruff), "format", "--check", "--no-cache", "."],
+    ):
+        done = subprocess.run(command, cwd=repo_root, capture_output=True, text=True, check=False)
+        assert done.returncode == 0, f"{' '.join(command[1:])}:\n{done.stdout}{done.stderr}"
