@@ -45,7 +45,7 @@ test: venv
 	$(BIN)/python -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 
 test-fast: venv
-	$(BIN)/python -m pytest -m "not notebook and not browser" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n 2 -m "not notebook and not browser" $(PYTEST_ARGS)
 
 # Every notebook at full size: figures into figures/, summaries into figures/summaries/,
 # executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
