@@ -191,8 +191,10 @@ def _write_png_cropped(fig, png_path):
     draw), crop the pixels to its tight box and write them to ``png_path``.
 
     ``savefig(bbox_inches="tight")`` draws twice: once to lay out and measure, once to
-    render the box. Here one draw does both, and the file is the same picture but for a
-    shift of at most half a pixel (the box's corner is rounded to a pixel).
+    render the box. Here one draw does both: the file holds the pixels of the whole
+    figure's drawing (as ``savefig`` without a box draws it), in savefig's tight box to a
+    pixel (its corner rounded to a pixel). savefig's second draw may place a figure legend
+    a few pixels differently, inside the cropped figure.
 
     Returns ``(box, written)``: the padded tight box (inches, measured at `PNG_DPI`, as
     savefig measures it), and False where nothing was written because the crop does not
