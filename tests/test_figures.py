@@ -651,6 +651,12 @@ def test_singular_values():
     assert ax.get_yscale() == "log"
     assert len(ax.lines) == 2 + 2
     assert ax.lines[0].get_xdata().size == 3  # exact zero dropped
+    # each set's threshold (dotted, its colour) is named for its set in the legend
+    labels = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert "rank threshold, stored" in labels and "rank threshold, random" in labels
+    thresholds = [line for line in ax.lines if line.get_linestyle() == ":"]
+    assert [line.get_ydata()[0] for line in thresholds] == [1e-9, 1e-9]
+    assert [line.get_color() for line in thresholds] == [line.get_color() for line in ax.lines[::2]]
     assert "$W_p$" in ax.get_title()
     fig = figures.plot_singular_values(values, regressor="W_l")
     assert "$W_l$" in fig.axes[0].get_title()

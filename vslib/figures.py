@@ -1277,8 +1277,10 @@ def plot_singular_values(values, rtol=None, *, regressor="W_p"):
         positive = sv > 0
         ax.semilogy(index[positive], sv[positive], "o-", color=_colour(i), ms=4, lw=1, label=label)
         if rtol is not None and sv.size:
-            label = "rank threshold" if i == 0 else None
-            ax.axhline(rtol * sv[0], color=_colour(i), ls=":", lw=1.0, label=label)
+            # one threshold per set (rtol times its largest value), each named
+            ax.axhline(
+                rtol * sv[0], color=_colour(i), ls=":", lw=1.0, label=f"rank threshold, {label}"
+            )
     if rtol is not None:
         # below the threshold lies round-off: do not spend the axis on it
         ax.set_ylim(bottom=max(ax.get_ylim()[0], 1e-9 * rtol))
