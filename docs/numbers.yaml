@@ -184,3 +184,7 @@
   text: "Gamma is not given; we use {Gamma}"
   from: data/experiments/line.yaml
   values: {Gamma: "gains/Gamma:.0e"}
+- in: README.md
+  text: "on the line both succeed in about a third of the runs ({adaptive} % and {frozen} %), the calibrated law in {calibrated} %"
+  from: 07_robustness
+  values: {adaptive: "line/success_rate/adaptive*100:.0f", frozen: "line/success_rate/frozen*100:.0f", calibrated: "line/success_rate/calibrated*100:.0f"}
