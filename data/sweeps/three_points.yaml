@@ -18,8 +18,8 @@ duration: null                   # the experiment's sampled.duration (8 s, our c
 trace_dt: 0.1                    # our choice: s between points of the error trace
 chunk_size: null                 # our choice: automatic (vslib.sweeps.auto_chunk_size)
 success:
-  tolerance_px: 3.0              # our choice: experiment B's own sampled run ends near 1.8 px
-  by_time_s: null                # our choice: below 1 px at some time before the end, to the end
+  tolerance_px: 3.0              # our choice: experiment B's own sampled run ends above 1 px (notebook 02)
+  by_time_s: null                # our choice: below the tolerance from some time on, to the end
 reprojection:
   poses: 50                      # our choice: held-out poses for the reprojection error
   seed: 0                        # our choice
