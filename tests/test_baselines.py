@@ -352,7 +352,7 @@ def test_plot_gamma_sweep_and_region_of_attraction_skip_missing_values():
     ]
     fig = figures.plot_region_of_attraction(rows)
     assert len(fig.axes) == 2
-    assert fig.axes[0].get_title().endswith("50% of the runs succeed")
+    assert fig.axes[0].get_title().endswith("50% of the runs succeed (all controllers)")
     markers = [line.get_marker() for line in fig.axes[1].get_lines()]
     assert "v" in markers  # the run that could not start
     _finite_lines(fig)

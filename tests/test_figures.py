@@ -397,6 +397,15 @@ def test_image_error(run):
     assert f"within 1 px from {within:.3g} s" in legend_texts(fig)
 
 
+def test_image_error_says_when_only_the_last_sample_is_within_one_pixel():
+    t = np.linspace(0.0, 1.0, 11)
+    yd = np.array([320.0, 240.0])
+    y = yd + np.outer(np.r_[np.full(10, 5.0), 0.5], [1.0, 0.0])  # below 1 px at the end only
+    fig = figures.plot_image_error(t, y, yd)
+    assert "within 1 px at the last sample only (1 s)" in legend_texts(fig)
+    assert not any(text.startswith("within 1 px from") for text in legend_texts(fig))
+
+
 def test_image_error_says_when_it_ends_above_one_pixel(run):
     t, y, yd = run
     fig = figures.plot_image_error(t, y + 3.0, yd)

@@ -455,6 +455,14 @@ def _time_within(t, error, threshold):
     return float(t[above[-1] + 1])
 
 
+def _within_label(t, within, threshold):
+    """The legend entry of `_time_within`'s time: "from t", or, when only the last sample
+    is within, "at the last sample only" (a run that dips below the line as it ends)."""
+    if t.size > 1 and within == float(t[-1]):
+        return f"within {threshold:g} px at the last sample only ({within:.3g} s)"
+    return f"within {threshold:g} px from {within:.3g} s"
+
+
 def _image_axes(ax, width, height):
     """Draw the image border and set pixel axes with ``v`` pointing down."""
     ax.plot([0, width, width, 0, 0], [0, 0, height, height, 0], color="0.4", lw=1.0)
@@ -617,7 +625,7 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
                 color="0.4",
                 ls=":",
                 lw=1.0,
-                label=f"within {threshold:g} px from {within:.3g} s",
+                label=_within_label(t, within, threshold),
             )
         elif t.size:  # say it: the error ends above the line
             bottom.plot(
@@ -1414,7 +1422,7 @@ def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None, *, threshold_px=
                 color="0.4",
                 ls=":",
                 lw=1.0,
-                label=f"within {threshold_px:g} px from {within:.3g} s",
+                label=_within_label(t, within, threshold_px),
             )
         offset.set_ylabel("|offset error| (px)")
         offset.set_title("Offset of the image line at the image centre")
@@ -2242,8 +2250,9 @@ def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
     Returns
     -------
     matplotlib.figure.Figure
-        One axes per slice; filled circles: success, open circles: completed above the
-        tolerance, crosses: stopped (the error when it stopped).
+        One axes per slice; filled circles: success, open circles: completed without
+        staying below the tolerance to the end (the final error may still be below it, as
+        a last-moment dip), crosses: stopped (the error when it stopped).
     """
     slices = list(dict.fromkeys(row["slice"] for row in rows))
     names = list(dict.fromkeys(row["controller"] for row in rows))
@@ -2275,7 +2284,7 @@ def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
         ax.grid(alpha=0.3, which="both")
         rate = np.mean([row["success"] for row in mine]) if mine else 0.0
         words = _SLICE_TITLES.get(slice_name, _words(str(slice_name)))
-        ax.set_title(f"{words}: {100 * rate:.0f}% of the runs succeed")
+        ax.set_title(f"{words}: {100 * rate:.0f}% of the runs succeed (all controllers)")
     axes[0, 0].set_ylabel(f"final image error (px, log; below {floor:.2g}: drawn at it)")
     handles = [
         Line2D(
@@ -2286,7 +2295,13 @@ def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
     handles += [
         Line2D([], [], marker="o", color="0.3", ls="none", label="converged (success)"),
         Line2D(
-            [], [], marker="o", color="0.3", mfc="none", ls="none", label="completed above 1 px"
+            [],
+            [],
+            marker="o",
+            color="0.3",
+            mfc="none",
+            ls="none",
+            label=f"completed, not within {threshold:g} px for good",
         ),
         Line2D(
             [], [], marker="x", color="0.3", ls="none", mew=2, label="stopped (error at the stop)"
