@@ -185,6 +185,10 @@
   from: data/experiments/line.yaml
   values: {Gamma: "gains/Gamma:.0e"}
 - in: README.md
-  text: "on the line both succeed in about a third of the runs ({adaptive} % and {frozen} %), the calibrated law in {calibrated} %"
+  text: "on the line few runs of any controller settle within its 5 s ({adaptive} % and {frozen} %, the calibrated law {calibrated} %)"
   from: 07_robustness
   values: {adaptive: "line/success_rate/adaptive*100:.0f", frozen: "line/success_rate/frozen*100:.0f", calibrated: "line/success_rate/calibrated*100:.0f"}
+- in: README.md
+  text: "succeeds when its error stays below the tolerance over its last {window} s"
+  from: 07_robustness
+  values: {window: "success_window_s:g"}

@@ -731,3 +731,29 @@ def test_a_figure_with_an_animated_artist_is_saved_with_it(tmp_path):
     red = (pixels[..., 0] > 200) & (pixels[..., 1] < 80) & (pixels[..., 2] < 80)
     assert red.sum() > 1000
     plt.close(fig)
+
+
+def test_time_to_tolerance_steps_to_the_fraction_that_got_there_and_marks_the_deadline():
+    panels = {
+        "A": {"adaptive": (np.array([1.0, 2.0, np.nan]), 4), "frozen": (np.array([3.0]), 2)},
+        "C": {"adaptive": (np.array([4.8]), 1), "frozen": (np.array([]), 1)},
+    }
+    fig = figures.plot_time_to_tolerance(
+        panels,
+        threshold={"A": 1.0, "C": 3.0},
+        duration={"A": 8.0, "C": 5.0},
+        deadline={"A": 7.5, "C": 4.509},
+    )
+    a, c = fig.axes
+
+    def is_vertical(line):
+        x = np.asarray(line.get_xdata(), dtype=float)
+        return x.size == 2 and x[0] == x[1]
+
+    steps = [line for line in a.lines if not is_vertical(line)]
+    np.testing.assert_allclose(steps[0].get_ydata(), [0.0, 0.25, 0.5, 0.5])  # 2 of 4 got there
+    np.testing.assert_allclose(steps[1].get_xdata(), [0.0, 3.0, 8.0])
+    (marker,) = [line for line in c.lines if is_vertical(line)]
+    assert marker.get_xdata()[0] == pytest.approx(4.509)  # the run at 4.8 s got there too late
+    assert "below 3 px" in c.get_xlabel() and c.get_xlim() == (0.0, 5.0)
+    assert "latest time of a success" in [t.get_text() for t in fig.legends[0].get_texts()]

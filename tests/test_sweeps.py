@@ -20,7 +20,13 @@ import pytest
 import yaml
 
 from vslib import cli, sweeps
-from vslib.checks import held_out_poses, reprojection_errors, reprojection_errors_batch
+from vslib.checks import (
+    final_window_max,
+    held_out_poses,
+    reprojection_errors,
+    reprojection_errors_batch,
+    time_below,
+)
 from vslib.config import load_config
 from vslib.errors import ConfigError
 from vslib.experiments import build_system
@@ -499,3 +505,21 @@ def test_automatic_chunks_keep_every_worker_busy(runs, workers):
     assert tasks >= min(runs, workers)
     assert size * tasks >= runs > size * (tasks - 1)
     assert sweeps.auto_chunk_size(runs, workers, n_params=107) <= max(50, size)
+
+
+@pytest.mark.parametrize(("duration", "period"), [(8.0, 0.015), (5.0, 0.027), (0.3, 0.015)])
+def test_default_success_is_summarize_s_converged(duration, period):
+    """settled_by: time_below <= it exactly when every sample of the last 0.5 s is below
+    the tolerance (summarize's "converged"), on random error sequences of the grid."""
+    rng = np.random.default_rng(3)
+    t = np.arange(math.floor(duration / period + 1e-9) + 1) * period
+    by = sweeps.settled_by(duration, period)
+    agree = []
+    for _ in range(400):
+        error = rng.uniform(0.0, 1.0, t.size)
+        cut = rng.integers(0, t.size)
+        error[cut:] *= 0.5  # often below the tolerance (0.6) from a random sample on
+        to_tol = time_below(t, error, 0.6)
+        success = to_tol is not None and to_tol <= by + 1e-9
+        agree.append(success == (final_window_max(t, error) < 0.6))
+    assert all(agree)

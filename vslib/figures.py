@@ -1735,7 +1735,7 @@ def _panels(count, width, height, *, bottom=1.0):
     return fig, list(axes.ravel())
 
 
-def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
+def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, deadline=None, title=None):
     """The distribution of the time to reach the tolerance: for each controller the
     fraction of the runs that started whose error stays below ``threshold`` from time
     ``t`` on (an empirical distribution that ends at the fraction that got there).
@@ -1749,6 +1749,10 @@ def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
         The tolerance (px), for the axis label; a dict gives one per panel.
     duration : float or dict, optional
         The simulated time (s), the right end of the axis; a dict gives one per panel.
+    deadline : float or dict, optional
+        The latest time of a success (``success_deadline_s`` of a sweep's summary): a
+        dashed line, so that the runs to its right, which got below the tolerance too late
+        to count, are told apart; a dict gives one per panel.
     title : str, optional
     """
     fig, axes = _panels(len(panels), 4.0, 3.6, bottom=1.2)
@@ -1767,6 +1771,9 @@ def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
             ax.step(x, y, where="post", **_variant_style(i, markers=False))
             if label not in labels:
                 labels.append(label)
+        latest = deadline.get(name) if isinstance(deadline, dict) else deadline
+        if latest is not None:
+            ax.axvline(latest, color="0.3", ls="--", lw=1.0)
         if end_time:
             ax.set_xlim(0.0, end_time)
         ax.set_ylim(0.0, 1.02)
@@ -1775,6 +1782,9 @@ def plot_time_to_tolerance(panels, *, threshold=1.0, duration=None, title=None):
         ax.grid(alpha=0.3)
         ax.set_title(name)
     handles = [Line2D([], [], **_variant_style(i, markers=False)) for i in range(len(labels))]
+    if deadline is not None:
+        handles.append(Line2D([], [], color="0.3", ls="--", lw=1.0))
+        labels = [*labels, "latest time of a success"]
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.suptitle(title or "Time to reach the tolerance")
     return fig

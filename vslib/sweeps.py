@@ -54,9 +54,11 @@ before ``gain_scale``: adaptive runs labelled ``adaptive_<name>``; default none)
 ``duration`` (s, default the experiment's ``sampled.duration``), ``trace_dt`` (s, the
 error trace's grid, default 0.1), ``chunk_size`` (runs per task; default null, automatic:
 `auto_chunk_size`),
-``success`` {``tolerance_px`` > 0 (default 1), ``by_time_s`` (default the duration)}: a
-run succeeds when it completed and its error is below ``tolerance_px`` from some time no
-later than ``by_time_s`` to the end; ``reprojection`` {``poses`` (default 50), ``seed``
+``success`` {``tolerance_px`` > 0 (default 1), ``by_time_s``}: a run succeeds when it
+completed and its error is below ``tolerance_px`` from some time no later than
+``by_time_s`` to the end (default `settled_by`: over the last 0.5 s, the rule of
+`vslib.checks.summarize`, so that a dip below the tolerance at the last samples is not a
+success); ``reprojection`` {``poses`` (default 50), ``seed``
 (default 0), ``spread`` rad (default 0.3)}: the held-out poses of
 `vslib.checks.held_out_poses`, the same for every run; ``uncertainty``: any of
 `UNCERTAINTIES`, each ``{low, high}`` (the size is drawn uniformly in ``[low, high]``,
@@ -88,7 +90,7 @@ from threadpoolctl import threadpool_limits
 
 from . import batched
 from .camera import Camera, intrinsic_matrix
-from .checks import held_out_poses, reprojection_errors_batch
+from .checks import CONVERGED_WINDOW_S, held_out_poses, reprojection_errors_batch
 from .config import (
     ExperimentConfig,
     Section,
@@ -117,6 +119,7 @@ __all__ = [
     "SweepSpec",
     "load_sweep",
     "validate_sweep",
+    "settled_by",
     "RunDraw",
     "draw_run",
     "perturbed_system",
@@ -249,10 +252,28 @@ class Uncertainty(Section):
 
 class Success(Section):
     """A run succeeds when it completed with its error below ``tolerance_px`` from a time
-    no later than ``by_time_s`` (default: the sweep's duration) to its end."""
+    no later than ``by_time_s`` to its end. The default, `settled_by`, is the rule of
+    `vslib.checks.summarize`'s ``"converged"``: below the tolerance over the last
+    `vslib.checks.CONVERGED_WINDOW_S` seconds (a dip below it at the last samples is not a
+    success)."""
 
     tolerance_px: number(0.0, low_open=True) = 1.0
     by_time_s: number(0.0, low_open=True) | None = None
+
+
+def settled_by(duration, period, window=CONVERGED_WINDOW_S):
+    """The latest ``time_to_1px_s`` of a success by default: the first sampling instant
+    at or after the last one minus ``window``, so that a run succeeds exactly when every
+    logged sample of its last ``window`` seconds is below the tolerance, as
+    `vslib.checks.summarize` judges ``"converged"`` (a run shorter than ``window``: all
+    of it, from 0).
+
+    >>> round(settled_by(8.0, 0.015), 6), round(settled_by(5.0, 0.027), 6)
+    (7.5, 4.509)
+    """
+    last = math.floor(duration / period + 1e-9)
+    first = max(math.ceil((last * period - window) / period - 1e-9), 0)
+    return first * period
 
 
 class Reprojection(Section):
@@ -547,6 +568,8 @@ class SweepJob:
     experiment_source: str
     duration: float
     key: str
+    #: The latest time_to_1px_s of a success: ``success.by_time_s``, or `settled_by`.
+    success_deadline_s: float = math.inf
 
 
 def make_job(spec):
@@ -569,7 +592,10 @@ def make_job(spec):
         ) from None
     text = repr((spec.model_dump(mode="json"), config.source, duration)).encode()
     key = hashlib.sha256(text + Path(spec.experiment_path).read_bytes()).hexdigest()[:16]
-    return SweepJob(spec, config.to_dict(), config.source, float(duration), key)
+    deadline = spec.success.by_time_s
+    if deadline is None:
+        deadline = settled_by(duration, config.sampling_period)
+    return SweepJob(spec, config.to_dict(), config.source, float(duration), key, float(deadline))
 
 
 @dataclass
@@ -651,7 +677,7 @@ def _run_chunk(job, start, stop):
         )
         start_error[live] = _median_rows(errors)
     timing["reprojection"] += time.perf_counter() - clock
-    by_time = spec.success.by_time_s if spec.success.by_time_s is not None else job.duration
+    by_time = job.success_deadline_s
     base_Gamma = config.gains.Gamma
     parts = []
     for label, controller, Gamma in spec.variants:
@@ -689,7 +715,7 @@ def _run_chunk(job, start, stop):
             timing["reprojection"] += time.perf_counter() - clock
         part["success"] = (
             (part["status"] == "completed")
-            & (np.nan_to_num(part["time_to_1px_s"], nan=np.inf) <= by_time)
+            & (np.nan_to_num(part["time_to_1px_s"], nan=np.inf) <= by_time + 1e-9)
             & (np.nan_to_num(part["final_error_px"], nan=np.inf) < spec.success.tolerance_px)
         )
         part["variant"] = np.full(count, label, dtype=object)
@@ -945,6 +971,7 @@ def run_sweep(
         seed=spec.seed,
         design=spec.design,
         duration_s=job.duration,
+        success_deadline_s=job.success_deadline_s,
         chunk_size=chunk_size,
         n_chunks=len(chunks),
         **where,
@@ -1036,7 +1063,11 @@ def _only(spec, labels):
 def summarize_sweep(spec, table, runs=None):
     """The numbers of a sweep's table, per variant (`SweepSpec.variants`).
 
-    ``n_runs``; ``success_rate`` (successes over the rows that started, i.e. all but
+    ``n_runs``; ``tolerance_px``, ``success_window_s`` (the final seconds over which a
+    success stays below it, the default rule of `settled_by`; None when the spec gives
+    ``success.by_time_s``; `run_sweep` adds the deadline itself, ``success_deadline_s``);
+    ``success_rate`` (successes
+    over the rows that started, i.e. all but
     ``"not_started"``), ``time_to_1px_s_median`` and ``time_to_1px_s_p90`` (over the rows
     whose error got below the tolerance; None when none did), ``status_counts``,
     ``n_not_started``, and the medians of ``reprojection_error_px_start`` and ``_end``
@@ -1051,6 +1082,8 @@ def summarize_sweep(spec, table, runs=None):
         "n_rows": int(variant.size),
         "variants": labels,
         "tolerance_px": spec.success.tolerance_px,
+        # the default rule (settled_by): below the tolerance over this many final seconds
+        "success_window_s": CONVERGED_WINDOW_S if spec.success.by_time_s is None else None,
     }
     keys = (
         "success_rate",

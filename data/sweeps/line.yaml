@@ -19,7 +19,7 @@ trace_dt: 0.1                    # our choice: s between points of the error tra
 chunk_size: null                 # our choice: automatic (vslib.sweeps.auto_chunk_size)
 success:
   tolerance_px: 1.0              # our choice (the paper's figures converge to ~0 px)
-  by_time_s: null                # our choice: below 1 px at some time before the end, to the end
+  by_time_s: null                # our choice: the default, below the tolerance over the last 0.5 s (vslib.sweeps.settled_by)
 reprojection:
   poses: 50                      # our choice: held-out poses for the reprojection error
   seed: 0                        # our choice

@@ -19,7 +19,7 @@ trace_dt: 0.1                    # our choice: s between points of the error tra
 chunk_size: null                 # our choice: automatic (vslib.sweeps.auto_chunk_size)
 success:
   tolerance_px: 3.0              # our choice: experiment B's own sampled run ends above 1 px (notebook 02)
-  by_time_s: null                # our choice: below the tolerance from some time on, to the end
+  by_time_s: null                # our choice: the default, below the tolerance over the last 0.5 s (vslib.sweeps.settled_by)
 reprojection:
   poses: 50                      # our choice: held-out poses for the reprojection error
   seed: 0                        # our choice
