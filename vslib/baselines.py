@@ -80,6 +80,7 @@ __all__ = [
     "TABLE_COLUMNS",
     "format_table",
     "EXPERIMENTS",
+    "EXPERIMENT_TITLES",
     "study_calls",
     "merge_roa",
     "SUMMARY_CONTROLLER_KEYS",
@@ -801,6 +802,13 @@ def format_table(rows, columns=None, label="controller"):
 # -- notebook 06: every study at once ---------------------------------------------------------
 #: The experiments of the tables, in the order of the notebook.
 EXPERIMENTS = ("A", "B", "C", "six_dof")
+#: How the tables and figures name them (``six_dof`` is the PUMA 560 with four points).
+EXPERIMENT_TITLES = {
+    "A": "Experiment A",
+    "B": "Experiment B",
+    "C": "Experiment C",
+    "six_dof": "The PUMA 560 (four points)",
+}
 #: The studies of `study_calls` from the costliest down (CPU seconds at full size, measured
 #: one at a time: timing 16, p3p 12, six_dof 7, roa_rotation 7, noise 6, sweep 4, the rest
 #: 3 or less), so that `in_workers` hands out the long ones first and its workers finish
