@@ -2294,7 +2294,7 @@ def plot_region_of_attraction(rows, threshold=1.0, *, title=None):
         ax.grid(alpha=0.3, which="both")
         rate = np.mean([row["success"] for row in mine]) if mine else 0.0
         words = _SLICE_TITLES.get(slice_name, _words(str(slice_name)))
-        ax.set_title(f"{words}: {100 * rate:.0f}% of the runs succeed (all controllers)")
+        ax.set_title(f"{words}\n{100 * rate:.0f}% of the runs succeed (all controllers)")
     axes[0, 0].set_ylabel(f"final image error (px, log; below {floor:.2g}: drawn at it)")
     handles = [
         Line2D(
