@@ -35,6 +35,7 @@ import contextvars
 import math
 import os
 import re
+import textwrap
 import weakref
 from pathlib import Path
 from typing import NamedTuple
@@ -947,7 +948,9 @@ def plot_parameters(
         ax.xaxis.set_tick_params(labelbottom=True)
         ax.set_xlabel("time (s)", fontsize=7)
     fig.supylabel(ylabel, fontsize=8)
-    fig.suptitle(title or default_title, fontsize=10)
+    heading = title or default_title
+    # in a journal column the one-line title would be wider than the figure
+    fig.suptitle(textwrap.fill(heading, 44) if _narrow() else heading, fontsize=10)
     handles = [
         Line2D([], [], color="C0", lw=1.4, label="estimate"),
         Line2D([], [], color="black", ls="--", lw=0.9, label="true value"),
@@ -956,9 +959,12 @@ def plot_parameters(
         handles.append(
             Patch(fc="0.88", ec="0.6", label="never identifiable (zero regressor column)")
         )
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=7, frameon=False
-    )
+    # what a title's "moved" means, as a legend entry without a mark
+    moved_words = r"moved: $\max_t |\hat\theta_i(t) - \hat\theta_i(0)|$ on the panel's scale"
+    handles.append(Line2D([], [], ls="none", label=moved_words))
+    # one row where there is room; stacked in a journal column, which one row would overrun
+    ncol = 1 if _narrow() else len(handles)
+    fig.legend(handles=handles, loc="outside lower center", ncol=ncol, fontsize=7, frameon=False)
     return fig
 
 
