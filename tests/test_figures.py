@@ -202,15 +202,6 @@ def test_every_figure_keeps_the_rules(run, line_run, terms, name):
             assert code not in text
 
 
-#: Figures whose file is wider than one journal column (a two-column legend of long labels
-#: below the axes); noted as a defect to fix, not a choice.
-KNOWN_COLUMN_OVERRUNS = {
-    ("lyapunov_terms", 1),
-    ("mode_comparison", 1),
-    ("line_initial_desired", 1),
-}
-
-
 @pytest.mark.parametrize("columns", [1, 2])
 @pytest.mark.parametrize("name", BUILDERS)
 def test_paper_style_builds_at_the_column_width(
@@ -225,10 +216,9 @@ def test_paper_style_builds_at_the_column_width(
     assert width == pytest.approx(figures.COLUMN_WIDTHS[columns])  # laid out for it
     with Image.open(saved.png) as image:
         saved_width = image.size[0] / figures.PNG_DPI
-    # the file fits the column (its padding aside), except the known overruns: a legend or
-    # a title wider than one column (listed so that a fix, or a new overrun, shows here)
+    # the file fits the column, its padding aside: no legend or title wider than it
     limit = figures.COLUMN_WIDTHS[columns] + 2 * plt.rcParams["savefig.pad_inches"] + 0.02
-    assert (saved_width > limit) == ((name, columns) in KNOWN_COLUMN_OVERRUNS), saved_width
+    assert saved_width <= limit
     assert_legends_outside(fig)
     if columns == 1:  # one column: no legend beside an axes, they go below the figure
         for ax in fig.axes:

@@ -349,22 +349,65 @@ _BELOW = weakref.WeakKeyDictionary()
 _LEGEND_ROW = 0.17
 
 
+#: Characters a label may show and still share a row of a legend below a narrow figure
+#: with another (two columns); a longer one puts the legend in one column.
+_BELOW_PAIR_CHARS = 30
+#: Characters of a plain-text label per line in that legend (longer ones are wrapped).
+_BELOW_LINE_CHARS = 48
+
+
+def _visible_length(label):
+    """About how many characters ``label`` shows: mathtext's commands, braces and
+    markers do not count."""
+    return len(re.sub(r"[${}^_\\]", "", re.sub(r"\\[A-Za-z]+", "", label)))
+
+
+def _below_columns(handles):
+    """Two columns if every label is short enough to share a row, else one."""
+    short = all(_visible_length(h.get_label()) <= _BELOW_PAIR_CHARS for h in handles)
+    return 2 if short else 1
+
+
+def _below_label(label):
+    """A plain-text label wrapped to `_BELOW_LINE_CHARS` (mathtext is left whole)."""
+    if "$" in label or len(label) <= _BELOW_LINE_CHARS:
+        return label
+    return textwrap.fill(label, _BELOW_LINE_CHARS)
+
+
 def _figure_legend_below(ax, handles=None):
     """Add the entries of ``ax`` (or ``handles``) to one legend below the whole figure,
-    two columns, duplicates merged; the figure grows by the rows it adds."""
+    duplicates merged, in two columns where the labels are short (`_below_columns`) and
+    long plain labels wrapped, so that it fits a journal column; the figure grows by the
+    rows it adds."""
     fig = ax.figure
     if handles is None:
         handles, _ = ax.get_legend_handles_labels()
     known = _BELOW.get(fig, [])
     seen = {h.get_label() for h in known}
     added = [h for h in handles if h.get_label() not in seen and not h.get_label().startswith("_")]
-    rows_before = math.ceil(len(known) / 2)
+
+    def rows(entries):
+        if not entries:
+            return 0
+        lines = [_below_label(h.get_label()).count("\n") + 1 for h in entries]
+        columns = _below_columns(entries)
+        return sum(max(lines[i : i + columns]) for i in range(0, len(lines), columns))
+
+    rows_before = rows(known)
     known = known + added
     _BELOW[fig] = known
     for legend in list(fig.legends):
         legend.remove()
-    fig.set_figheight(fig.get_figheight() + _LEGEND_ROW * (math.ceil(len(known) / 2) - rows_before))
-    return fig.legend(handles=known, loc="outside lower center", ncol=2, frameon=False)
+    fig.set_figheight(fig.get_figheight() + _LEGEND_ROW * (rows(known) - rows_before))
+    labels = [_below_label(h.get_label()) for h in known]
+    return fig.legend(
+        handles=known,
+        labels=labels,
+        loc="outside lower center",
+        ncol=_below_columns(known),
+        frameon=False,
+    )
 
 
 def status_words(status):
@@ -395,7 +438,8 @@ def _legend_right(ax, handles=None, **style):
 
 def _legend_below(ax, handles=None, ncol=3, **style):
     """A legend below an image-plane axes (its ``u`` ticks are on top): never over the
-    image or its border."""
+    image or its border. Inside `paper_style(columns=1)` long labels take fewer columns
+    (`_below_columns`) and wrap, so that it fits the column."""
     kwargs = {
         "loc": "upper center",
         "bbox_to_anchor": (0.5, -0.02),
@@ -403,6 +447,11 @@ def _legend_below(ax, handles=None, ncol=3, **style):
         "fontsize": 8,
         "frameon": False,
     } | style
+    if _narrow():
+        if handles is None:
+            handles, _ = ax.get_legend_handles_labels()
+        kwargs["ncol"] = min(ncol, _below_columns(handles))
+        kwargs["labels"] = [_below_label(h.get_label()) for h in handles]
     if handles is not None:
         kwargs["handles"] = handles
     return ax.legend(**kwargs)
@@ -1259,7 +1308,10 @@ def plot_mode_comparison(results, threshold=1.0, *, title=None):
     ax.set_ylabel("image error |Δy| (px, log scale)")
     ax.grid(alpha=0.3, which="both")
     # long run labels: below the axes, so the axes keep the figure's width
-    fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    if _narrow():
+        _figure_legend_below(ax)  # in a journal column: columns and wrapping that fit it
+    else:
+        fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
     ax.set_title(title or "Image error: continuous and sampled control")
     return fig
 
