@@ -174,10 +174,10 @@ def _show_png(fig, png_path):
     plt.close(fig)
 
 
-def _tight_box(fig, renderer=None):
-    """The tight bounding box of ``fig`` (inches), padded by ``savefig.pad_inches``, as
-    ``savefig(bbox_inches="tight")`` measures it."""
-    return fig.get_tightbbox(renderer).padded(mpl.rcParams["savefig.pad_inches"])
+def _padded(box):
+    """``box`` (a tight bounding box, inches) padded by ``savefig.pad_inches``, as
+    ``savefig(bbox_inches="tight")`` pads it."""
+    return box.padded(mpl.rcParams["savefig.pad_inches"])
 
 
 def _has_animated_artists(fig):
@@ -218,7 +218,7 @@ def _write_png_cropped(fig, png_path):
         content = fig.get_tightbbox(renderer)
         # The padding may reach past the figure's edge: there savefig shows the figure's
         # face colour, and so does this
-        box = content.padded(mpl.rcParams["savefig.pad_inches"])
+        box = _padded(content)
         if (
             content.x0 * dpi < -0.5
             or height - content.y1 * dpi < -0.5
@@ -296,7 +296,7 @@ def save_figure(fig, name, output_dir="figures"):
     bbox, png_written = _write_png_cropped(fig, png_path) if "png" in formats else (None, False)
     if bbox is None:
         fig.draw_without_rendering()
-        bbox = _tight_box(fig)
+        bbox = _padded(fig.get_tightbbox())
     with _layout_detached(fig):
         if "pdf" in formats:
             fig.savefig(pdf_path, bbox_inches=bbox)
@@ -505,12 +505,18 @@ def _time_within(t, error, threshold):
     return float(t[above[-1] + 1])
 
 
-def _within_label(t, within, threshold):
-    """The legend entry of `_time_within`'s time: "from t", or, when only the last sample
-    is within, "at the last sample only" (a run that dips below the line as it ends)."""
-    if t.size > 1 and within == float(t[-1]):
-        return f"within {threshold:g} px at the last sample only ({within:.3g} s)"
-    return f"within {threshold:g} px from {within:.3g} s"
+def _mark_within(ax, t, error, threshold):
+    """Mark `_time_within` of ``error`` (T,) with a dotted vertical line named "within ...
+    from t", or "at the last sample only" when only the last sample is within (a run that
+    dips below the line as it ends); returns that time (None: not within at the end)."""
+    within = _time_within(t, error, threshold) if t.size else None
+    if within is not None:
+        if t.size > 1 and within == float(t[-1]):
+            label = f"within {threshold:g} px at the last sample only ({within:.3g} s)"
+        else:
+            label = f"within {threshold:g} px from {within:.3g} s"
+        ax.axvline(within, color="0.4", ls=":", lw=1.0, label=label)
+    return within
 
 
 def _image_axes(ax, width, height):
@@ -668,16 +674,8 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
             label = f"|Δy|, point {s + 1}" if n_points > 1 else "|Δy|"
             _plot_positive(bottom, t, norm[:, s], label=label, color=_colour(s))
         _one_pixel(bottom, threshold)
-        within = _time_within(t, norm.max(axis=1), threshold) if t.size else None
-        if within is not None:
-            bottom.axvline(
-                within,
-                color="0.4",
-                ls=":",
-                lw=1.0,
-                label=_within_label(t, within, threshold),
-            )
-        elif t.size:  # say it: the error ends above the line
+        within = _mark_within(bottom, t, norm.max(axis=1), threshold)
+        if within is None and t.size:  # say it: the error ends above the line
             bottom.plot(
                 [],
                 [],
@@ -1473,15 +1471,7 @@ def plot_normal_error(t, n, nd, angle_deg=None, offset_px=None, *, threshold_px=
         magnitude = np.abs(np.asarray(offset_px, dtype=float))
         _plot_positive(offset, t, magnitude, label="|offset error|", color="C0")
         _one_pixel(offset, threshold_px)
-        within = _time_within(t, magnitude, threshold_px) if t.size else None
-        if within is not None:
-            offset.axvline(
-                within,
-                color="0.4",
-                ls=":",
-                lw=1.0,
-                label=_within_label(t, within, threshold_px),
-            )
+        _mark_within(offset, t, magnitude, threshold_px)
         offset.set_ylabel("|offset error| (px)")
         offset.set_title("Offset of the image line at the image centre")
         offset.grid(alpha=0.3, which="both")
