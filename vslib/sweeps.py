@@ -569,7 +569,7 @@ class SweepJob:
     duration: float
     key: str
     #: The latest time_to_1px_s of a success: ``success.by_time_s``, or `settled_by`.
-    success_deadline_s: float = math.inf
+    success_deadline_s: float
 
 
 def make_job(spec):
