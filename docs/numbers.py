@@ -136,30 +136,38 @@ def pattern(entry):
     return "".join(re.escape(part) if i % 2 == 0 else r"\S+?" for i, part in enumerate(parts))
 
 
+def _read_source(entry, summaries_dir, root):
+    """The values of ``entry``: its configuration file (YAML, booleans off) or its
+    notebook's summary; raises FileNotFoundError naming the missing file."""
+    if entry.from_config:
+        path = Path(root) / entry.notebook
+        if not path.is_file():
+            raise FileNotFoundError(f"no configuration file {path}")
+        with path.open(encoding="utf-8") as stream:
+            return yaml.load(stream, Loader=_ConfigLoader)
+    path = Path(summaries_dir) / f"{entry.notebook}.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no summary {path}")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
 def check(entries, summaries_dir, root=None):
     """The problems (strings) of ``entries`` against the summaries in ``summaries_dir``
-    (documents read from ``root``, default the repository)."""
+    and the configuration files (documents and files read from ``root``, default the
+    repository)."""
     root = REPO_ROOT if root is None else root
-    summaries, documents, problems = {}, {}, []
+    sources, documents, problems = {}, {}, []
     for entry in entries:
-        if entry.notebook not in summaries:
-            if entry.from_config:
-                path = Path(root) / entry.notebook
-                if not path.is_file():
-                    problems.append(f"{entry.text!r}: no configuration file {path}")
-                    continue
-                with path.open(encoding="utf-8") as stream:
-                    summaries[entry.notebook] = yaml.load(stream, Loader=_ConfigLoader)  # noqa: S506
-            else:
-                path = Path(summaries_dir) / f"{entry.notebook}.json"
-                if not path.is_file():
-                    problems.append(f"{entry.text!r}: no summary {path}")
-                    continue
-                summaries[entry.notebook] = json.loads(path.read_text(encoding="utf-8"))
+        if entry.notebook not in sources:
+            try:
+                sources[entry.notebook] = _read_source(entry, summaries_dir, root)
+            except FileNotFoundError as missing:
+                problems.append(f"{entry.text!r}: {missing}")
+                continue
         if entry.document not in documents:
             documents[entry.document] = collapse((Path(root) / entry.document).read_text("utf-8"))
         try:
-            expected = collapse(render(entry, summaries[entry.notebook]))
+            expected = collapse(render(entry, sources[entry.notebook]))
         except (KeyError, ValueError, IndexError, TypeError) as error:
             problems.append(f"{entry.document}: {entry.text!r}: {error}")
             continue
