@@ -97,9 +97,7 @@ def test_the_repository_passes_ruff(repo_root: Path) -> None:
     ruff = Path(sys.executable).parent / "ruff"  # the venv's, pinned
     if not ruff.exists():
         pytest.skip("ruff is not installed (the test extra)")
-    for command in (
-        [ruff, "check", "--no-cache", "."],
-        [str(ruff), "format", "--check", "--no-cache", "."],
-    ):
+    for arguments in (["check"], ["format", "--check"]):
+        command = [str(ruff), *arguments, "--no-cache", "."]
         done = subprocess.run(command, cwd=repo_root, capture_output=True, text=True, check=False)
         assert done.returncode == 0, f"{' '.join(command[1:])}:\n{done.stdout}{done.stderr}"
