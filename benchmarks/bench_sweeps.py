@@ -10,6 +10,11 @@ their number). The baseline, in the same run: the single-run sampled loop
 sample of runs and controllers; the ratio is the loop's time for the sweep's simulations
 (on one core) over the sweep's wall time (on two).
 
+Then the memory trim that Dask's nanny sets in its workers (``MALLOC_TRIM_THRESHOLD_=65536``,
+which the embedded cluster turns off: `vslib.sweeps.MALLOC_TRIM_SETTING`): one chunk of
+experiment B's sweep (``data/sweeps/three_points.yaml``) in a fresh interpreter with that
+setting and without it, side by side in the same run, median CPU seconds per chunk.
+
 Usage: ``python benchmarks/bench_sweeps.py [--runs 10000] [--controllers adaptive,frozen]
 [--loop-runs 6]``; ``make bench`` runs it with the defaults (the issue's 10,000 runs, every
 controller of the spec, then the adaptive one alone).
@@ -68,6 +73,47 @@ def run_cli(runs, controllers, out):
     return wall, json.loads((Path(out) / "summary.json").read_text(encoding="utf-8"))
 
 
+TRIM_SPEC = ROOT / "data" / "sweeps" / "three_points.yaml"
+#: Times one chunk of TRIM_SPEC, after a small one that compiles the kernels: CPU seconds.
+CHUNK_SCRIPT = """
+import json, sys, time
+from vslib import sweeps
+job = sweeps.make_job(sweeps.load_sweep(sys.argv[1]))
+runs, repeats = int(sys.argv[2]), int(sys.argv[3])
+sweeps.run_chunk(job, 0, 10)
+seconds = []
+for _ in range(repeats):
+    start = time.process_time()
+    sweeps.run_chunk(job, 0, runs)
+    seconds.append(time.process_time() - start)
+print(json.dumps(seconds))
+"""
+
+
+def chunk_seconds(trim, runs, repeats):
+    """CPU seconds of each of ``repeats`` chunks of ``runs`` runs, in a fresh interpreter,
+    with Dask's ``MALLOC_TRIM_THRESHOLD_=65536`` (``trim``) or glibc's default."""
+    env = {key: value for key, value in os.environ.items() if key != "MALLOC_TRIM_THRESHOLD_"}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    if trim:
+        env["MALLOC_TRIM_THRESHOLD_"] = "65536"
+    command = [sys.executable, "-c", CHUNK_SCRIPT, str(TRIM_SPEC), str(runs), str(repeats)]
+    done = subprocess.run(command, check=True, env=env, capture_output=True, text=True)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def report_trim(runs, repeats):
+    samples = {True: [], False: []}
+    for _ in range(2):  # alternated, so that a slow spell of the machine hits both
+        for trim in (True, False):
+            samples[trim] += chunk_seconds(trim, runs, repeats)
+    with_trim, without = (float(np.median(samples[trim])) for trim in (True, False))
+    print(f"one chunk of {TRIM_SPEC.name}, {runs} runs, median of {2 * repeats} (CPU s):")
+    print(f"  MALLOC_TRIM_THRESHOLD_=65536 (a Dask nanny's worker)  {with_trim:.2f}")
+    print(f"  glibc's default (vslib's embedded cluster)            {without:.2f}")
+    print(f"  ratio {with_trim / without:.2f}x")
+
+
 def report(runs, controllers, loop, folder):
     wall, summary = run_cli(runs, controllers, Path(folder) / (controllers or "all"))
     labels = summary["variants"]
@@ -113,7 +159,10 @@ def main(argv=None):
         "--controllers", default=None, help="a subset (default: all, then adaptive)"
     )
     parser.add_argument("--loop-runs", type=int, default=6, help="runs of the single-run baseline")
+    parser.add_argument("--trim-runs", type=int, default=250, help="runs of the trim chunk")
+    parser.add_argument("--trim-repeats", type=int, default=3, help="chunks per interpreter")
     args = parser.parse_args(argv)
+    report_trim(args.trim_runs, args.trim_repeats)
     loop = single_run_seconds(SPEC, args.loop_runs)
     with tempfile.TemporaryDirectory() as folder:
         cases = [args.controllers] if args.controllers else [None, "adaptive"]

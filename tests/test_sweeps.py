@@ -299,9 +299,21 @@ def test_batched_reprojection_errors_equal_a_per_pose_reference(name):
 
 
 # -- the Dask engine --------------------------------------------------------------------
-def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path):
-    """The default engine (an embedded LocalCluster of 2 worker processes), other chunks."""
+def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path, monkeypatch):
+    """The default engine (an embedded LocalCluster of 2 worker processes), other chunks.
+    Its workers run without the memory trim of Dask's nanny (`MALLOC_TRIM_SETTING`)."""
+    environments, inherited = [], os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    open_client = sweeps._open_client
+
+    def open_and_read_environment(scheduler, workers):
+        client, closing = open_client(scheduler, workers)
+        environments.append(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_"))
+        return client, closing
+
+    monkeypatch.setattr(sweeps, "_open_client", open_and_read_environment)
     result = sweeps.run_sweep(tiny_spec, chunk_size=4, out=tmp_path / "out", progress=False)
+    assert len(environments) == 1 and len(environments[0]) == 2
+    assert set(environments[0].values()) == {inherited}
     assert result.summary["workers"] == 2 and result.summary["scheduler"] == "local"
     assert result.summary["n_chunks"] == 3 and synchronous.summary["n_chunks"] == 3
     assert_same_tables(result.table, synchronous.table)

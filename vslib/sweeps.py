@@ -23,8 +23,9 @@ run in sampled mode (the experiment's ``sampled.gain_scale``) by the batched eng
 ``Gamma_variants`` adds adaptive runs with other estimator gains (``adaptive_<name>``).
 
 `run_sweep` cuts the runs into chunks and hands each chunk to a Dask worker: by default on
-an embedded ``LocalCluster`` (processes, one thread each), with ``scheduler`` an address
-(``tcp://host:port``) on an existing cluster, with ``scheduler="synchronous"`` one chunk
+an embedded ``LocalCluster`` (processes, one thread each, without the memory trim of Dask's
+nanny: `MALLOC_TRIM_SETTING`), with ``scheduler`` an address (``tcp://host:port``) on an
+existing cluster, with ``scheduler="synchronous"`` one chunk
 after the other in this process (no Dask); the chunks are `auto_chunk_size` unless given.
 The result is a table, one row per run and controller (`COLUMNS`), written as
 ``results.parquet`` beside the spec as run (``sweep.yaml``, naming its copy of the
@@ -774,6 +775,12 @@ class SweepResult:
 
 #: Seconds `run_sweep` waits for a first worker of an existing cluster (our choice).
 WAIT_FOR_WORKERS_S = 60.0
+#: The Dask setting that the embedded `LocalCluster` turns off (None: glibc's own dynamic
+#: rule). Dask's nanny starts each worker with ``MALLOC_TRIM_THRESHOLD_=65536``, so that
+#: glibc hands freed memory back to the system at once; the batched engine allocates and
+#: frees arrays of the whole chunk at every step, and with that trim each chunk costs
+#: about twice the CPU time (``benchmarks/bench_sweeps.py`` measures both).
+MALLOC_TRIM_SETTING = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 #: Runs per task for experiment A's 38 parameters when chunks are automatic (our choice:
 #: the batched engine's cost per run falls with the batch up to about this size).
 AUTO_CHUNK = 2000
@@ -833,6 +840,7 @@ def _run_dask(job, chunks, bar, client):
 def _open_client(scheduler, workers):
     """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
     try:
+        import dask
         from distributed import Client, LocalCluster
     except ImportError as error:
         raise _missing(error) from None
@@ -851,13 +859,14 @@ def _open_client(scheduler, workers):
                 " (start some: dask worker ADDRESS)"
             ) from None
         return client, [client]
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    with dask.config.set({MALLOC_TRIM_SETTING: None}):
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
     client = Client(cluster)
     return client, [client, cluster]
 
