@@ -4,6 +4,7 @@ The end-to-end tests run tiny synthetic notebooks (one kernel start each), not t
 project's notebooks: those are in tests/test_notebooks.py.
 """
 
+import asyncio
 import io
 import json
 import os
@@ -169,6 +170,38 @@ def test_kernels_use_the_inline_backend(run):
     assert len(images) == 1, "the figure of the notebook is shown inline"
     text = json.dumps(executed.cells)
     assert "without encryption" not in text and "pybullet build time" not in text
+
+
+def _signals_sent_at_shutdown(manager_class):
+    """Start a kernel with ``manager_class``, shut it down: the signals the manager sent."""
+    sent = []
+
+    class Recording(manager_class):
+        async def _async_signal_kernel(self, signum):
+            sent.append(signum)
+            await super()._async_signal_kernel(signum)
+
+    async def start_and_stop():
+        manager = Recording(kernel_name="python3")
+        await manager.start_kernel()
+        client = manager.client()
+        client.start_channels()
+        await client.wait_for_ready(timeout=60)
+        client.stop_channels()
+        await manager.shutdown_kernel()
+
+    asyncio.run(start_and_stop())
+    return sent
+
+
+def test_kernels_are_shut_down_without_an_interrupt():
+    """jupyter_client interrupts a kernel (SIGINT) before it asks it to shut down, and a
+    kernel that gets the signal while it handles a message writes "KeyboardInterrupt
+    caught in kernel" to the terminal; the runner's kernel manager does not send it."""
+    ours = runner.kernel_manager_class()
+    assert signal.SIGINT in _signals_sent_at_shutdown(ours.__mro__[1])
+    assert signal.SIGINT not in _signals_sent_at_shutdown(ours)
+    assert runner._kernel_config().NotebookClient.kernel_manager_class is ours
 
 
 def test_install_outputs_order_and_stale_files(tmp_path):

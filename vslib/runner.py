@@ -21,7 +21,8 @@ goes to ``<executed dir>/failed/<name>``.
 The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
 (``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ
 transport encryption (the kernelspec of ipykernel supports it), which also keeps
-ipykernel's "Kernel is running over TCP without encryption" warning away.
+ipykernel's "Kernel is running over TCP without encryption" warning away, and are shut
+down without the interrupt that jupyter_client sends first (`kernel_manager_class`).
 
 papermill, nbclient, ipykernel and nbformat come with the ``notebooks`` extra
 (``pip install -e '.[notebooks]'``) and are imported only when a notebook runs.
@@ -56,6 +57,7 @@ __all__ = [
     "inspect_parameters",
     "install_outputs",
     "kernel_environment",
+    "kernel_manager_class",
     "load_ci_parameters",
     "parameter_slug",
     "parse_parameter",
@@ -260,12 +262,40 @@ kernel_environment = _KernelEnvironment()
 _INSTALL_LOCK = threading.Lock()
 
 
+_KERNEL_MANAGER_CLASS: list = []
+
+
+def kernel_manager_class():
+    """The kernel manager of the runner's kernels: jupyter_client's ``AsyncKernelManager``
+    without the SIGINT it sends a kernel just before asking it to shut down.
+
+    A notebook that finished leaves its kernel idle, but the signal can still land while
+    the kernel handles its last message, and ipykernel then writes "KeyboardInterrupt
+    caught in kernel" to the terminal (seen in ``make figures`` on a loaded machine). The
+    shutdown request and jupyter_client's SIGTERM and SIGKILL after it are kept; a cell
+    that runs past a timeout is interrupted by nbclient itself, not by this shutdown.
+    """
+    if not _KERNEL_MANAGER_CLASS:
+        from jupyter_client.manager import AsyncKernelManager
+
+        class QuietShutdownKernelManager(AsyncKernelManager):
+            async def _async_interrupt_kernel(self):
+                if self.shutting_down:
+                    return
+                await super()._async_interrupt_kernel()
+
+        _KERNEL_MANAGER_CLASS.append(QuietShutdownKernelManager)
+    return _KERNEL_MANAGER_CLASS[0]
+
+
 def _kernel_config():
-    """Kernel manager configuration: CurveZMQ encryption where the kernelspec offers it."""
+    """Kernel manager configuration: CurveZMQ encryption where the kernelspec offers it,
+    and `kernel_manager_class`."""
     from traitlets.config import Config
 
     config = Config()
     config.KernelManager.transport_encryption = "auto"
+    config.NotebookClient.kernel_manager_class = kernel_manager_class()
     return config
 
 
