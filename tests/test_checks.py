@@ -388,3 +388,26 @@ def test_image_clearance_batch_is_the_clearance_of_each_row(experiment):
     clearance = system.image_clearance_batch(images)
     assert clearance.shape == (40,) and (clearance < 0).any() and (clearance >= 0).any()
     np.testing.assert_array_equal(clearance, [system.image_clearance(image) for image in images])
+
+
+# -- the intervals of success rates ------------------------------------------------------
+@pytest.mark.parametrize("confidence", [0.95, 0.9])
+def test_wilson_interval_is_scipy_s(confidence):
+    """Against scipy.stats' Wilson interval, including the ends 0 and n."""
+    import scipy.stats
+
+    cases = [(0, 1), (0, 10), (3, 24), (5, 10), (24, 24), (117, 143), (1, 1000)]
+    low, high = vslib.checks.wilson_interval(*np.array(cases).T, confidence=confidence)
+    for (hits, count), lo, hi in zip(cases, low, high, strict=True):
+        reference = scipy.stats.binomtest(hits, count).proportion_ci(confidence, method="wilson")
+        assert lo == pytest.approx(reference.low, abs=1e-12)
+        assert hi == pytest.approx(reference.high, abs=1e-12)
+    assert low[0] == 0.0 and high[4] == 1.0  # exactly, at no success and at all of them
+
+
+def test_wilson_interval_of_an_empty_bin_is_nan_and_the_level_is_checked():
+    low, high = vslib.checks.wilson_interval([0, 2], [0, 4])
+    assert np.isnan(low[0]) and np.isnan(high[0]) and 0.0 < low[1] < 0.5 < high[1] < 1.0
+    for confidence in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="confidence"):
+            vslib.checks.wilson_interval(1, 2, confidence=confidence)

@@ -761,3 +761,35 @@ def test_time_to_tolerance_steps_to_the_fraction_that_got_there_and_marks_the_de
     assert marker.get_xdata()[0] == pytest.approx(4.509)  # the run at 4.8 s got there too late
     assert "below 3 px" in c.get_xlabel() and c.get_xlim() == (0.0, 5.0)
     assert "latest time of a success" in [t.get_text() for t in fig.legends[0].get_texts()]
+
+
+def test_success_by_size_bars_each_rate_s_interval_and_says_the_runs_per_bin():
+    from matplotlib.collections import LineCollection
+
+    from vslib.checks import wilson_interval
+
+    centres = np.array([0.5, 1.5, 2.5])
+    count = np.array([20, 0, 25])  # the middle bin is empty: no bar, no point there
+    curves = {
+        "T_hat_rotation_deg": {
+            "adaptive": (centres, np.array([0.9, np.nan, 0.2]), count),
+            "frozen": (centres, np.array([1.0, np.nan, 0.6]), count),
+        }
+    }
+    fig = figures.plot_success_by_size(curves, title="A: success")
+    assert_nothing_non_finite(fig)
+    ax = fig.axes[0]
+    bars = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert len(bars) == 2
+    low, high = wilson_interval([18, 5], [20, 25])  # adaptive: 0.9 of 20, 0.2 of 25
+    segments = bars[0].get_segments()
+    assert len(segments) == 2  # the empty bin has none
+    for segment, lo, hi, x in zip(segments, low, high, [0.5, 2.5], strict=True):
+        assert segment[:, 1].min() == pytest.approx(lo) and segment[:, 1].max() == pytest.approx(hi)
+        assert segment[0, 0] == pytest.approx(x - 0.03)  # set aside by 3 % of the bin
+    (line,) = [line for line in ax.lines if line.get_label() == "adaptive"]
+    np.testing.assert_allclose(line.get_xdata(), [0.47, 2.47])
+    np.testing.assert_allclose(line.get_ydata(), [0.9, 0.2])
+    title = fig.get_suptitle()
+    assert title.startswith("A: success\n") and "95 % interval" in title
+    assert "20-25 runs per bin" in title

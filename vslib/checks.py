@@ -2,13 +2,15 @@
 the rank conditions (Prop. 1, Property 3, Prop. 3), convergence, and the stability of
 the damping loop under a zero-order hold (python-control).
 
-Checks read arrays (a `SimulationResult`) and return numbers; they never plot.
+Checks read arrays (a `SimulationResult`) and return numbers; they never plot. The
+statistics of many runs (`wilson_interval`) are here too.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +29,8 @@ from .systems import LineServoSystem
 __all__ = [
     "CONVERGED_WINDOW_S",
     "final_window_max",
+    "CONFIDENCE",
+    "wilson_interval",
     "RANK_RTOL",
     "numerical_rank",
     "singular_values",
@@ -58,6 +62,56 @@ __all__ = [
 #: Seconds at the end of a run over which the error must stay below the tolerance for
 #: ``status = "converged"`` (our choice; a run shorter than this is judged over all of it).
 CONVERGED_WINDOW_S = 0.5
+
+
+#: Confidence level of the intervals of the success rates (our choice).
+CONFIDENCE = 0.95
+
+
+def wilson_interval(hits, count, confidence=CONFIDENCE):
+    r"""Wilson score interval of a success rate ``hits / count``, elementwise.
+
+    With ``z`` the standard normal quantile of ``(1 + confidence) / 2`` and
+    ``p = hits / count``, the interval is
+
+    .. math::
+
+        \frac{p + z^2 / (2 n) \pm z \sqrt{p (1 - p) / n + z^2 / (4 n^2)}}{1 + z^2 / n},
+
+    which stays inside [0, 1] and keeps a width at ``p = 0`` or 1, where the normal
+    approximation's collapses (Wilson, 1927). A sweep's bins hold tens of runs
+    (`vslib.sweeps.success_by_size`): two rates whose intervals overlap may differ by
+    chance.
+
+    Parameters
+    ----------
+    hits, count : array_like
+        Successes and runs (``count`` 0 gives NaN).
+    confidence : float, optional
+        In (0, 1).
+
+    Returns
+    -------
+    low, high : ndarray
+
+    Examples
+    --------
+    >>> low, high = wilson_interval(5, 10)
+    >>> print(f"{float(low):.4f} {float(high):.4f}")
+    0.2366 0.7634
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), not {confidence}")
+    hits, count = np.broadcast_arrays(np.asarray(hits, float), np.asarray(count, float))
+    z = statistics.NormalDist().inv_cdf(0.5 + 0.5 * confidence)
+    n = np.where(count > 0, count, np.nan)
+    p = hits / n
+    denominator = 1.0 + z**2 / n
+    centre = (p + z**2 / (2.0 * n)) / denominator
+    half = z * np.sqrt(p * (1.0 - p) / n + z**2 / (4.0 * n**2)) / denominator
+    low = np.where(hits == 0, 0.0, np.clip(centre - half, 0.0, 1.0))
+    high = np.where(hits == count, 1.0, np.clip(centre + half, 0.0, 1.0))
+    return np.where(np.isnan(n), np.nan, low), np.where(np.isnan(n), np.nan, high)
 
 
 def identifiability_rank(feature, frame_q, frame_y, rtol=RANK_RTOL):

@@ -48,6 +48,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
+from .checks import CONFIDENCE, wilson_interval
 from .imagelines import image_line_segment
 
 __all__ = [
@@ -1722,7 +1723,11 @@ def _finite_pairs(x, y):
 
 def plot_success_by_size(curves, *, title="Success rate against the size of each uncertainty"):
     """The region of attraction along each axis: success rate against the size of one
-    uncertainty, one panel per quantity, one line per controller.
+    uncertainty, one panel per quantity, one line per controller, each rate with a bar of
+    its `vslib.checks.CONFIDENCE` Wilson interval (`vslib.checks.wilson_interval`); the
+    controllers' points are set a little apart in each bin, so that equal rates keep
+    their bars apart. The title's second line gives the level and the fewest and most
+    runs in a bin.
 
     Parameters
     ----------
@@ -1739,12 +1744,24 @@ def plot_success_by_size(curves, *, title="Success rate against the size of each
     names = list(curves)
     ncols = min(4, max(1, len(names)))
     nrows = max(1, math.ceil(len(names) / ncols))
-    fig, axes = _grid(nrows, ncols, 3.0, 2.6, bottom=0.9, top=0.55, wspace=0.15, sharey=True)
-    labels = []
+    fig, axes = _grid(nrows, ncols, 3.0, 2.6, bottom=0.9, top=0.7, wspace=0.15, sharey=True)
+    labels, counts = [], []
     for ax, name in zip(axes.ravel(), names, strict=False):
-        for i, (label, (centres, rate, _count)) in enumerate(curves[name].items()):
-            x, y = _finite_pairs(centres, rate)
+        per_label = curves[name]
+        for i, (label, (centres, rate, count)) in enumerate(per_label.items()):
+            centres, rate, count = (np.asarray(a, dtype=float) for a in (centres, rate, count))
+            full = (count > 0) & np.isfinite(rate)
+            # each controller's points a little aside, so that equal rates keep apart bars
+            width = float(np.min(np.diff(centres))) if centres.size > 1 else 0.0
+            x = centres[full] + (i - 0.5 * (len(per_label) - 1)) * 0.06 * width
+            y = rate[full]
+            low, high = wilson_interval(np.round(y * count[full]), count[full])
+            ax.errorbar(
+                x, y, yerr=[y - low, high - y], fmt="none", ecolor=_colour(i),
+                elinewidth=0.9, capsize=2.0, alpha=0.7,
+            )  # fmt: skip
             ax.plot(x, y, label=label, **_variant_style(i))
+            counts.extend(int(c) for c in count[full])
             if label not in labels:
                 labels.append(label)
         ax.set_ylim(-0.03, 1.03)
@@ -1757,7 +1774,12 @@ def plot_success_by_size(curves, *, title="Success rate against the size of each
         ax.set_axis_off()
     handles = [Line2D([], [], **_variant_style(i)) for i in range(len(labels))]
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
-    fig.suptitle(title)
+    per_bin = f"{min(counts)}-{max(counts)}" if counts and min(counts) < max(counts) else None
+    per_bin = per_bin or (f"{counts[0]}" if counts else "no")
+    fig.suptitle(
+        f"{title}\nbars: {100 * CONFIDENCE:g} % interval of each rate (Wilson);"
+        f" {per_bin} runs per bin"
+    )
     return fig
 
 
