@@ -185,6 +185,10 @@
   from: data/experiments/line.yaml
   values: {Gamma: "gains/Gamma:.0e"}
 - in: README.md
+  text: "the frozen estimate alone succeeds on {A} of A's and {B} of B's, the adaptive law alone on {a} and {b}"
+  from: 07_robustness
+  values: {A: "paired_with_adaptive/frozen/only_first", B: "three_points/paired_with_adaptive/frozen/only_first", a: "paired_with_adaptive/frozen/only_second", b: "three_points/paired_with_adaptive/frozen/only_second"}
+- in: README.md
   text: "on the line few runs of any controller settle within its 5 s ({adaptive} % and {frozen} %, the calibrated law {calibrated} %)"
   from: 07_robustness
   values: {adaptive: "line/success_rate/adaptive*100:.0f", frozen: "line/success_rate/frozen*100:.0f", calibrated: "line/success_rate/calibrated*100:.0f"}

@@ -535,3 +535,47 @@ def test_default_success_is_summarize_s_converged(duration, period):
         success = to_tol is not None and to_tol <= by + 1e-9
         agree.append(success == (final_window_max(t, error) < 0.6))
     assert all(agree)
+
+
+# -- two controllers on the same draws ------------------------------------------------
+def test_paired_comparison_counts_the_disagreements_and_is_mcnemar_s_exact_test():
+    """Against scipy's exact binomial test of the runs where only one succeeded; runs that
+    did not start are left out."""
+    import scipy.stats
+
+    rng = np.random.default_rng(7)
+    runs = 60
+    first, second = rng.random(runs) < 0.8, rng.random(runs) < 0.5
+    started = np.ones(runs, bool)
+    started[[3, 17]] = False
+    table = {
+        "run": np.repeat(np.arange(runs), 2),
+        "variant": np.tile(["frozen", "adaptive"], runs),
+        "status": np.repeat(np.where(started, "completed", sweeps.NOT_STARTED), 2),
+        "success": np.column_stack([first & started, second & started]).ravel(),
+    }
+    result = sweeps.paired_comparison(table, "frozen", "adaptive")
+    a, b = first[started], second[started]
+    assert result["runs"] == runs - 2
+    assert result["only_first"] == np.sum(a & ~b) and result["only_second"] == np.sum(b & ~a)
+    assert result["both"] == np.sum(a & b) and result["neither"] == np.sum(~a & ~b)
+    disagree = result["only_first"] + result["only_second"]
+    low = min(result["only_first"], result["only_second"])
+    reference = scipy.stats.binomtest(low, disagree, 0.5).pvalue
+    assert result["p_value"] == pytest.approx(reference, rel=1e-12)
+    assert result["p_value"] < 0.05  # 0.8 against 0.5 over 58 runs
+    same = sweeps.paired_comparison(table, "frozen", "frozen")
+    assert same["only_first"] == same["only_second"] == 0 and same["p_value"] == 1.0
+    with pytest.raises(ValueError, match="calibrated"):
+        sweeps.paired_comparison(table, "calibrated", "adaptive")
+
+
+def test_summary_pairs_each_variant_with_the_adaptive_one(synchronous):
+    paired = synchronous.summary["paired_with_adaptive"]
+    assert list(paired) == ["frozen", "calibrated", "adaptive_small"]
+    for label, record in paired.items():
+        assert record == sweeps.paired_comparison(synchronous.table, label, "adaptive")
+        assert (
+            record["runs"]
+            == record["both"] + record["neither"] + record["only_first"] + (record["only_second"])
+        )

@@ -141,6 +141,7 @@ __all__ = [
     "AUTO_CHUNK",
     "success_by_size",
     "success_curves",
+    "paired_comparison",
     "times_to_tolerance",
     "reprojection_pairs",
 ]
@@ -1080,8 +1081,10 @@ def summarize_sweep(spec, table, runs=None):
     ``"not_started"``), ``time_to_1px_s_median`` and ``time_to_1px_s_p90`` (over the rows
     whose error got below the tolerance; None when none did), ``status_counts``,
     ``n_not_started``, and the medians of ``reprojection_error_px_start`` and ``_end``
-    over the rows that started: a dict of plain numbers, ready for
-    `vslib.outputs.write_summary`.
+    over the rows that started; with an ``adaptive`` variant, ``paired_with_adaptive``:
+    each other variant against it on the same draws (`paired_comparison`, the other
+    variant ``first``; None where either has no run that started). A dict of plain
+    numbers, ready for `vslib.outputs.write_summary`.
     """
     labels = [label for label, _, _ in spec.variants]
     variant = np.asarray(table["variant"])
@@ -1126,6 +1129,17 @@ def summarize_sweep(spec, table, runs=None):
             record[f"reprojection_error_px_{which}_median"][label] = (
                 float(np.median(values)) if values.size else None
             )
+    if "adaptive" in labels:
+        started = {label: bool(_started(table, label).any()) for label in labels}
+        record["paired_with_adaptive"] = {
+            label: (
+                paired_comparison(table, label, "adaptive")
+                if started[label] and started["adaptive"]
+                else None
+            )
+            for label in labels
+            if label != "adaptive"
+        }
     return record
 
 
@@ -1189,6 +1203,48 @@ def success_by_size(table, quantity, label, bins=6, high=None):
     with np.errstate(invalid="ignore", divide="ignore"):
         rate = np.where(count > 0, hits / np.maximum(count, 1), np.nan)
     return 0.5 * (edges[:-1] + edges[1:]), rate, count
+
+
+def paired_comparison(table, first, second):
+    """Two controllers of one sweep on the same draws: the runs that started for both,
+    how many each alone succeeded on, and McNemar's exact test of "as likely to succeed".
+
+    The variants of a run share its draw, so the rates of two controllers are paired: only
+    the runs on which they disagree tell them apart. With ``b`` the runs where ``first``
+    alone succeeded and ``c`` those where ``second`` alone did, under the hypothesis that
+    the two are as likely to succeed, ``b`` is binomial(``b + c``, 1/2); the two-sided
+    p-value is ``min(1, 2 P(X <= min(b, c)))`` (exact, no normal approximation). The
+    rates' own intervals are `vslib.checks.wilson_interval`.
+
+    Returns
+    -------
+    dict
+        ``runs``, ``both``, ``neither``, ``only_first``, ``only_second`` (ints) and
+        ``p_value`` (1.0 when they never disagree).
+    """
+    success = {}
+    for label in (first, second):
+        rows = _started(table, label)
+        if not rows.any():
+            raise ValueError(f"no run of {label!r} started in this table")
+        runs = np.asarray(table["run"])[rows]
+        success[label] = dict(
+            zip(runs.tolist(), np.asarray(table["success"], bool)[rows], strict=True)
+        )
+    shared = sorted(set(success[first]) & set(success[second]))
+    a = np.array([success[first][run] for run in shared], dtype=bool)
+    b = np.array([success[second][run] for run in shared], dtype=bool)
+    only_first, only_second = int(np.sum(a & ~b)), int(np.sum(b & ~a))
+    disagree = only_first + only_second
+    tail = sum(math.comb(disagree, i) for i in range(min(only_first, only_second) + 1))
+    return {
+        "runs": len(shared),
+        "both": int(np.sum(a & b)),
+        "neither": int(np.sum(~a & ~b)),
+        "only_first": only_first,
+        "only_second": only_second,
+        "p_value": min(1.0, 2 * tail / 2**disagree),
+    }
 
 
 def success_curves(table, spec, bins=6):
