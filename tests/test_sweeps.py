@@ -553,6 +553,9 @@ def test_paired_comparison_counts_the_disagreements_and_is_mcnemar_s_exact_test(
         "variant": np.tile(["frozen", "adaptive"], runs),
         "status": np.repeat(np.where(started, "completed", sweeps.NOT_STARTED), 2),
         "success": np.column_stack([first & started, second & started]).ravel(),
+        "time_to_1px_s": np.column_stack(
+            [np.where(first, 1.0, np.nan), np.where(second, 1.0 + rng.random(runs), np.nan)]
+        ).ravel(),
     }
     result = sweeps.paired_comparison(table, "frozen", "adaptive")
     a, b = first[started], second[started]
@@ -564,8 +567,19 @@ def test_paired_comparison_counts_the_disagreements_and_is_mcnemar_s_exact_test(
     reference = scipy.stats.binomtest(low, disagree, 0.5).pvalue
     assert result["p_value"] == pytest.approx(reference, rel=1e-12)
     assert result["p_value"] < 0.05  # 0.8 against 0.5 over 58 runs
+    # the times of the draws both succeeded on: frozen 1 s, adaptive 1 s + U(0, 1)
+    late = (table["time_to_1px_s"][1::2] - 1.0)[started & first & second]
+    assert result["first_faster"] == np.sum(late > 0) and result["second_faster"] == 0
+    spread = result["time_difference_s"]
+    assert spread["median"] == pytest.approx(-np.median(late))
+    assert spread["p05"] == pytest.approx(-np.quantile(late, 0.95))
+    assert spread["p95"] == pytest.approx(-np.quantile(late, 0.05))
     same = sweeps.paired_comparison(table, "frozen", "frozen")
     assert same["only_first"] == same["only_second"] == 0 and same["p_value"] == 1.0
+    assert same["first_faster"] == same["second_faster"] == 0
+    assert same["time_difference_s"] == {"median": 0.0, "p05": 0.0, "p95": 0.0}
+    table["success"][:] = False
+    assert sweeps.paired_comparison(table, "frozen", "adaptive")["time_difference_s"] is None
     with pytest.raises(ValueError, match="calibrated"):
         sweeps.paired_comparison(table, "calibrated", "adaptive")
 

@@ -1216,34 +1216,48 @@ def paired_comparison(table, first, second):
     p-value is ``min(1, 2 P(X <= min(b, c)))`` (exact, no normal approximation). The
     rates' own intervals are `vslib.checks.wilson_interval`.
 
+    On the draws where both succeeded, the difference of their times to the tolerance
+    (``time_to_1px_s`` of ``first`` minus that of ``second``) says whether one is faster.
+
     Returns
     -------
     dict
-        ``runs``, ``both``, ``neither``, ``only_first``, ``only_second`` (ints) and
-        ``p_value`` (1.0 when they never disagree).
+        ``runs``, ``both``, ``neither``, ``only_first``, ``only_second`` (ints),
+        ``p_value`` (1.0 when they never disagree); ``first_faster`` and
+        ``second_faster`` (of the ``both`` draws, strictly) and ``time_difference_s``:
+        ``{median, p05, p95}`` of the difference over them (None when ``both`` is 0).
     """
-    success = {}
+    outcome = {}
     for label in (first, second):
         rows = _started(table, label)
         if not rows.any():
             raise ValueError(f"no run of {label!r} started in this table")
-        runs = np.asarray(table["run"])[rows]
-        success[label] = dict(
-            zip(runs.tolist(), np.asarray(table["success"], bool)[rows], strict=True)
-        )
-    shared = sorted(set(success[first]) & set(success[second]))
-    a = np.array([success[first][run] for run in shared], dtype=bool)
-    b = np.array([success[second][run] for run in shared], dtype=bool)
+        runs = np.asarray(table["run"])[rows].tolist()
+        success = np.asarray(table["success"], bool)[rows]
+        times = np.asarray(table["time_to_1px_s"], dtype=float)[rows]
+        outcome[label] = dict(zip(runs, zip(success, times, strict=True), strict=True))
+    shared = sorted(set(outcome[first]) & set(outcome[second]))
+    a = np.array([outcome[first][run][0] for run in shared], dtype=bool)
+    b = np.array([outcome[second][run][0] for run in shared], dtype=bool)
     only_first, only_second = int(np.sum(a & ~b)), int(np.sum(b & ~a))
     disagree = only_first + only_second
     tail = sum(math.comb(disagree, i) for i in range(min(only_first, only_second) + 1))
+    both = [run for run, ok in zip(shared, a & b, strict=True) if ok]
+    difference = np.array([outcome[first][run][1] - outcome[second][run][1] for run in both])
+    spread = None
+    if difference.size:
+        p05, median, p95 = np.quantile(difference, [0.05, 0.5, 0.95])
+        spread = {"median": float(median), "p05": float(p05), "p95": float(p95)}
     return {
         "runs": len(shared),
-        "both": int(np.sum(a & b)),
+        "both": len(both),
         "neither": int(np.sum(~a & ~b)),
         "only_first": only_first,
         "only_second": only_second,
         "p_value": min(1.0, 2 * tail / 2**disagree),
+        "first_faster": int(np.sum(difference < 0)),
+        "second_faster": int(np.sum(difference > 0)),
+        "time_difference_s": spread,
     }
 
 
