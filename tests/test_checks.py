@@ -411,3 +411,6 @@ def test_wilson_interval_of_an_empty_bin_is_nan_and_the_level_is_checked():
     for confidence in (0.0, 1.0, 1.5):
         with pytest.raises(ValueError, match="confidence"):
             vslib.checks.wilson_interval(1, 2, confidence=confidence)
+    for hits in (-1, 3):
+        with pytest.raises(ValueError, match="hits"):
+            vslib.checks.wilson_interval(hits, 2)

@@ -302,7 +302,8 @@ def test_batched_reprojection_errors_equal_a_per_pose_reference(name):
 def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path, monkeypatch):
     """The default engine (an embedded LocalCluster of 2 worker processes), other chunks.
     Its workers run without the memory trim of Dask's nanny (`MALLOC_TRIM_SETTING`)."""
-    environments, inherited = [], os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    environments = []
     open_client = sweeps._open_client
 
     def open_and_read_environment(scheduler, workers):
@@ -313,7 +314,7 @@ def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_p
     monkeypatch.setattr(sweeps, "_open_client", open_and_read_environment)
     result = sweeps.run_sweep(tiny_spec, chunk_size=4, out=tmp_path / "out", progress=False)
     assert len(environments) == 1 and len(environments[0]) == 2
-    assert set(environments[0].values()) == {inherited}
+    assert set(environments[0].values()) == {None}
     assert result.summary["workers"] == 2 and result.summary["scheduler"] == "local"
     assert result.summary["n_chunks"] == 3 and synchronous.summary["n_chunks"] == 3
     assert_same_tables(result.table, synchronous.table)
@@ -593,3 +594,31 @@ def test_summary_pairs_each_variant_with_the_adaptive_one(synchronous):
             record["runs"]
             == record["both"] + record["neither"] + record["only_first"] + (record["only_second"])
         )
+
+
+def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does():
+    """data/dask_workers.yaml, read through DASK_CONFIG by a fresh interpreter, gives the
+    setting the embedded cluster uses (`MALLOC_TRIM_SETTING`: None)."""
+    path = Path(__file__).resolve().parents[1] / "data" / "dask_workers.yaml"
+    code = (
+        "import dask, distributed; from vslib import sweeps; "
+        "print(repr(dask.config.get(sweeps.MALLOC_TRIM_SETTING, default='missing')))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "DASK_CONFIG": str(path)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert done.stdout.strip() == "None"
+    without = subprocess.run(
+        [sys.executable, "-c", code],
+        env={k: v for k, v in os.environ.items() if k != "DASK_CONFIG"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert without.stdout.strip() == "65536"  # Dask's own default, which the file removes

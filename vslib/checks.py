@@ -103,6 +103,8 @@ def wilson_interval(hits, count, confidence=CONFIDENCE):
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must lie in (0, 1), not {confidence}")
     hits, count = np.broadcast_arrays(np.asarray(hits, float), np.asarray(count, float))
+    if np.any((hits < 0) | (hits > count)):
+        raise ValueError("hits must lie between 0 and count")
     z = statistics.NormalDist().inv_cdf(0.5 + 0.5 * confidence)
     n = np.where(count > 0, count, np.nan)
     p = hits / n

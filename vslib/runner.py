@@ -272,8 +272,9 @@ def kernel_manager_class():
     A notebook that finished leaves its kernel idle, but the signal can still land while
     the kernel handles its last message, and ipykernel then writes "KeyboardInterrupt
     caught in kernel" to the terminal (seen in ``make figures`` on a loaded machine). The
-    shutdown request and jupyter_client's SIGTERM and SIGKILL after it are kept; a cell
-    that runs past a timeout is interrupted by nbclient itself, not by this shutdown.
+    shutdown request and jupyter_client's SIGTERM and SIGKILL after it are kept: a kernel
+    still busy at shutdown (its notebook's run aborted) ignores the request and is
+    terminated after half of ``shutdown_wait_time``, then killed, without its exit hooks.
     """
     if not _KERNEL_MANAGER_CLASS:
         from jupyter_client.manager import AsyncKernelManager

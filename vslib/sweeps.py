@@ -87,6 +87,7 @@ import yaml
 from pydantic import Field, PrivateAttr, ValidationError, field_validator
 from pydantic import model_validator as _model_validator
 from pydantic_core import PydanticCustomError
+from scipy.special import bdtr
 from threadpoolctl import threadpool_limits
 
 from . import batched
@@ -780,7 +781,9 @@ WAIT_FOR_WORKERS_S = 60.0
 #: rule). Dask's nanny starts each worker with ``MALLOC_TRIM_THRESHOLD_=65536``, so that
 #: glibc hands freed memory back to the system at once; the batched engine allocates and
 #: frees arrays of the whole chunk at every step, and with that trim each chunk costs
-#: about twice the CPU time (``benchmarks/bench_sweeps.py`` measures both).
+#: about twice the CPU time (``benchmarks/bench_sweeps.py`` measures both). A nanny reads
+#: the setting when it is made, so workers added to the cluster later (``cluster.scale``)
+#: get Dask's value again; ``data/dask_workers.yaml`` turns it off for one's own workers.
 MALLOC_TRIM_SETTING = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 #: Runs per task for experiment A's 38 parameters when chunks are automatic (our choice:
 #: the batched engine's cost per run falls with the batch up to about this size).
@@ -1241,7 +1244,7 @@ def paired_comparison(table, first, second):
     b = np.array([outcome[second][run][0] for run in shared], dtype=bool)
     only_first, only_second = int(np.sum(a & ~b)), int(np.sum(b & ~a))
     disagree = only_first + only_second
-    tail = sum(math.comb(disagree, i) for i in range(min(only_first, only_second) + 1))
+    tail = bdtr(min(only_first, only_second), disagree, 0.5) if disagree else 0.5
     both = [run for run, ok in zip(shared, a & b, strict=True) if ok]
     difference = np.array([outcome[first][run][1] - outcome[second][run][1] for run in both])
     spread = None
@@ -1254,7 +1257,7 @@ def paired_comparison(table, first, second):
         "neither": int(np.sum(~a & ~b)),
         "only_first": only_first,
         "only_second": only_second,
-        "p_value": min(1.0, 2 * tail / 2**disagree),
+        "p_value": float(min(1.0, 2.0 * tail)),
         "first_faster": int(np.sum(difference < 0)),
         "second_faster": int(np.sum(difference > 0)),
         "time_difference_s": spread,
