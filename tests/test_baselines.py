@@ -425,3 +425,24 @@ def test_grid_file_choices_are_the_libraries():
     assert typing.get_args(fields["mapping"].annotation) == IBVS_MAPPINGS
     controller = vb.P3PSettings.model_fields["controller"].annotation
     assert typing.get_args(controller) == vb.CONTROLLERS
+
+
+def test_ibvs_error_rate_is_one_for_the_true_model_and_agrees_with_finite_differences(grid):
+    """The rate of `ibvs_error_rate` against de/dt from central differences of the true
+    image along the law's joint velocities."""
+    path = grid.experiment_path("A")
+    true = vb.build_baseline(path, "ibvs_true", ibvs=grid.ibvs)
+    assert vb.ibvs_error_rate(true) == pytest.approx(1.0, abs=1e-9)
+    wrong = vb.build_baseline(path, "ibvs_wrong", ibvs=grid.ibvs)
+    q = wrong.q0 + np.array([0.02, -0.01, 0.03])
+    image, _ = wrong.measure(q)
+    reference, _ = wrong.controller.joint_velocity_reference(q, image)
+    h = 1e-6
+    ahead, behind = wrong.measure(q + h * reference)[0], wrong.measure(q - h * reference)[0]
+    rate = ((ahead - behind) / (2 * h)).ravel()
+    error = (image - wrong.controller.yd).ravel()
+    expected = -(error @ rate) / (wrong.controller.lambda_gain * (error @ error))
+    assert vb.ibvs_error_rate(wrong, q) == pytest.approx(expected, rel=1e-6)
+    assert expected > 2.0  # the paper's wrong model makes the loop stiffer at the start
+    with pytest.raises(TypeError, match="ClassicalIBVSController"):
+        vb.ibvs_error_rate(vb.build_baseline(path, "adaptive"))

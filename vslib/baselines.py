@@ -61,6 +61,7 @@ __all__ = [
     "build_baseline",
     "with_controller",
     "baseline_factory",
+    "ibvs_error_rate",
     "run_record",
     "Evaluator",
     "error_curve",
@@ -320,6 +321,47 @@ def with_controller(system, controller, ibvs=None, estimate=None, q_desired=None
     )
     theta_hat0 = system.theta.copy() if truth else system.theta_hat0
     return replace(system, controller=law, theta_hat0=theta_hat0)
+
+
+def ibvs_error_rate(system, q=None):
+    """How fast classical IBVS makes the image error fall at ``q``, against the rate its
+    gain asks for: ``-(e . de/dt) / (lambda |e|^2)``.
+
+    ``de/dt = J(q) qd_ref``, with ``qd_ref`` the law's joint-velocity reference
+    (`ClassicalIBVSController.joint_velocity_reference`, the velocity loop taken as
+    perfect) and ``J`` the true image Jacobian, the depth-independent interaction matrix
+    of the true parameters over the depth of the same scale, ``A(q, y, theta) / z``
+    (Eq. (11)). With the
+    true camera model and ``L J_c`` of full row rank the law inverts ``J`` exactly and
+    the rate is 1; a wrong model that under-predicts how far the image moves for a joint
+    motion asks for larger joint velocities, and the error falls faster than ``lambda``.
+
+    Parameters
+    ----------
+    system : PointServoSystem
+        Run by a `ClassicalIBVSController` (`build_baseline` with ``ibvs_true`` or
+        ``ibvs_wrong``).
+    q : array_like, optional
+        Joints; ``system.q0`` by default.
+
+    Returns
+    -------
+    float
+    """
+    controller = system.controller
+    if not isinstance(controller, ClassicalIBVSController):
+        raise TypeError(
+            f"ibvs_error_rate needs a ClassicalIBVSController, got {type(controller).__name__}"
+        )
+    q = np.asarray(system.q0 if q is None else q, dtype=float)
+    image, _ = system.measure(q)
+    reference, _ = controller.joint_velocity_reference(q, image)
+    # A and the depth in the units of the parameters (both scaled by 1 / |M34|, Eq. (9))
+    interaction = system.feature.interaction_matrix(q, image, system.theta)
+    depth = np.atleast_1d(system.feature.depth(q, system.theta))
+    error_rate = (interaction @ reference) / np.repeat(depth, 2)
+    error = (image - controller.yd).ravel()
+    return float(-(error @ error_rate) / (controller.lambda_gain * (error @ error)))
 
 
 def baseline_factory(config, controller, ibvs=None):
