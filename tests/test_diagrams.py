@@ -412,3 +412,26 @@ def test_camera_views_check_their_lengths_and_name_extra_images():
         diagrams.plot_camera_views(images, [320.0, 240.0], times=[0.0])
     with pytest.raises(ValueError, match="found"):
         diagrams.plot_line_camera_views(images, [0.0, 1.0, -240.0], [[0.0, 1.0, -240.0]])
+
+
+def _ticks_within(axis, limits):
+    low, high = sorted(limits)
+    return [t for t in axis.get_majorticklocs() if low - 1e-12 <= t <= high + 1e-12]
+
+
+def test_an_axis_seen_nearly_end_on_keeps_two_ticks(point_system, line_system):
+    """Each 3-D axis of the projection figures gets as many ticks as its length on the
+    screen leaves room for: the line's y_c, seen nearly end-on, keeps two (with the four of
+    the other axes its labels piled up), the point's axes keep their usual number."""
+    line = next(a for a in diagrams.plot_line_projection(line_system).axes if a.name == "3d")
+    counts = [
+        len(_ticks_within(axis, limits))
+        for axis, limits in zip(
+            (line.xaxis, line.yaxis, line.zaxis),
+            (line.get_xlim(), line.get_ylim(), line.get_zlim()),
+            strict=True,
+        )
+    ]
+    assert counts[2] == 2 and min(counts[:2]) >= 4, counts
+    point = next(a for a in diagrams.plot_point_projection(point_system).axes if a.name == "3d")
+    assert len(_ticks_within(point.zaxis, point.get_zlim())) >= 3

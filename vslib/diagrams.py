@@ -176,6 +176,22 @@ def _label3d(ax, xyz, text, offset_points, **style):
     return label
 
 
+def _ticks_by_screen_length(ax, most=4, spacing=25.0):
+    """At most ``most`` ticks on each axis, and fewer (at least 2) where the current view
+    shows the axis shorter than ``most`` times ``spacing`` points (our choice: about two
+    tick labels' width), so that an axis seen nearly end-on does not pile its tick labels
+    onto each other."""
+    low = np.array([ax.get_xlim()[0], ax.get_ylim()[0], ax.get_zlim()[0]])
+    high = np.array([ax.get_xlim()[1], ax.get_ylim()[1], ax.get_zlim()[1]])
+    centre = 0.5 * (low + high)
+    for i, axis in enumerate((ax.xaxis, ax.yaxis, ax.zaxis)):
+        ends = np.vstack([centre, centre])
+        ends[0, i], ends[1, i] = low[i], high[i]
+        screen = _screen(ax, ends)
+        points = float(np.linalg.norm(screen[1] - screen[0])) * 72.0 / ax.figure.dpi
+        axis.set_major_locator(MaxNLocator(int(np.clip(points // spacing, 2, most))))
+
+
 def _look(ax, eye, right):
     """View from direction ``eye`` (data coordinates; equal scales make them the box's),
     rolled so that the data direction ``right`` points to the right of the screen."""
@@ -189,7 +205,8 @@ def _look(ax, eye, right):
         ax.view_init(elev=elev, azim=azim, roll=roll)
         ends = _screen(ax, np.vstack([np.zeros(3), right]))
         if abs(np.arctan2(*(ends[1] - ends[0])[::-1])) < np.radians(1.0):
-            return
+            break
+    _ticks_by_screen_length(ax)
 
 
 def _label_away(ax, anchor, away_from, text, distance=12.0, **style):
@@ -507,6 +524,7 @@ def _camera_axes(ax):
     ax.set_zlabel("y$_c$ (m)", labelpad=6)
     ax.tick_params(labelsize=7)
     ax.view_init(elev=18, azim=-48)
+    _ticks_by_screen_length(ax)
 
 
 def plot_point_projection(system, q=None, point=0, image_depth=None):
