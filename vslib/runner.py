@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import hashlib
 import os
 import re
@@ -262,9 +263,7 @@ kernel_environment = _KernelEnvironment()
 _INSTALL_LOCK = threading.Lock()
 
 
-_KERNEL_MANAGER_CLASS: list = []
-
-
+@functools.cache
 def kernel_manager_class():
     """The kernel manager of the runner's kernels: jupyter_client's ``AsyncKernelManager``
     without the SIGINT it sends a kernel just before asking it to shut down.
@@ -276,17 +275,15 @@ def kernel_manager_class():
     still busy at shutdown (its notebook's run aborted) ignores the request and is
     terminated after half of ``shutdown_wait_time``, then killed, without its exit hooks.
     """
-    if not _KERNEL_MANAGER_CLASS:
-        from jupyter_client.manager import AsyncKernelManager
+    from jupyter_client.manager import AsyncKernelManager
 
-        class QuietShutdownKernelManager(AsyncKernelManager):
-            async def _async_interrupt_kernel(self):
-                if self.shutting_down:
-                    return
-                await super()._async_interrupt_kernel()
+    class QuietShutdownKernelManager(AsyncKernelManager):
+        async def _async_interrupt_kernel(self):
+            if self.shutting_down:
+                return
+            await super()._async_interrupt_kernel()
 
-        _KERNEL_MANAGER_CLASS.append(QuietShutdownKernelManager)
-    return _KERNEL_MANAGER_CLASS[0]
+    return QuietShutdownKernelManager
 
 
 def _kernel_config():
