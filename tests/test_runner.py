@@ -235,10 +235,13 @@ def test_killed_run_leaves_no_partial_file(tmp_path):
         command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     try:
+        # the summary is the last file the notebook writes before it sleeps: the kernel runs
+        # in a session of its own (jupyter_client), so it outlives the kill below, and one
+        # still writing would race the clean-up at the end of this test
         deadline = time.monotonic() + 60
-        while not list(target.glob(".partial-slow-*/slow.png")):
+        while not list(target.glob(".partial-slow-*/summary.json")):
             assert process.poll() is None, "the runner ended before the notebook wrote"
-            assert time.monotonic() < deadline, "the notebook never wrote its figure"
+            assert time.monotonic() < deadline, "the notebook never wrote its summary"
             time.sleep(0.2)
     finally:
         os.killpg(process.pid, signal.SIGKILL)
