@@ -18,6 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "vslib"
 ORDER = [
     "errors",
     "linalg",
+    "ode",
     "gains",
     "protocols",
     "urdf",

@@ -8,7 +8,8 @@ camera measures the true pinhole projection of `vslib.camera`. The state is
     The controller (38)/(62) and the adaptive law (46)/(66) run inside the ODE right-hand
     side: the setting of the theory. With the paper's gains the loop is stiff (``K1 / H``
     is about 10^4 1/s for this light arm), so scipy's implicit ``Radau`` solver is used
-    with a Jacobian whose ``qd`` and ``theta_hat`` blocks are exact
+    (`vslib.ode.Radau`: scipy's, with its LU calls handed to LAPACK directly) with a
+    Jacobian whose ``qd`` and ``theta_hat`` blocks are exact
     (``d(C qd)/d qd = 2 C`` for the Christoffel ``C``, ``d tau/d theta_hat = Yp``) and
     whose ``q`` block is a finite difference. Frames are stored at the policy's
     instants, which split the integration. BLAS runs on one thread inside the solver
@@ -68,6 +69,7 @@ from .errors import (
 )
 from .estimation import FrameSet
 from .lyapunov import controller_gravity, lyapunov_along, sample_terms
+from .ode import Radau
 
 __all__ = [
     "SimulationResult",
@@ -486,7 +488,7 @@ def _run_continuous(system, frames, duration, log_dt, rtol, atol, budget):
                     rhs,
                     (t, t_next),
                     z,
-                    method="Radau",
+                    method=Radau,
                     jac=jac,
                     t_eval=t_eval,
                     events=functions,
