@@ -1,4 +1,5 @@
-"""Optional compiled kernels (numba) of the batched simulator's hot loops.
+"""Optional compiled kernels (numba) of the hot loops of the paper's arm: the batched
+simulator's RK4 hold, and the accelerations of the analog joint loop.
 
 The sampled simulator of many runs (`vslib.batched`) spent half of its time in the RK4
 hold of the paper's arm (Eq. (36) with the torque held over a camera period): about 60
@@ -7,7 +8,10 @@ that loop with numba, one run at a time: the stages of the numpy path
 (`vslib.robots.PaperArm.rk4_hold_batch`) around the same accelerations
 (`vslib.robots.paper_arm_accelerations`, on floats here, on rows there), so the two give
 the same bits (tests check it). (The history term ``S theta_hat + s`` of
-(46) stays with BLAS: a compiled loop was no faster.)
+(46) stays with BLAS: a compiled loop was no faster.) The analog joint loop of
+`vslib.multirate.AnalogJointLoopPlant` evaluates the right-hand side of Eq. (36) about
+70 times per camera period inside scipy's Radau: there the compiled accelerations replace
+``PaperArm.forward_dynamics`` (equal to rounding: the two write ``C qd`` differently).
 
 numba is optional (the ``fast`` extra): `compiled` returns None without it, or when the
 environment sets ``VSLIB_NUMBA=0``, and the callers keep their numpy path. The first call
@@ -65,8 +69,11 @@ _accelerations_kernel = paper_arm_accelerations
 
 
 def compiled(name):
-    """The compiled kernel ``name`` (``"rk4_hold"``), or None without numba or with
-    ``VSLIB_NUMBA=0``."""
+    """The compiled kernel ``name``, or None without numba or with ``VSLIB_NUMBA=0``.
+
+    ``"rk4_hold"``: the RK4 hold of many runs (`_rk4_hold`); ``"accelerations"``:
+    `vslib.robots.paper_arm_accelerations` on floats (the analog joint loop of
+    `vslib.multirate.AnalogJointLoopPlant`)."""
     if os.environ.get(NUMBA_VARIABLE, "").strip() == "0":
         return None
     if not _KERNELS:
@@ -78,4 +85,5 @@ def compiled(name):
         global _accelerations_kernel
         _accelerations_kernel = numba.njit(cache=True)(paper_arm_accelerations)
         _KERNELS["rk4_hold"] = numba.njit(cache=True)(_rk4_hold)
+        _KERNELS["accelerations"] = _accelerations_kernel
     return _KERNELS.get(name)

@@ -69,7 +69,10 @@ from .checks import final_window_max, summarize
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_point_system
+from .kernels import compiled
+from .ode import Radau
 from .plant_pybullet import SensingOptions, simulate_pybullet
+from .robots import PaperArm
 from .simulate import (
     ExactPlant,
     assemble_result,
@@ -174,8 +177,8 @@ def _period_ticks(camera_period, joint_period):
 class AnalogJointLoopPlant(ExactPlant):
     """The exact model with the joint loop closed in continuous time (an analog servo
     drive): between camera instants ``H qdd + C qd + G = G_c(q) - K1 qd + tau_visual`` with
-    ``tau_visual`` held, integrated by scipy's implicit ``Radau`` (the loop is stiff:
-    ``lambda(H^-1 K1)`` is about 2e5 1/s for the paper's arm and gains).
+    ``tau_visual`` held, integrated by scipy's implicit ``Radau`` (`vslib.ode.Radau`; the
+    loop is stiff: ``lambda(H^-1 K1)`` is about 2e5 1/s for the paper's arm and gains).
 
     `run_hybrid` with ``joint_period = 0`` calls `hold_visual`; `actuate` (the whole
     torque held, as `ExactPlant`) is kept for `vslib.simulate.run_sampled`.
@@ -188,20 +191,41 @@ class AnalogJointLoopPlant(ExactPlant):
         self.rtol, self.atol = float(rtol), float(atol)
 
     def hold_visual(self, visual, period, joint_law):
-        """Advance ``period`` seconds with ``visual`` held and ``joint_law(q, qd)`` live."""
-        arm, n = self.system.arm, self.q.size
+        """Advance ``period`` seconds with ``visual`` held and ``joint_law(q, qd)`` live.
 
-        def rhs(_t, x):
-            q, qd = x[:n], x[n:]
-            tau = joint_law(q, qd) + visual
-            return np.concatenate([qd, arm.forward_dynamics(q, qd, tau, check=False)])
+        For the paper's arm with numba installed, the accelerations are the compiled
+        `vslib.robots.paper_arm_accelerations` (`vslib.kernels`), which equal
+        ``forward_dynamics`` to rounding and cost a tenth of it; a non-finite one raises
+        ``FloatingPointError``, as numpy does in the solver here.
+        """
+        arm, n = self.system.arm, self.q.size
+        accelerations = compiled("accelerations") if isinstance(arm, PaperArm) else None
+
+        if accelerations is None:
+
+            def rhs(_t, x):
+                q, qd = x[:n], x[n:]
+                tau = joint_law(q, qd) + visual
+                return np.concatenate([qd, arm.forward_dynamics(q, qd, tau, check=False)])
+
+        else:
+            constants = arm.dynamics_constants
+
+            def rhs(_t, x):
+                tau = joint_law(x[:3], x[3:]) + visual
+                a1, a2, a3 = accelerations(
+                    x[1], x[2], x[3], x[4], x[5], tau[0], tau[1], tau[2], constants
+                )
+                if not math.isfinite(a1 + a2 + a3):
+                    raise FloatingPointError("non-finite joint accelerations")
+                return np.array([x[3], x[4], x[5], a1, a2, a3])
 
         with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
             solution = solve_ivp(
                 rhs,
                 (0.0, period),
                 np.concatenate([self.q, self.qd]),
-                method="Radau",
+                method=Radau,
                 rtol=self.rtol,
                 atol=self.atol,
             )
