@@ -10,7 +10,7 @@ import pytest
 
 from vslib.errors import ShapeError
 from vslib.linalg import skew
-from vslib.robots import DHArm, PaperArm, christoffel_coriolis
+from vslib.robots import DHArm, PaperArm, Puma560, christoffel_coriolis
 
 #: Point masses per rod for the discretized energies (midpoint rule).
 N_ROD_POINTS = 2000
@@ -261,3 +261,14 @@ def test_paper_arm_rk4_hold_batch_is_rk4_hold_per_row():
         q_ref, qd_ref = rk4_hold(arm, Q[i], Qd[i], Tau[i], 0.015, 4)
         np.testing.assert_allclose(q_end[i], q_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(qd_end[i], qd_ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("make_arm", [PaperArm, Puma560], ids=["paper", "puma"])
+def test_fkine_all_is_the_product_of_the_link_transforms_bit_for_bit(make_arm):
+    arm = make_arm()
+    rng = np.random.default_rng(8)
+    for q in rng.uniform(-7.0, 7.0, size=(200, arm.n)):
+        expected = [np.eye(4)]
+        for i, qi in enumerate(q):
+            expected.append(expected[-1] @ arm.link_transform(i, qi))
+        np.testing.assert_array_equal(arm.fkine_all(q), np.array(expected))

@@ -68,6 +68,10 @@ __all__ = [
 ]
 
 
+_IDENTITY4 = np.eye(4)
+_IDENTITY4.flags.writeable = False
+
+
 class DHArm:
     """A serial arm of revolute joints in standard Denavit-Hartenberg form.
 
@@ -90,6 +94,16 @@ class DHArm:
         self.name = name
         self._cos_alpha = np.cos(self.alpha)
         self._sin_alpha = np.sin(self.alpha)
+        # the constants of each link as floats, for `fkine_all`'s entries
+        self._link_constants = list(
+            zip(
+                self._cos_alpha.tolist(),
+                self._sin_alpha.tolist(),
+                self.a.tolist(),
+                self.d.tolist(),
+                strict=True,
+            )
+        )
 
     def __repr__(self):
         return f"{type(self).__name__}(n={self.n})"
@@ -111,12 +125,20 @@ class DHArm:
         )
 
     def fkine_all(self, q):
-        """Poses of DH frames 0..n in the base frame, shape ``(n+1, 4, 4)``."""
+        """Poses of DH frames 0..n in the base frame, shape ``(n+1, 4, 4)``:
+        ``T_1 T_2 ... T_i`` of `link_transform`, bit for bit (the entries of every link
+        are made in one array, a hot path of the controllers)."""
         q = self._check_q(q)
+        entries = []
+        for qi, (ca, sa, a, d) in zip(q.tolist(), self._link_constants, strict=True):
+            c, s = math.cos(qi), math.sin(qi)
+            entries += (c, -s * ca, s * sa, a * c, s, c * ca, -c * sa, a * s)
+            entries += (0.0, sa, ca, d, 0.0, 0.0, 0.0, 1.0)
+        links = np.array(entries).reshape(self.n, 4, 4)
         frames = np.empty((self.n + 1, 4, 4))
-        frames[0] = np.eye(4)
+        frames[0] = _IDENTITY4
         for i in range(self.n):
-            frames[i + 1] = frames[i] @ self.link_transform(i, q[i])
+            np.matmul(frames[i], links[i], out=frames[i + 1])
         return frames
 
     def fkine(self, q):
