@@ -59,6 +59,10 @@
   from: 02_three_points
   values: {px: "calibrated_final_error_px:.2f"}
 - in: README.md
+  text: "and from another start (`q0 = ({q1}, {q2}, {q3})`)"
+  from: 02_three_points
+  values: {q1: "other_start_joints[0]:.2f", q2: "other_start_joints[1]:.2f", q3: "other_start_joints[2]:.2f"}
+- in: README.md
   text: "both end at {px} px"
   from: 02_three_points
   values: {px: "other_start_final_error_px:.2f"}

@@ -12,6 +12,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
+
+from vslib.robots import PaperArm
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("docs_numbers", REPO_ROOT / "docs" / "numbers.py")
@@ -143,3 +146,16 @@ def test_a_configuration_file_source_and_a_reciprocal(tmp_path):
     assert "exp.yaml gives 'Held at 27 ms, a 1 kHz loop'" in problems[0]
     assert "it reads 'Held at 15 ms, a 1 kHz loop'" in problems[0]
     assert "no 'camera'" in problems[1]
+
+
+def test_the_model_facts_the_readme_quotes_agree_with_the_model_and_the_config():
+    # numbers of the arm model (vslib/robots.py) and of the paper's T_hat (the config):
+    # no run gives them, so they are checked here, against their sources
+    readme = " ".join((REPO_ROOT / "README.md").read_text(encoding="utf-8").split())
+    arm = PaperArm()
+    assert f"the shoulder height `d1 = {arm.shoulder_height:.2f} m`" in readme
+    assert f"on this {sum(arm.masses):.2f} kg arm" in readme
+    config = yaml.safe_load((REPO_ROOT / "data/experiments/one_point.yaml").read_text())
+    row = config["camera"]["initial_estimate"]["T_ce"][0]
+    a, b = abs(row[0]), abs(row[2])
+    assert f"`{a:g}^2 + {b:g}^2 = {a * a + b * b:.4f}`" in readme
