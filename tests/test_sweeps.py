@@ -583,6 +583,9 @@ def test_paired_comparison_counts_the_disagreements_and_is_mcnemar_s_exact_test(
     assert sweeps.paired_comparison(table, "frozen", "adaptive")["time_difference_s"] is None
     with pytest.raises(ValueError, match="calibrated"):
         sweeps.paired_comparison(table, "calibrated", "adaptive")
+    twice = {key: np.concatenate([column, column[:2]]) for key, column in table.items()}
+    with pytest.raises(ValueError, match=r"variant 'frozen': the runs \[0\] appear more"):
+        sweeps.paired_comparison(twice, "frozen", "adaptive")
 
 
 def test_summary_pairs_each_variant_with_the_adaptive_one(synchronous):

@@ -1229,6 +1229,11 @@ def paired_comparison(table, first, second):
         ``p_value`` (1.0 when they never disagree); ``first_faster`` and
         ``second_faster`` (of the ``both`` draws, strictly) and ``time_difference_s``:
         ``{median, p05, p95}`` of the difference over them (None when ``both`` is 0).
+
+    Raises
+    ------
+    ValueError
+        When a variant has no started run, or a run appears twice for one variant.
     """
     outcome = {}
     for label in (first, second):
@@ -1238,6 +1243,12 @@ def paired_comparison(table, first, second):
         runs = np.asarray(table["run"])[rows].tolist()
         success = np.asarray(table["success"], bool)[rows]
         times = np.asarray(table["time_to_1px_s"], dtype=float)[rows]
+        if len(set(runs)) != len(runs):
+            repeated = sorted({run for run in runs if runs.count(run) > 1})[:5]
+            raise ValueError(
+                f"variant {label!r}: the runs {repeated} appear more than once in this table;"
+                " a paired comparison needs one row per run and variant"
+            )
         outcome[label] = dict(zip(runs, zip(success, times, strict=True), strict=True))
     shared = sorted(set(outcome[first]) & set(outcome[second]))
     a = np.array([outcome[first][run][0] for run in shared], dtype=bool)
