@@ -15,6 +15,7 @@ from vslib.checks import (
     HoldStability,
     damping_loop_poles,
     error_rise,
+    final_window_median,
     hold_stability,
     lyapunov_checks,
     max_stable_gain_scale,
@@ -414,3 +415,15 @@ def test_wilson_interval_of_an_empty_bin_is_nan_and_the_level_is_checked():
     for hits in (-1, 3):
         with pytest.raises(ValueError, match="hits"):
             vslib.checks.wilson_interval(hits, 2)
+
+
+def test_final_window_median_takes_the_worst_feature_over_the_last_seconds():
+    t = np.arange(0.0, 8.0001, 0.015)
+    rng = np.random.default_rng(2)
+    error = np.column_stack([rng.uniform(0, 1, t.size), rng.uniform(0, 3, t.size)])
+    error[t < 6.0] = 100.0  # before the window: must not count
+    last = t >= t[-1] - 2.0 - 1e-12
+    expected = np.median(np.max(error[last], axis=1))
+    assert final_window_median(t, error, 2.0) == expected
+    assert final_window_median(t, error[:, 0], 2.0) == np.median(error[last, 0])
+    assert final_window_median(t[:10], error[:10], 2.0) == 100.0  # shorter: all of it

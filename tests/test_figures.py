@@ -793,3 +793,23 @@ def test_success_by_size_bars_each_rate_s_interval_and_says_the_runs_per_bin():
     title = fig.get_suptitle()
     assert title.startswith("A: success\n") and "95 % interval" in title
     assert "20-25 runs per bin" in title
+
+
+def test_reprojection_change_draws_the_ratio_and_counts_the_runs_it_leaves_out():
+    start = np.array([100.0, 200.0, 400.0, 800.0, np.nan])
+    end = np.array([50.0, 400.0, 4e6, np.inf, 10.0])
+    panels = {"A": {"adaptive": (start, end)}, "B": {"adaptive": (start[:2], end[:2])}}
+    fig = figures.plot_reprojection_change(panels)
+    assert_nothing_non_finite(fig)
+    ax = fig.axes[0]
+    (dots,) = ax.collections
+    np.testing.assert_allclose(dots.get_offsets(), [[100.0, 0.5], [200.0, 2.0], [400.0, 1e4]])
+    (line,) = [line for line in ax.lines if line.get_label().startswith("no change")]
+    assert set(line.get_ydata()) == {1.0}
+    labels = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert "adaptive: 1 of 3 improved, 2 not finite" in labels
+    # the axes follow the data, not a square box around both errors
+    low, high = ax.get_ylim()
+    assert low < 0.5 and 1e4 < high < 1e6
+    assert ax.get_xlim()[1] < 1e4
+    plt.close(fig)

@@ -281,10 +281,21 @@ def test_noise_latency_study_grid(sensing):
     np.testing.assert_array_equal(study["final_error_px"][0], study["final_error_px"][1])
     # noise and latency change the run
     assert len({float(v) for v in study["final_error_px"][0].ravel()}) > 1
+    late = study["late_median_error_px"]
+    assert late.shape == (2, 2, 3) and np.all(np.isfinite(late))
+    assert study["late_window_s"] == multirate.LATE_WINDOW_S
+    assert [record["late_median_error_px"] for record in study["records"]] == list(late.ravel())
+    # a 0.3 s run: both windows (2 s, 0.5 s) cover all of it, so the median is at most the max
+    for record in study["records"]:
+        assert record["late_median_error_px"] <= record["final_window_max_px"]
     fig = figures.plot_noise_latency(study)
-    # one column per controller: final error (log scale) above, time to 1 px below
-    assert len(fig.axes) == 4 and fig.axes[0].get_yscale() == "log"
+    # one column per controller: final error above, the error held at the end below
+    assert len(fig.axes) == 4 and all(ax.get_yscale() == "log" for ax in fig.axes)
     assert [ax.get_title() for ax in fig.axes[:2]] == ["adaptive, (38) + (46)", "again"]
+    bottom = fig.axes[2]  # row-major: the adaptive controller's lower axes
+    drawn = [line.get_ydata() for line in bottom.lines if line.get_marker() == "o"]
+    np.testing.assert_allclose(np.array(drawn).T, late[0])
+    assert "last 2 s" in bottom.get_ylabel()
     plt.close(fig)
 
 

@@ -29,6 +29,7 @@ from .systems import LineServoSystem
 __all__ = [
     "CONVERGED_WINDOW_S",
     "final_window_max",
+    "final_window_median",
     "CONFIDENCE",
     "wilson_interval",
     "RANK_RTOL",
@@ -487,6 +488,23 @@ def final_window_max(t, error, window=CONVERGED_WINDOW_S):
     error = np.asarray(error, dtype=float).reshape(len(t), -1)
     last = np.asarray(t) >= t[-1] - window - 1e-12
     return float(error[last].max())
+
+
+def final_window_median(t, error, window):
+    """The median of ``error`` over the last ``window`` seconds of a run (all of it if the
+    run is shorter): the level a noisy run holds, where its last sample is one draw.
+
+    ``error`` is ``(T,)`` or ``(T, S)`` (then the worst feature at each sample).
+
+    Examples
+    --------
+    >>> t = np.arange(5) * 1.0
+    >>> final_window_median(t, [9.0, 9.0, 1.0, 3.0, 2.0], window=2.0)
+    2.0
+    """
+    error = np.asarray(error, dtype=float).reshape(len(t), -1).max(axis=1)
+    last = np.asarray(t) >= t[-1] - window - 1e-12
+    return float(np.median(error[last]))
 
 
 def _run_record(system, result, worst_error, tolerance_px, rtol):

@@ -1900,9 +1900,10 @@ def plot_status_counts(panels, *, title="How the runs ended"):
 
 
 def plot_reprojection_change(panels, *, title="Does the estimated model improve?"):
-    """Reprojection error of the estimate at the end of each run against the start
-    (median over held-out poses, px, log scales), one colour per controller; below the
-    diagonal the model improved. Runs whose error is not finite (a model that puts the
+    """How the reprojection error of the estimate changed over each run: the ratio of the
+    error at the end to the error at the start (median over held-out poses, log scale)
+    against the error at the start (px, log scale), one colour per controller; below the
+    line at 1 the model improved. Runs whose error is not finite (a model that puts the
     feature behind its camera) are counted in the legend, not drawn.
 
     Parameters
@@ -1910,10 +1911,13 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
     panels : dict
         Panel title (an experiment) -> controller label -> ``(start (R,), end (R,))``
         (`vslib.sweeps.reprojection_pairs`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     fig, axes = _panels(len(panels), 4.0, 3.8, bottom=1.9)
     for ax, (name, pairs) in zip(axes, panels.items(), strict=True):
-        low, high = np.inf, 0.0
         for i, (label, (start, end)) in enumerate(pairs.items()):
             start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
             keep = np.isfinite(start) & np.isfinite(end) & (start > 0) & (end > 0)
@@ -1922,20 +1926,13 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
             extra = f", {dropped} not finite" if dropped else ""
             text = f"{label}: {better} of {int(keep.sum())} improved{extra}"
             marker = _VARIANT_STYLES[i % len(_VARIANT_STYLES)]["marker"]
-            ax.scatter(start[keep], end[keep], s=9, alpha=0.5, color=_colour(i), marker=marker,
-                       label=text)  # fmt: skip
-            if keep.any():
-                low = min(low, start[keep].min(), end[keep].min())
-                high = max(high, start[keep].max(), end[keep].max())
-        if high > 0:
-            span = np.array([low / 1.5, high * 1.5])
-            ax.plot(span, span, "--", color="0.4", lw=1, label="no change")
-            ax.set_xlim(*span)
-            ax.set_ylim(*span)
+            ax.scatter(start[keep], end[keep] / start[keep], s=9, alpha=0.5, color=_colour(i),
+                       marker=marker, label=text)  # fmt: skip
+        ax.axhline(1.0, ls="--", color="0.4", lw=1, label="no change (below: improved)")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("reprojection error at the start (px)")
-        ax.set_ylabel("reprojection error at the end (px)")
+        ax.set_ylabel("error at the end / error at the start")
         ax.grid(alpha=0.3, which="both")
         ax.set_title(name)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=7, frameon=False)
@@ -2102,56 +2099,44 @@ _LINESTYLES = ("-", "--", ":", "-.")
 
 
 def plot_noise_latency(study, threshold=1.0, *, title=None):
-    """Final image error and time to 1 px against pixel noise, one column per controller and
-    one line per camera latency (colour) (`vslib.multirate.noise_latency_study`).
+    """Final image error and the error held at the end against pixel noise, one column per
+    controller and one line per camera latency (colour)
+    (`vslib.multirate.noise_latency_study`).
 
-    A run whose error never stays below 1 px has no time to 1 px: it is drawn as an open
-    marker at the run's duration (the dotted line), never as a NaN.
+    The top row is the last sample of each run (one noise draw); the bottom row the median
+    over the run's last ``late_window_s`` seconds, the level the run holds. Both are log
+    scales with the 1 px line and one scale for all columns.
 
     Returns
     -------
     matplotlib.figure.Figure
-        Two rows of axes, one column per controller: the final error (px, log scale, with
-        the 1 px line; one scale for all columns) and the time to 1 px (s).
+        Two rows of axes, one column per controller.
     """
     noise = np.asarray(study["noise_levels_px"], dtype=float)
     latencies = list(np.asarray(study["latencies_frames"]).reshape(-1))
     final = np.asarray(study["final_error_px"], dtype=float)
-    below = np.asarray(study["time_to_1px_s"], dtype=float)
-    duration = float(study["duration_s"])
+    late = np.asarray(study["late_median_error_px"], dtype=float)
+    window = float(study["late_window_s"])
     controllers = list(study["controllers"])
     count = len(controllers)
     fig, axes = _subplots(
-        2, count, size=(max(4.5, 2.6 * count), 5.2), sharex=True, sharey="row", squeeze=False
+        2, count, size=(max(4.5, 2.6 * count), 5.2), sharex=True, sharey=True, squeeze=False
     )
-    never_drawn = False
     for c, controller in enumerate(controllers):
         top, bottom = axes[0, c], axes[1, c]
-        top.set_yscale("log")
         for j, frames in enumerate(latencies):
-            colour = _colour(j)
             label = f"latency {int(frames)} frame(s)"
-            _plot_positive(top, noise, final[c, :, j], label=label, color=colour, marker="o")
-            known = np.isfinite(below[c, :, j])
-            for start, stop in _runs(known):
-                bottom.plot(noise[start:stop], below[c, start:stop, j], color=colour, marker="o")
-            if np.any(~known):
-                bottom.plot(noise[~known], np.full(int(np.sum(~known)), duration), ls="none",
-                            marker="o", mfc="none", color=colour, ms=9)  # fmt: skip
-                never_drawn = True
-        _one_pixel(top, threshold)
-        bottom.axhline(duration, color="0.4", ls=":", lw=1.0, label=f"run end ({duration:g} s)")
+            _plot_positive(top, noise, final[c, :, j], label=label, color=_colour(j), marker="o")
+            _plot_positive(bottom, noise, late[c, :, j], color=_colour(j), marker="o")
+        for ax in (top, bottom):
+            ax.set_yscale("log")
+            _one_pixel(ax, threshold)
+            ax.grid(alpha=0.3, which="both")
         top.set_title(CONTROLLER_LABELS.get(controller, controller), fontsize=9)
         bottom.set_xlabel("pixel noise σ (px)")
-        bottom.set_ylim(0.0, 1.08 * duration)
-        for ax in (top, bottom):
-            ax.grid(alpha=0.3, which="both")
     axes[0, 0].set_ylabel("final image error\n(px, log scale)")
-    axes[1, 0].set_ylabel("time to stay\nbelow 1 px (s)")
-    if never_drawn:
-        axes[1, 0].plot([], [], ls="none", marker="o", mfc="none", color="0.3", ms=9,
-                        label="never below 1 px for good")  # fmt: skip
-    handles = axes[0, 0].get_legend_handles_labels()[0] + axes[1, 0].get_legend_handles_labels()[0]
+    axes[1, 0].set_ylabel(f"median error over\nthe last {window:g} s (px)")
+    handles = axes[0, 0].get_legend_handles_labels()[0]
     fig.legend(
         handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8,
         frameon=False,

@@ -65,7 +65,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy.integrate import solve_ivp
 
-from .checks import final_window_max, summarize
+from .checks import final_window_max, final_window_median, summarize
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_point_system
@@ -86,6 +86,7 @@ __all__ = [
     "READINGS",
     "HYBRID_MODE",
     "DEFAULT_JOINT_PERIOD",
+    "LATE_WINDOW_S",
     "joint_loop_torque",
     "AnalogJointLoopPlant",
     "run_hybrid",
@@ -126,6 +127,9 @@ EXTRA_READINGS = (
     "hybrid_15ms_scaled",
     "pybullet_hybrid_15ms_scaled",
 )
+#: The last seconds of a run of `noise_latency_study` over which the error it holds is
+#: taken (our choice: a quarter of the 8 s runs, 133 camera periods).
+LATE_WINDOW_S = 2.0
 #: ``mode`` of a hybrid run with the exact plant.
 HYBRID_MODE = "hybrid"
 #: The servo period of the joint loop (s): 1 kHz, our choice (a common servo rate, and
@@ -1005,9 +1009,10 @@ def noise_latency_study(
     features="model",
     seed=0,
     gain_scale=None,
+    late_window_s=None,
 ):
-    """Final error and time to 1 px against pixel noise and camera latency, per
-    controller, in the pybullet plant.
+    """Final error, the error held at the end, and time to 1 px against pixel noise and
+    camera latency, per controller, in the pybullet plant.
 
     Every other sensing option is the configuration's (encoders, differenced velocities,
     torque limits); the image is the ideal projection with ``features="model"``
@@ -1038,14 +1043,20 @@ def noise_latency_study(
         The servo period of the hybrid reading.
     features : {"model", "rendered"}
     seed : int
+    late_window_s : float, optional
+        The last seconds of each run over which ``late_median_error_px`` is taken;
+        default `LATE_WINDOW_S`.
 
     Returns
     -------
     dict
         ``noise_levels_px (nN,)``, ``latencies_frames (nL,)``, ``controllers`` (labels),
-        ``final_error_px (nC, nN, nL)``, ``time_to_1px_s (nC, nN, nL)`` (NaN where the
-        error never stays below 1 px), ``status`` (nested lists), ``records`` (one
-        strict-JSON-able dict per run), ``reading``, ``duration_s``.
+        ``final_error_px (nC, nN, nL)`` (the last sample: one noise draw),
+        ``late_median_error_px (nC, nN, nL)`` (the median over the last
+        ``late_window_s``: the level the run holds, `vslib.checks.final_window_median`),
+        ``time_to_1px_s (nC, nN, nL)`` (NaN where the error never stays below 1 px),
+        ``status`` (nested lists), ``records`` (one strict-JSON-able dict per run),
+        ``reading``, ``duration_s``, ``late_window_s``.
     """
     if reading not in ("rescaled", "hybrid"):
         raise ConfigError(f"reading: must be 'rescaled' or 'hybrid', got {reading!r}")
@@ -1062,8 +1073,12 @@ def noise_latency_study(
         gain_scale = cfg.sampled.gain_scale if reading == "rescaled" else 1.0
     if float(gain_scale) != 1.0:
         base = base.with_gains(float(gain_scale))
+    late_window = float(LATE_WINDOW_S if late_window_s is None else late_window_s)
+    if not (math.isfinite(late_window) and late_window > 0):
+        raise ConfigError(f"late_window_s: must be positive and finite, got {late_window_s}")
     shape = (len(factories), noise.size, latency.size)
     final = np.full(shape, np.nan)
+    late = np.full(shape, np.nan)
     below = np.full(shape, np.nan)
     statuses = [[[None] * latency.size for _ in noise] for _ in factories]
     records = []
@@ -1085,6 +1100,10 @@ def noise_latency_study(
                     )
                 record = summarize(system, run)
                 window = final_window_max(run.t, run.image_error) if run.t.size else None
+                held = None
+                if run.t.size:
+                    held = final_window_median(run.t, run.image_error, late_window)
+                    late[c, i, j] = held
                 statuses[c][i][j] = record["status"]
                 if record["final_error_px"] is not None:
                     final[c, i, j] = record["final_error_px"]
@@ -1099,6 +1118,7 @@ def noise_latency_study(
                         "time_to_1px_s": record["time_to_1px_s"],
                         "final_error_px": record["final_error_px"],
                         "final_window_max_px": window,
+                        "late_median_error_px": held,
                         "message": run.message,
                     }
                 )
@@ -1107,11 +1127,13 @@ def noise_latency_study(
         "latencies_frames": latency,
         "controllers": list(factories),
         "final_error_px": final,
+        "late_median_error_px": late,
         "time_to_1px_s": below,
         "status": statuses,
         "records": records,
         "reading": reading,
         "gain_scale": float(gain_scale),
         "duration_s": duration,
+        "late_window_s": late_window,
         "seed": int(seed),
     }
