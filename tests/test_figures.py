@@ -9,6 +9,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from vslib import figures
+from vslib.checks import error_rise
 from vslib.simulate import STATUSES
 
 
@@ -167,6 +168,7 @@ def _builders(run, line_run, terms):
         "identifiable_error": lambda: figures.plot_identifiable_error(
             {"paper": (t, 0.5 + 0 * t), "least squares": (t, np.exp(-5 * t))}
         ),
+        "error_climb": lambda: figures.plot_error_climb(t, error, error_rise(t, error)),
     }
 
 
@@ -187,6 +189,7 @@ BUILDERS = [
     "stored_ranks",
     "reprojection_along",
     "identifiable_error",
+    "error_climb",
 ]
 
 
@@ -812,4 +815,28 @@ def test_reprojection_change_draws_the_ratio_and_counts_the_runs_it_leaves_out()
     low, high = ax.get_ylim()
     assert low < 0.5 and 1e4 < high < 1e6
     assert ax.get_xlim()[1] < 1e4
+    plt.close(fig)
+
+
+def test_error_climb_marks_the_largest_climb_and_the_last_rise():
+    t = np.arange(0.0, 1.0001, 0.01)
+    bump = 30.0 - 20.0 * t + 15.0 * np.exp(-(((t - 0.3) / 0.05) ** 2))  # dips, climbs, falls
+    error = np.column_stack([50.0 * np.exp(-5 * t), bump])
+    rise = error_rise(t, error)
+    assert rise.rise > 0 and rise.last_rise_t is not None
+    fig = figures.plot_error_climb(t, error, rise)
+    assert_nothing_non_finite(fig)
+    ax = fig.axes[0]
+    (marks,) = [line for line in ax.lines if line.get_label().startswith("largest climb")]
+    np.testing.assert_allclose(marks.get_xdata(), [rise.t_low, rise.t_high])
+    np.testing.assert_allclose(marks.get_ydata(), [rise.low, rise.high])
+    assert f"point {rise.feature + 1}, +{rise.rise:.1f} px" in marks.get_label()
+    (last,) = [line for line in ax.lines if line.get_label().startswith("last rise")]
+    assert set(last.get_xdata()) == {rise.last_rise_t}
+    assert ax.get_xlim() == pytest.approx((0.0, 1.2 * rise.last_rise_t))
+    plt.close(fig)
+    monotone = np.column_stack([50.0 * np.exp(-5 * t)])
+    fig = figures.plot_error_climb(t, monotone, error_rise(t, monotone))
+    assert [line.get_label() for line in fig.axes[0].lines] == ["|Δy|, point 1"]
+    assert fig.axes[0].get_xlim() == pytest.approx((0.0, 1.0))
     plt.close(fig)

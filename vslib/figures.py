@@ -67,6 +67,7 @@ __all__ = [
     "plot_identifiable_error",
     "plot_initial_desired",
     "plot_image_error",
+    "plot_error_climb",
     "plot_image_trajectory",
     "plot_parameters",
     "select_parameters",
@@ -687,6 +688,56 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
         bottom.grid(alpha=0.3, which="both")
         _legend_right(bottom)
     axes[-1, 0].set_xlabel("time (s)")
+    return fig
+
+
+def plot_error_climb(t, image_error, rise, *, t_max=None):
+    """The start of a run, where the error norms drop and climb back: ``|Δy_s|`` per
+    feature (px) over the first ``t_max`` seconds, with the largest climb of
+    `vslib.checks.error_rise` marked from its low to its peak.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+    image_error : array_like, shape (T, S)
+        ``result.image_error``.
+    rise : vslib.checks.ErrorRise
+        Of the same arrays.
+    t_max : float, optional
+        The end of the time axis (s); default a little after the last rise
+        (``1.2 last_rise_t``), or the whole run when no error ever rose.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    t = np.asarray(t, dtype=float)
+    error = np.asarray(image_error, dtype=float).reshape(t.size, -1)
+    if t_max is None:
+        t_max = t[-1] if rise.last_rise_t is None else min(t[-1], 1.2 * rise.last_rise_t)
+    shown = t <= t_max + 1e-12
+    fig, ax = _subplots(size=(7.0, 3.4))
+    for s in range(error.shape[1]):
+        ax.plot(t[shown], error[shown, s], color=_colour(s), label=f"|Δy|, point {s + 1}")
+    if rise.rise > 0:
+        colour = _colour(rise.feature)
+        ax.annotate(
+            "", xy=(rise.t_high, rise.high), xytext=(rise.t_low, rise.low),
+            arrowprops={"arrowstyle": "->", "color": "0.2", "lw": 1.2},
+        )  # fmt: skip
+        ax.plot([rise.t_low, rise.t_high], [rise.low, rise.high], ls="none", marker="o",
+                mfc="none", ms=8, color=colour,
+                label=f"largest climb: point {rise.feature + 1}, +{rise.rise:.1f} px")  # fmt: skip
+    if rise.last_rise_t is not None and rise.last_rise_t <= t_max:
+        ax.axvline(rise.last_rise_t, color="0.4", ls=":", lw=1.0,
+                   label=f"last rise of any point ({rise.last_rise_t:.3g} s)")  # fmt: skip
+    ax.set_xlim(t[0], t_max)
+    ax.set_ylim(0.0, None)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|Δy| (px)")
+    ax.grid(alpha=0.3)
+    _legend_right(ax)
+    ax.set_title(f"The first {t_max:.2g} s: the errors drop, then climb back")
     return fig
 
 
