@@ -1,12 +1,16 @@
-"""Repository hygiene: generated files stay out of git, and CI runs the test suite."""
+"""Repository hygiene: generated files stay out of git, CI runs the test suite, and the
+README's layout names every module."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # Path parts that only ever hold generated or local files.
 GENERATED_PARTS = {
@@ -101,3 +105,13 @@ def test_the_repository_passes_ruff(repo_root: Path) -> None:
         command = [str(ruff), *arguments, "--no-cache", "."]
         done = subprocess.run(command, cwd=repo_root, capture_output=True, text=True, check=False)
         assert done.returncode == 0, f"{' '.join(command[1:])}:\n{done.stdout}{done.stderr}"
+
+
+def test_the_readme_layout_names_every_module():
+    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    layout = readme.split("## Layout", 1)[1].split("```")[1]
+    named = set(re.findall(r"[a-z_]+\.py", layout))
+    modules = {
+        path.name for path in (REPO_ROOT / "vslib").rglob("*.py") if not path.name.startswith("__")
+    }
+    assert modules - named == set()
