@@ -815,6 +815,11 @@ def test_reprojection_change_draws_the_ratio_and_counts_the_runs_it_leaves_out()
     low, high = ax.get_ylim()
     assert low < 0.5 and 1e4 < high < 1e6
     assert ax.get_xlim()[1] < 1e4
+    # a decade or so of start errors: 1-2-5 ticks in plain numbers, minor ticks unlabelled
+    fig.canvas.draw()
+    shown = [label.get_text() for label in ax.get_xticklabels() if label.get_text()]
+    assert {"200", "500"} <= set(shown)
+    assert all(not label.get_text() for label in ax.xaxis.get_minorticklabels())
     plt.close(fig)
 
 

@@ -46,7 +46,13 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import MaxNLocator, ScalarFormatter
+from matplotlib.ticker import (
+    FuncFormatter,
+    LogLocator,
+    MaxNLocator,
+    NullFormatter,
+    ScalarFormatter,
+)
 
 from .checks import CONFIDENCE, wilson_interval
 from .imagelines import image_line_segment
@@ -1950,6 +1956,14 @@ def plot_status_counts(panels, *, title="How the runs ended"):
     return fig
 
 
+def _plain_log_ticks(axis):
+    """1-2-5 ticks in plain numbers on a log axis that spans a decade or two, where
+    matplotlib labels every minor tick and the labels overlap on a narrow panel."""
+    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def plot_reprojection_change(panels, *, title="Does the estimated model improve?"):
     """How the reprojection error of the estimate changed over each run: the ratio of the
     error at the end to the error at the start (median over held-out poses, log scale)
@@ -1969,6 +1983,7 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
     """
     fig, axes = _panels(len(panels), 4.0, 3.8, bottom=1.9)
     for ax, (name, pairs) in zip(axes, panels.items(), strict=True):
+        ratios = []
         for i, (label, (start, end)) in enumerate(pairs.items()):
             start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
             keep = np.isfinite(start) & np.isfinite(end) & (start > 0) & (end > 0)
@@ -1979,9 +1994,13 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
             marker = _VARIANT_STYLES[i % len(_VARIANT_STYLES)]["marker"]
             ax.scatter(start[keep], end[keep] / start[keep], s=9, alpha=0.5, color=_colour(i),
                        marker=marker, label=text)  # fmt: skip
+            ratios += list(end[keep] / start[keep])
         ax.axhline(1.0, ls="--", color="0.4", lw=1, label="no change (below: improved)")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _plain_log_ticks(ax.xaxis)
+        if ratios and max(ratios) < 100.0 * min(ratios):
+            _plain_log_ticks(ax.yaxis)
         ax.set_xlabel("reprojection error at the start (px)")
         ax.set_ylabel("error at the end / error at the start")
         ax.grid(alpha=0.3, which="both")
