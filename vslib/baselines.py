@@ -852,11 +852,11 @@ EXPERIMENT_TITLES = {
     "six_dof": "The PUMA 560 (four points)",
 }
 #: The studies of `study_calls` from the costliest down (CPU seconds at full size, measured
-#: one at a time in one process: timing 16.3, p3p 15.1, six_dof 8.9, roa_rotation 7.6,
-#: noise 6.1, sweep 4.0, the rest 3.2 or less), so that `in_workers` hands out the long
+#: one at a time in one process: p3p 13.7, timing 11.7, six_dof 8.0, roa_rotation 7.3,
+#: noise 7.2, sweep 4.4, the rest 3.3 or less), so that `in_workers` hands out the long
 #: ones first and its workers finish close together.
 STUDY_ORDER = (
-    "timing", "p3p", "six_dof", "roa_rotation", "noise", "sweep", "roa_intrinsics",
+    "p3p", "timing", "six_dof", "roa_rotation", "noise", "sweep", "roa_intrinsics",
     "roa_x_hat", "C", "B", "A", "policies", "chart",
 )  # fmt: skip
 
