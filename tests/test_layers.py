@@ -19,6 +19,7 @@ ORDER = [
     "errors",
     "linalg",
     "ode",
+    "processes",
     "gains",
     "protocols",
     "urdf",

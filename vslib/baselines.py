@@ -23,8 +23,6 @@ grids and the IBVS gains are in ``data/baselines.yaml`` (`load_baselines`).
 from __future__ import annotations
 
 import math
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -45,6 +43,7 @@ from .control import (
 from .errors import ConfigError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .imagelines import line_errors
+from .processes import worker_pool
 from .simulate import simulate
 from .systems import LineServoSystem
 
@@ -775,9 +774,10 @@ def in_workers(calls, processes=2):
         to the worker by name) whose arguments and result pickle (dicts, arrays,
         `SimulationResult`).
     processes : int
-        Worker processes (``spawn``: a fresh interpreter each, safe from a Jupyter
-        kernel's threads); 1 runs the calls one after the other in this process. A script
-        calls this under ``if __name__ == "__main__":``; a notebook needs nothing.
+        Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
+        from a Jupyter kernel's threads, that exits with its parent); 1 runs the calls one
+        after the other in this process. A script calls this under
+        ``if __name__ == "__main__":``; a notebook needs nothing.
 
     Returns
     -------
@@ -790,8 +790,7 @@ def in_workers(calls, processes=2):
         raise ValueError(f"processes must be at least 1, not {processes}")
     if processes == 1 or len(calls) <= 1:
         return {name: function(**kwargs) for name, (function, kwargs) in calls.items()}
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(processes, len(calls)), mp_context=context) as pool:
+    with worker_pool(min(processes, len(calls))) as pool:
         futures = {
             name: pool.submit(function, **kwargs) for name, (function, kwargs) in calls.items()
         }

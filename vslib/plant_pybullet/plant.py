@@ -8,15 +8,14 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import DegenerateLineError, SimulationInputError
 from ..imagelines import chord_length, image_line_segment, line_errors, orient_normal
+from ..processes import worker_pool
 from ..simulate import (
     SensorReading,
     SimulationResult,
@@ -405,8 +404,9 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
     seed : int, optional
         The pixel-noise seed of every run.
     processes : int, optional
-        Worker processes (``spawn``: a fresh interpreter each, safe from a Jupyter
-        kernel's threads); 1 runs them one after the other in this process. As with any
+        Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
+        from a Jupyter kernel's threads, that exits with its parent); 1 runs them one
+        after the other in this process. As with any
         ``spawn`` pool, a script calls this under ``if __name__ == "__main__":`` (the
         workers import the script's main module); a notebook needs nothing.
 
@@ -422,9 +422,7 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
         raise ValueError(f"processes must be at least 1, not {processes}")
     if processes == 1 or len(variants) <= 1:
         return [_run_variant(system, duration, options, seed) for options in variants]
-    context = multiprocessing.get_context("spawn")
-    workers = min(processes, len(variants))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    with worker_pool(min(processes, len(variants))) as pool:
         futures = [
             pool.submit(_run_variant, system, duration, options, seed) for options in variants
         ]
