@@ -16,6 +16,7 @@ from vslib.control import (
 )
 from vslib.errors import ConfigError
 from vslib.experiments import build_system
+from vslib.identification import generic_regressor, identifiable_error_along
 from vslib.simulate import simulate
 
 A = "data/experiments/one_point.yaml"
@@ -111,8 +112,16 @@ def test_frozen_and_calibrated_runs_keep_their_estimate(grid):
         assert record["reprojection_error_px_start"] == record["reprojection_error_px_end"]
     # the calibrated model reprojects exactly and has no parameter error
     assert record["reprojection_error_px_end"] < 1e-6 and record["parameter_error_end"] < 1e-12
-    adaptive, _ = evaluator.run(vb.build_baseline(A, "adaptive"), "continuous", 0.2)
+    assert record["identifiable_error_start"] == record["identifiable_error_end"] < 1e-12
+    system = vb.build_baseline(A, "adaptive")
+    adaptive, result = evaluator.run(system, "continuous", 0.2)
     assert adaptive["estimate_change"] > 0
+    # the weighted error is notebook 08's, with its generic frames (seed + 2)
+    generic = generic_regressor(system, seed=2)
+    ends = identifiable_error_along(system, [system.theta_hat0, result.theta_hat[-1]], generic)
+    record_ends = [adaptive["identifiable_error_start"], adaptive["identifiable_error_end"]]
+    assert record_ends == pytest.approx(list(ends), rel=1e-12)
+    assert adaptive["identifiable_error_end"] != adaptive["identifiable_error_start"]
     assert adaptive["reprojection_error_px_start"] > 100  # the paper's estimate is far off
 
 

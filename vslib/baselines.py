@@ -42,6 +42,7 @@ from .control import (
 )
 from .errors import ConfigError, VslibError
 from .experiments import build_system, estimated_intrinsics
+from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
 from .processes import worker_pool
 from .simulate import simulate
@@ -383,15 +384,21 @@ def _median(values):
     return float(np.median(values)) if values.size else math.inf
 
 
-def run_record(system, result, poses, subspace, q_desired, reprojection=None):
+def run_record(system, result, poses, subspace, q_desired, reprojection=None, generic=None):
     """The numbers of one run: `vslib.checks.summarize` (status, time to 1 px, final
     error) plus the joint error, the median reprojection error of the estimated camera
     model over the held-out ``poses`` (`vslib.checks.reprojection_errors`, px) at the
     start and end, and the relative parameter error in the identifiable subspace
-    (`vslib.checks.IdentifiableSubspace.relative_error`) at the start and end.
+    (`vslib.checks.IdentifiableSubspace.relative_error`, unweighted) at the start and end.
 
     ``reprojection(system, theta_hat)``, if given, replaces the median reprojection
-    error over ``poses`` (a cached one: `Evaluator.reprojection`).
+    error over ``poses`` (a cached one: `Evaluator.reprojection`). With a generic
+    regressor ``generic`` (`vslib.identification.generic_regressor`), the record also
+    has ``identifiable_error_start`` and ``identifiable_error_end``: the error of the
+    identifiable combinations weighted by the images they make
+    (`vslib.identification.identifiable_error_along`). The unweighted error hardly moves
+    for any estimator, even one that reprojects within a pixel (notebook 08); the
+    weighted one follows what the images teach.
     """
     if reprojection is None:
 
@@ -411,6 +418,18 @@ def run_record(system, result, poses, subspace, q_desired, reprojection=None):
         "reprojection_error_px_end": reprojection(system, theta_end),
         "parameter_error_start": float(subspace.relative_error(system.theta, theta_start)),
         "parameter_error_end": float(subspace.relative_error(system.theta, theta_end)),
+        **(
+            {}
+            if generic is None
+            else {
+                "identifiable_error_start": float(
+                    identifiable_error_along(system, theta_start, generic)[0]
+                ),
+                "identifiable_error_end": float(
+                    identifiable_error_along(system, theta_end, generic)[0]
+                ),
+            }
+        ),
         "estimate_change": float(
             np.linalg.norm(theta_end - theta_start) / np.linalg.norm(theta_start)
         ),
@@ -422,7 +441,8 @@ def run_record(system, result, poses, subspace, q_desired, reprojection=None):
 
 class Evaluator:
     """The shared yardsticks of one experiment: held-out poses, the identifiable
-    subspace and the desired joints (computed once, for every controller).
+    subspace, a generic regressor and the desired joints (computed once, for every
+    controller).
 
     Parameters
     ----------
@@ -430,7 +450,9 @@ class Evaluator:
     n_poses : int
         Held-out poses (`vslib.checks.held_out_poses`).
     seed : int
-        Seed of the poses and of the subspace's random frames.
+        Seed of the poses and of the subspace's random frames; the generic regressor's
+        frames use ``seed + 2``, as notebook 08 does, so that the two notebooks report
+        the same weighted error for the same estimate.
     """
 
     def __init__(self, config, n_poses=200, seed=0):
@@ -438,6 +460,7 @@ class Evaluator:
         system = build_system(self.config)
         self.poses = held_out_poses(system, count=n_poses, seed=seed)
         self.subspace = identifiable_subspace(system, seed=seed)
+        self.generic = generic_regressor(system, seed=seed + 2)
         self.q_desired = np.array(self.config.joints.desired, dtype=float)
         self._reprojection = {}
 
@@ -456,7 +479,13 @@ class Evaluator:
         """Simulate ``system`` and return ``(record, result)`` (`run_record`)."""
         result = simulate(system, mode=mode, duration=duration)
         record = run_record(
-            system, result, self.poses, self.subspace, self.q_desired, self.reprojection
+            system,
+            result,
+            self.poses,
+            self.subspace,
+            self.q_desired,
+            self.reprojection,
+            generic=self.generic,
         )
         return record, result
 
@@ -806,7 +835,8 @@ TABLE_COLUMNS = {
     "final_joint_error_rad": "|q-qd| rad",
     "reprojection_error_px_start": "reproj0 px",
     "reprojection_error_px_end": "reproj px",
-    "parameter_error_end": "param err",
+    "parameter_error_end": "subspace err",
+    "identifiable_error_end": "weighted err",
     "estimate_change": "|dtheta|/|theta|",
 }
 
