@@ -91,6 +91,7 @@ bench: venv
 	$(BIN)/python benchmarks/bench_sweeps.py
 	$(BIN)/python benchmarks/bench_baselines.py
 	$(BIN)/python benchmarks/bench_outputs.py
+	$(BIN)/python benchmarks/bench_ode.py
 
 lint: venv
 	$(BIN)/ruff check .

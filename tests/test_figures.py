@@ -6,6 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 from PIL import Image
 
 from vslib import figures
@@ -821,6 +822,11 @@ def test_reprojection_change_draws_the_ratio_and_counts_the_runs_it_leaves_out()
     assert {"200", "500"} <= set(shown)
     assert all(not label.get_text() for label in ax.xaxis.get_minorticklabels())
     plt.close(fig)
+    # over five decades matplotlib's own labels of the powers of ten stay
+    wide = {"A": {"adaptive": (np.array([1.0, 10.0, 1e5]), np.array([2.0, 5.0, 1e4]))}}
+    fig = figures.plot_reprojection_change(wide)
+    assert not isinstance(fig.axes[0].xaxis.get_major_formatter(), FuncFormatter)
+    plt.close(fig)
 
 
 def test_error_climb_marks_the_largest_climb_and_the_last_rise():
@@ -843,5 +849,6 @@ def test_error_climb_marks_the_largest_climb_and_the_last_rise():
     monotone = np.column_stack([50.0 * np.exp(-5 * t)])
     fig = figures.plot_error_climb(t, monotone, error_rise(t, monotone))
     assert [line.get_label() for line in fig.axes[0].lines] == ["|Δy|, point 1"]
+    assert fig.axes[0].get_title().endswith("no error ever rises")
     assert fig.axes[0].get_xlim() == pytest.approx((0.0, 1.0))
     plt.close(fig)

@@ -179,6 +179,10 @@ def test_imports_point_down(name):
     assert not problems, "\n".join(problems)
 
 
+#: Documented public names of the standard library that begin with an underscore.
+PUBLIC_UNDERSCORE_NAMES = {"os._exit"}
+
+
 def test_no_module_uses_another_modules_private_attributes():
     """``obj._name`` is fine on ``self``/``cls`` or for a name the same module defines
     (its own classes' members); otherwise it is another module's secret."""
@@ -200,6 +204,7 @@ def test_no_module_uses_another_modules_private_attributes():
                 and node.attr.startswith("_")
                 and not node.attr.startswith("__")
                 and node.attr not in own
+                and (ast.unparse(node) not in PUBLIC_UNDERSCORE_NAMES)
             ):
                 problems.append(f"vslib/{path.relative_to(PACKAGE)}:{node.lineno}: .{node.attr}")
     assert not problems, "\n".join(problems)

@@ -11,7 +11,7 @@ import pytest
 
 from vslib import figures, multirate
 from vslib.checks import hold_stability
-from vslib.errors import SimulationInputError
+from vslib.errors import ConfigError, SimulationInputError
 from vslib.experiments import build_point_system
 from vslib.simulate import STATUSES, STOP_STATUSES, SimulationResult, simulate
 
@@ -295,8 +295,22 @@ def test_noise_latency_study_grid(sensing):
     bottom = fig.axes[2]  # row-major: the adaptive controller's lower axes
     drawn = [line.get_ydata() for line in bottom.lines if line.get_marker() == "o"]
     np.testing.assert_allclose(np.array(drawn).T, late[0])
-    assert "last 2 s" in bottom.get_ylabel()
+    assert "last 0.3 s" in bottom.get_ylabel()  # the whole 0.3 s run, shorter than 2 s
     plt.close(fig)
+
+
+def test_noise_latency_study_late_window(sensing):
+    def study(**options):
+        return multirate.noise_latency_study(ONE_POINT, [0.0], [0], duration=0.3, **options)
+
+    whole, last = study(late_window_s=10.0), study(late_window_s=0.05)
+    # the same run: the median of all of it against that of its last 0.05 s
+    np.testing.assert_array_equal(whole["final_error_px"], last["final_error_px"])
+    assert last["late_window_s"] == 0.05
+    assert last["late_median_error_px"][0, 0, 0] < whole["late_median_error_px"][0, 0, 0]
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="late_window_s"):
+            study(late_window_s=bad)
 
 
 def test_noise_latency_study_refuses_unknown_controllers():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 from scipy.integrate import solve_ivp
+from scipy.linalg import LinAlgWarning, lu_factor, lu_solve
 
 import vslib.ode
 from vslib.experiments import build_point_system
@@ -66,6 +67,40 @@ def test_a_non_finite_jacobian_raises_as_scipy_does():
     for method in (Radau, "Radau"):
         with pytest.raises(ValueError, match="infs or NaNs"):
             solve_ivp(van_der_pol, (0.0, 1.0), [2.0, 0.0], method=method, jac=bad_jac)
+
+
+def test_a_singular_matrix_warns_and_solves_as_scipy_does():
+    """scipy warns and returns LAPACK's non-finite solution (Radau then retries with a
+    smaller step); so must we, not raise."""
+    solver = Radau(van_der_pol, 0.0, [2.0, 0.0], 1.0)
+    singular, b = np.array([[1.0, 2.0], [2.0, 4.0]]), np.array([1.0, 1.0])
+    with pytest.warns(LinAlgWarning, match="Singular matrix") as ours:
+        factors = solver.lu(singular.copy())
+    with pytest.warns(LinAlgWarning, match="Singular matrix") as theirs:
+        reference = lu_factor(singular.copy(), overwrite_a=True)
+    assert str(ours[0].message) == str(theirs[0].message)
+    np.testing.assert_array_equal(factors[0], reference[0])
+    with np.errstate(all="ignore"):
+        x = solver.solve_lu(factors, b.copy())
+        expected = lu_solve(reference, b.copy(), overwrite_b=True)
+    assert not np.all(np.isfinite(x))
+    np.testing.assert_array_equal(x, expected)
+    # and a non-finite right-hand side raises as lu_solve does
+    with pytest.raises(ValueError, match="infs or NaNs"):
+        solver.solve_lu(factors, np.array([np.nan, 1.0]))
+
+
+def test_a_solver_without_the_dense_attributes_keeps_scipys_lu():
+    class Older(scipy.integrate.Radau):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            del self.solve_lu  # as if scipy had renamed it
+
+    class Ours(Radau, Older):
+        pass
+
+    solver = Ours(van_der_pol, 0.0, [2.0, 0.0], 1.0)
+    assert not hasattr(solver, "solve_lu")  # left alone, no AttributeError
 
 
 def test_a_sparse_jacobian_keeps_scipys_sparse_lu():

@@ -66,3 +66,5 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
     finally:
         parent.kill()
         parent.wait(10)
+        if marker.exists() and marker.read_text() and _alive(int(marker.read_text())):
+            os.kill(int(marker.read_text()), signal.SIGKILL)  # the test failed: clean up

@@ -110,7 +110,7 @@ def test_the_repository_passes_ruff(repo_root: Path) -> None:
 def test_the_readme_layout_names_every_module():
     readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
     layout = readme.split("## Layout", 1)[1].split("```")[1]
-    named = set(re.findall(r"[a-z_]+\.py", layout))
+    named = set(re.findall(r"[a-z0-9_]+\.py", layout))
     modules = {
         path.name for path in (REPO_ROOT / "vslib").rglob("*.py") if not path.name.startswith("__")
     }

@@ -494,7 +494,19 @@ def final_window_median(t, error, window):
     """The median of ``error`` over the last ``window`` seconds of a run (all of it if the
     run is shorter): the level a noisy run holds, where its last sample is one draw.
 
-    ``error`` is ``(T,)`` or ``(T, S)`` (then the worst feature at each sample).
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Sample times (s), increasing; the window is ``t >= t[-1] - window`` (its first
+        sample included).
+    error : array_like, shape (T,) or (T, S)
+        Errors (px); with ``S`` features, the worst at each sample.
+    window : float
+        Seconds.
+
+    Returns
+    -------
+    float
 
     Examples
     --------

@@ -743,7 +743,8 @@ def plot_error_climb(t, image_error, rise, *, t_max=None):
     ax.set_ylabel("|Δy| (px)")
     ax.grid(alpha=0.3)
     _legend_right(ax)
-    ax.set_title(f"The first {t_max:.2g} s: the errors drop, then climb back")
+    what = "the errors drop, then climb back" if rise.rise > 0 else "no error ever rises"
+    ax.set_title(f"The first {t_max:.2g} s: {what}")
     return fig
 
 
@@ -1957,8 +1958,9 @@ def plot_status_counts(panels, *, title="How the runs ended"):
 
 
 def _plain_log_ticks(axis):
-    """1-2-5 ticks in plain numbers on a log axis that spans a decade or two, where
-    matplotlib labels every minor tick and the labels overlap on a narrow panel."""
+    """1-2-5 ticks in plain numbers on a log axis that spans less than two decades, where
+    matplotlib labels every minor tick and the labels overlap on a narrow panel (over
+    more decades its own labels of the powers of ten are the better ones)."""
     axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
     axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
     axis.set_minor_formatter(NullFormatter())
@@ -1983,7 +1985,7 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
     """
     fig, axes = _panels(len(panels), 4.0, 3.8, bottom=1.9)
     for ax, (name, pairs) in zip(axes, panels.items(), strict=True):
-        ratios = []
+        ratios, starts = [], []
         for i, (label, (start, end)) in enumerate(pairs.items()):
             start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
             keep = np.isfinite(start) & np.isfinite(end) & (start > 0) & (end > 0)
@@ -1995,10 +1997,12 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
             ax.scatter(start[keep], end[keep] / start[keep], s=9, alpha=0.5, color=_colour(i),
                        marker=marker, label=text)  # fmt: skip
             ratios += list(end[keep] / start[keep])
+            starts += list(start[keep])
         ax.axhline(1.0, ls="--", color="0.4", lw=1, label="no change (below: improved)")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        _plain_log_ticks(ax.xaxis)
+        if starts and max(starts) < 100.0 * min(starts):
+            _plain_log_ticks(ax.xaxis)
         if ratios and max(ratios) < 100.0 * min(ratios):
             _plain_log_ticks(ax.yaxis)
         ax.set_xlabel("reprojection error at the start (px)")
@@ -2186,7 +2190,8 @@ def plot_noise_latency(study, threshold=1.0, *, title=None):
     latencies = list(np.asarray(study["latencies_frames"]).reshape(-1))
     final = np.asarray(study["final_error_px"], dtype=float)
     late = np.asarray(study["late_median_error_px"], dtype=float)
-    window = float(study["late_window_s"])
+    # a run shorter than the window (a short CI run) gives the median of all of it
+    window = min(float(study["late_window_s"]), float(study["duration_s"]))
     controllers = list(study["controllers"])
     count = len(controllers)
     fig, axes = _subplots(

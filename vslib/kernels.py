@@ -9,9 +9,10 @@ that loop with numba, one run at a time: the stages of the numpy path
 (`vslib.robots.paper_arm_accelerations`, on floats here, on rows there), so the two give
 the same bits (tests check it). (The history term ``S theta_hat + s`` of
 (46) stays with BLAS: a compiled loop was no faster.) The analog joint loop of
-`vslib.multirate.AnalogJointLoopPlant` evaluates the right-hand side of Eq. (36) about
-70 times per camera period inside scipy's Radau: there the compiled accelerations replace
-``PaperArm.forward_dynamics`` (equal to rounding: the two write ``C qd`` differently).
+`vslib.multirate.AnalogJointLoopPlant` evaluates the right-hand side of Eq. (36) hundreds
+of times per camera period inside scipy's Radau: there the compiled accelerations replace
+``PaperArm.forward_dynamics`` (equal to rounding: the two write ``C qd`` differently;
+``benchmarks/bench_ode.py`` counts the evaluations and times both).
 
 numba is optional (the ``fast`` extra): `compiled` returns None without it, or when the
 environment sets ``VSLIB_NUMBA=0``, and the callers keep their numpy path. The first call

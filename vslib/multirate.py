@@ -199,8 +199,9 @@ class AnalogJointLoopPlant(ExactPlant):
 
         For the paper's arm with numba installed, the accelerations are the compiled
         `vslib.robots.paper_arm_accelerations` (`vslib.kernels`), which equal
-        ``forward_dynamics`` to rounding and cost a tenth of it; a non-finite one raises
-        ``FloatingPointError``, as numpy does in the solver here.
+        ``forward_dynamics`` to rounding at a fraction of its cost
+        (``benchmarks/bench_ode.py``); a non-finite one raises ``FloatingPointError``, as
+        numpy does in the solver here.
         """
         arm, n = self.system.arm, self.q.size
         accelerations = compiled("accelerations") if isinstance(arm, PaperArm) else None
@@ -220,7 +221,7 @@ class AnalogJointLoopPlant(ExactPlant):
                 a1, a2, a3 = accelerations(
                     x[1], x[2], x[3], x[4], x[5], tau[0], tau[1], tau[2], constants
                 )
-                if not math.isfinite(a1 + a2 + a3):
+                if not (math.isfinite(a1) and math.isfinite(a2) and math.isfinite(a3)):
                     raise FloatingPointError("non-finite joint accelerations")
                 return np.array([x[3], x[4], x[5], a1, a2, a3])
 
@@ -1104,6 +1105,7 @@ def noise_latency_study(
                 if run.t.size:
                     held = final_window_median(run.t, run.image_error, late_window)
                     late[c, i, j] = held
+                    held = held if math.isfinite(held) else None  # strict JSON
                 statuses[c][i][j] = record["status"]
                 if record["final_error_px"] is not None:
                     final[c, i, j] = record["final_error_px"]

@@ -5,16 +5,18 @@ The closed loops of `vslib.simulate` (continuous mode) and `vslib.multirate` (th
 joint loop) are stiff, so they are integrated by the three-stage Radau IIA method of
 scipy (``solve_ivp(method=...)`` takes any `scipy.integrate.OdeSolver` subclass). Each
 Newton iteration of a step solves two linear systems (one real, one complex) with the
-factors of ``mu/h I - J``: for the 6 to 113 states of these runs, scipy's
-``lu_solve`` spends about 20 us per call in its argument checks around a 2 us LAPACK
-``getrs`` (``lu_factor``: about 14 us around 3 us). `Radau` calls ``getrf`` and
-``getrs`` itself, with the same arguments, so it computes the same bits: only the
-checks around the calls are cheaper (one finiteness test of each result).
+factors of ``mu/h I - J``. For the 6 to 131 states of these runs, scipy's ``lu_solve``
+and ``lu_factor`` spend most of their time in their argument checks, several times the
+LAPACK call they wrap on the small systems (``benchmarks/bench_ode.py`` prints both).
+`Radau` calls ``getrf`` and ``getrs`` itself, with the same arguments, so it
+computes the same bits: only the checks around the calls are cheaper (the finiteness
+tests of the matrix and of the right-hand side that scipy makes, without the rest).
 
 The solver's ``lu`` and ``solve_lu`` attributes, which this class replaces after scipy's
 constructor has set them, are scipy's internals (scipy 1.17 here, pinned in
 ``constraints.txt``); ``tests/test_ode.py`` checks that the replacements are the ones
-called and that the results are bitwise those of scipy's own ``Radau``.
+called and that the results are bitwise those of scipy's own ``Radau``. A scipy whose
+solver lacks them keeps its own LU here (slower, the same results).
 """
 
 from __future__ import annotations
@@ -43,9 +45,16 @@ class Radau(_ScipyRadau):
     """scipy's ``Radau`` whose dense LU factorizations and solves call LAPACK directly.
 
     Pass the class as ``solve_ivp(..., method=Radau)``. Options, steps and results are
-    those of `scipy.integrate.Radau`; a matrix or right-hand side that is not finite
-    raises the ``ValueError`` that ``lu_factor`` and ``lu_solve`` raise, and a singular
-    matrix warns as ``lu_factor`` does. A sparse Jacobian keeps scipy's sparse LU.
+    those of `scipy.integrate.Radau`, and so are its errors: a matrix or right-hand side
+    that is not finite raises the ``ValueError`` of ``lu_factor`` and ``lu_solve``, and a
+    singular matrix warns as ``lu_factor`` does (its solves then return what LAPACK gives,
+    and Radau retries with a smaller step). A sparse Jacobian keeps scipy's sparse LU, and
+    so does a scipy whose solver no longer has the dense attributes replaced here.
+
+    Parameters
+    ----------
+    fun, t0, y0, t_bound, **options
+        As `scipy.integrate.Radau` (``solve_ivp`` passes them).
 
     Examples
     --------
@@ -60,15 +69,18 @@ class Radau(_ScipyRadau):
 
     def __init__(self, fun, t0, y0, t_bound, **options):
         super().__init__(fun, t0, y0, t_bound, **options)
-        if not isinstance(self.I, np.ndarray):  # a sparse Jacobian: scipy's splu
-            return
+        dense = isinstance(getattr(self, "I", None), np.ndarray)
+        if not (dense and hasattr(self, "lu") and hasattr(self, "solve_lu")):
+            return  # a sparse Jacobian (scipy's splu), or other scipy internals
 
         def lu(A):
             self.nlu += 1
+            if not np.isfinite(A).all():
+                raise ValueError(_NOT_FINITE)
             getrf, _ = _COMPLEX if np.iscomplexobj(A) else _REAL
             factors, pivots, info = getrf(A, overwrite_a=True)
-            if not np.isfinite(factors).all():
-                raise ValueError(_NOT_FINITE)
+            if info < 0:
+                raise ValueError(f"illegal value in {-info}th argument of internal getrf")
             if info > 0:
                 warnings.warn(
                     f"Diagonal number {info} is exactly zero. Singular matrix.",
@@ -78,11 +90,13 @@ class Radau(_ScipyRadau):
             return factors, pivots
 
         def solve_lu(LU, b):
+            if not np.isfinite(b).all():
+                raise ValueError(_NOT_FINITE)
             factors, pivots = LU
             _, getrs = _COMPLEX if np.iscomplexobj(factors) or np.iscomplexobj(b) else _REAL
             x, info = getrs(factors, pivots, b, overwrite_b=True)
-            if info != 0 or not np.isfinite(x).all():
-                raise ValueError(_NOT_FINITE)
+            if info != 0:
+                raise ValueError(f"illegal value in {-info}th argument of internal getrs")
             return x
 
         self.lu = lu
