@@ -486,8 +486,7 @@ def final_window_max(t, error, window=CONVERGED_WINDOW_S):
     ``error`` is ``(T,)`` or ``(T, S)`` (then the worst feature at each sample).
     """
     error = np.asarray(error, dtype=float).reshape(len(t), -1)
-    last = np.asarray(t) >= t[-1] - window - 1e-12
-    return float(error[last].max())
+    return float(error[_final_window(t, window)].max())
 
 
 def final_window_median(t, error, window):
@@ -515,8 +514,12 @@ def final_window_median(t, error, window):
     2.0
     """
     error = np.asarray(error, dtype=float).reshape(len(t), -1).max(axis=1)
-    last = np.asarray(t) >= t[-1] - window - 1e-12
-    return float(np.median(error[last]))
+    return float(np.median(error[_final_window(t, window)]))
+
+
+def _final_window(t, window):
+    """The samples of the last ``window`` seconds of a run, its first one included."""
+    return np.asarray(t) >= t[-1] - window - 1e-12
 
 
 def _run_record(system, result, worst_error, tolerance_px, rtol):

@@ -1994,9 +1994,10 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
             extra = f", {dropped} not finite" if dropped else ""
             text = f"{label}: {better} of {int(keep.sum())} improved{extra}"
             marker = _VARIANT_STYLES[i % len(_VARIANT_STYLES)]["marker"]
-            ax.scatter(start[keep], end[keep] / start[keep], s=9, alpha=0.5, color=_colour(i),
-                       marker=marker, label=text)  # fmt: skip
-            ratios += list(end[keep] / start[keep])
+            ratio = end[keep] / start[keep]
+            ax.scatter(start[keep], ratio, s=9, alpha=0.5, color=_colour(i), marker=marker,
+                       label=text)  # fmt: skip
+            ratios += list(ratio)
             starts += list(start[keep])
         ax.axhline(1.0, ls="--", color="0.4", lw=1, label="no change (below: improved)")
         ax.set_xscale("log")

@@ -1243,8 +1243,9 @@ def paired_comparison(table, first, second):
         runs = np.asarray(table["run"])[rows].tolist()
         success = np.asarray(table["success"], bool)[rows]
         times = np.asarray(table["time_to_1px_s"], dtype=float)[rows]
-        if len(set(runs)) != len(runs):
-            repeated = sorted({run for run in runs if runs.count(run) > 1})[:5]
+        values, counts = np.unique(runs, return_counts=True)
+        if np.any(counts > 1):
+            repeated = values[counts > 1][:5].tolist()
             raise ValueError(
                 f"variant {label!r}: the runs {repeated} appear more than once in this table;"
                 " a paired comparison needs one row per run and variant"
