@@ -194,6 +194,20 @@ def _signals_sent_at_shutdown(manager_class):
     return sent
 
 
+def test_a_kernel_that_dies_is_named_and_leaves_no_copy(tmp_path):
+    """The executed copy is written once, at the end (or by papermill for a cell that
+    raised), so a kernel that dies leaves no copy: its record names the cause, and the
+    target keeps what it had."""
+    write_notebook(tmp_path / "dies.ipynb", ["import os\nos._exit(3)"], stem="dies")
+    target, executed = tmp_path / "figures", tmp_path / "executed" / "dies.ipynb"
+    populate_old_outputs(target)
+    before = tree(target)
+    record = runner.run_notebook(tmp_path / "dies.ipynb", target, executed)
+    assert record.error is not None and record.error.startswith("DeadKernelError")
+    assert record.executed is None and not list(executed.parent.rglob("*.ipynb"))
+    assert tree(target) == before
+
+
 def test_kernels_are_shut_down_without_an_interrupt():
     """jupyter_client interrupts a kernel (SIGINT) before it asks it to shut down, and a
     kernel that gets the signal while it handles a message writes "KeyboardInterrupt

@@ -418,8 +418,10 @@ def run_notebook(
     target : Path
         Folder its ``output_dir`` files are moved into when it finished.
     executed : Path
-        Path of the executed copy (moved into place when it finished; a failed run's copy
-        goes to ``executed.parent / "failed"``).
+        Path of the executed copy (moved into place when it finished). A notebook that
+        failed in a cell keeps its copy, with the traceback, in ``executed.parent /
+        "failed"``; one whose kernel died has no copy (the copy is written once, at the
+        end) and its record's ``error`` names the cause (``DeadKernelError: ...``).
     parameters : dict, optional
         Papermill parameters, ``output_dir`` excluded (the runner sets it).
     progress : bool
@@ -453,6 +455,10 @@ def run_notebook(
                     parameters=params,
                     kernel_name=kernel_name,
                     progress_bar=progress,
+                    # one write of the executed copy when the run ends (and papermill's
+                    # write of a failed run, with its traceback), instead of a write of
+                    # the whole notebook, figures included, before and after every cell
+                    request_save_on_cell_execute=False,
                     config=_kernel_config(),
                     # the kernel's working directory, without papermill's cwd=, which
                     # changes the whole process's (a race between parallel notebooks)
