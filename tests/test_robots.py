@@ -272,3 +272,28 @@ def test_fkine_all_is_the_product_of_the_link_transforms_bit_for_bit(make_arm):
         for i, qi in enumerate(q):
             expected.append(expected[-1] @ arm.link_transform(i, qi))
         np.testing.assert_array_equal(arm.fkine_all(q), np.array(expected))
+
+
+@pytest.mark.parametrize("make_arm", [PaperArm, Puma560], ids=["paper", "puma"])
+def test_kinematics_keeps_the_last_result_as_fresh_copies(make_arm):
+    """`kinematics` serves a repeated ``q`` from its last result: the same bits as a new
+    computation, as fresh arrays that the caller may change, and a new ``q`` (even one
+    ulp away, or the same values in place of another array) is computed anew."""
+    arm, fresh = make_arm(), make_arm()
+    rng = np.random.default_rng(9)
+    q = rng.uniform(-3.0, 3.0, arm.n)
+    te, jac = arm.kinematics(q, check=False)
+    te_again, jac_again = arm.kinematics(q.copy(), check=False)
+    assert te_again is not te and jac_again is not jac
+    np.testing.assert_array_equal(te_again, te)
+    np.testing.assert_array_equal(jac_again, jac)
+    te_again[:] = 0.0  # the caller's arrays are its own
+    jac_again[:] = 0.0
+    for expected, got in zip(fresh.kinematics(q), arm.kinematics(q, check=False), strict=True):
+        np.testing.assert_array_equal(got, expected)
+    moved = q.copy()
+    moved[0] = np.nextafter(moved[0], np.inf)
+    for expected, got in zip(fresh.kinematics(moved), arm.kinematics(moved), strict=True):
+        np.testing.assert_array_equal(got, expected)
+    for expected, got in zip(fresh.kinematics(q), arm.kinematics(list(q)), strict=True):
+        np.testing.assert_array_equal(got, expected)

@@ -104,6 +104,7 @@ class DHArm:
                 strict=True,
             )
         )
+        self._last_kinematics = None  # (key, Te, J) of the last `kinematics` call
 
     def __repr__(self):
         return f"{type(self).__name__}(n={self.n})"
@@ -176,8 +177,26 @@ class DHArm:
             Check ``q`` (shape, finite). The simulators and controllers pass float arrays
             they made themselves and skip the check (``check=False``), as scipy's
             ``check_finite=False`` does.
+
+        Returns
+        -------
+        Te : ndarray, shape (4, 4)
+        J : ndarray, shape (6, n)
+            Fresh arrays at every call. The last result is kept: a simulator's step asks
+            for the same ``q`` more than once (the measurement, the law, its events),
+            and a repeated ``q`` (the same bytes) gets copies of it, equal bit for bit to
+            a new computation.
         """
-        return self._kinematics(self._check_q(q) if check else q)
+        if check:
+            q = self._check_q(q)
+        if type(q) is not np.ndarray:
+            return self._kinematics(q)
+        key = (q.dtype.char, q.shape, q.tobytes())
+        last = self._last_kinematics
+        if last is None or last[0] != key:
+            te, jac = self._kinematics(q)
+            last = self._last_kinematics = (key, te, jac)
+        return last[1].copy(), last[2].copy()
 
     def dynamics(self, q, qd, check=True):
         """``(H, C, G)`` at ``(q, qd)`` at once: inertia, Christoffel Coriolis matrix and
