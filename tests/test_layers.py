@@ -79,6 +79,7 @@ LAZY_ALLOWED = {
     "numba",
     "pyarrow",
     "tqdm",
+    "psutil",
 }
 
 

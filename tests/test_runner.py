@@ -8,6 +8,7 @@ import asyncio
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -206,6 +207,40 @@ def test_a_kernel_that_dies_is_named_and_leaves_no_copy(tmp_path):
     assert record.error is not None and record.error.startswith("DeadKernelError")
     assert record.executed is None and not list(executed.parent.rglob("*.ipynb"))
     assert tree(target) == before
+
+
+#: A child process that spends 2 s of CPU, waited for by the kernel.
+BUSY_CHILD = """
+import subprocess, sys
+burn = "import time\\nt = time.process_time()\\nwhile time.process_time() - t < 2.0: pass"
+subprocess.run([sys.executable, "-c", burn], check=True)
+"""
+
+
+def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
+    notebook = nbformat.v4.new_notebook(
+        cells=[
+            nbformat.v4.new_code_cell("output_dir = '.'", metadata={"tags": ["parameters"]}),
+            nbformat.v4.new_code_cell(BUSY_CHILD),
+        ]
+    )
+    notebook.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3",
+        "language": "python",
+    }
+    nbformat.write(notebook, tmp_path / "busy.ipynb")
+    record = runner.run_notebook(
+        tmp_path / "busy.ipynb", tmp_path / "out", tmp_path / "executed" / "busy.ipynb"
+    )
+    assert record.ok, record.error
+    # the child's 2 s, and the kernel's own start on top
+    assert 2.0 < record.cpu_seconds < 2.0 + 30.0
+
+
+def test_the_command_line_names_each_notebooks_cpu_time(run):
+    out = run["out"]
+    assert re.search(r"a_ok\.ipynb done in [0-9.]+ s \([0-9.]+ CPU-s\)", out), out
 
 
 def test_kernels_are_shut_down_without_an_interrupt():

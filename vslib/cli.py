@@ -208,12 +208,13 @@ def add_notebooks(subparsers) -> None:
         help="run the notebooks of a checkout through papermill",
         description=(
             "Run the notebooks through papermill, one after the other: each is named as it "
-            "starts, a failing one does not stop the others, and every failure is named at "
-            "the end (exit 1). Figures go to figures/ (summaries to figures/summaries/), "
-            "executed copies to build/notebooks/; with --ci or -p and no --output-dir, "
-            "everything of a run goes to build/runs/<name>-<parameters>/ instead, so the "
-            "default figures stay as they are. A notebook's files are moved into place "
-            "only when it finished."
+            "starts and as it ends (with its wall time and the CPU time of its kernel and "
+            "the workers it started), a failing one does not stop the others, and every "
+            "failure is named at the end (exit 1). Figures go to figures/ (summaries to "
+            "figures/summaries/), executed copies to build/notebooks/; with --ci or -p and "
+            "no --output-dir, everything of a run goes to build/runs/<name>-<parameters>/ "
+            "instead, so the default figures stay as they are. A notebook's files are moved "
+            "into place only when it finished."
         ),
     )
     parser.add_argument(

@@ -16,7 +16,12 @@ system); only when it finished are its files moved into place:
   earlier version of the notebook wrote and this one no longer writes are removed.
 
 A failed notebook leaves its target untouched; its executed copy (with the traceback)
-goes to ``<executed dir>/failed/<name>``.
+goes to ``<executed dir>/failed/<name>``. The executed copy is written once, when the run
+ends (papermill's ``request_save_on_cell_execute=False``), not before and after every cell.
+
+Each record has the notebook's wall time and the CPU time of its kernel and of the worker
+processes the kernel waited for (`process_cpu_seconds`, read at shutdown): with ``-j 2``
+the wall times grow with the sharing of the cores and the CPU times do not.
 
 The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
 (``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ
@@ -63,6 +68,7 @@ __all__ = [
     "parameter_slug",
     "parse_parameter",
     "plan_outputs",
+    "process_cpu_seconds",
     "run_notebook",
     "run_notebooks",
 ]
@@ -91,6 +97,10 @@ class NotebookRun:
 
     name: str
     seconds: float = 0.0
+    #: CPU seconds of the notebook's kernel and of the worker processes it waited for
+    #: (read when the kernel is shut down; None where they cannot be read). Unlike
+    #: ``seconds``, it does not grow when notebooks share the cores (``-j 2``).
+    cpu_seconds: float | None = None
     error: str | None = None
     target: Path | None = None
     executed: Path | None = None
@@ -278,22 +288,55 @@ def kernel_manager_class():
     from jupyter_client.manager import AsyncKernelManager
 
     class QuietShutdownKernelManager(AsyncKernelManager):
+        #: A list, or None: where `shutdown_kernel` appends the kernel's CPU seconds
+        #: (`process_cpu_seconds`); `run_notebook` gives each run a subclass with its own.
+        cpu_sink = None
+
         async def _async_interrupt_kernel(self):
             if self.shutting_down:
                 return
             await super()._async_interrupt_kernel()
 
+        async def shutdown_kernel(self, now=False, restart=False):
+            if self.cpu_sink is not None and not restart:
+                pid = getattr(self.provisioner, "pid", None)
+                self.cpu_sink.append(None if pid is None else process_cpu_seconds(pid))
+            await super().shutdown_kernel(now=now, restart=restart)
+
     return QuietShutdownKernelManager
 
 
-def _kernel_config():
+def process_cpu_seconds(pid):
+    """User and system CPU seconds of process ``pid`` and of the children it waited for
+    (psutil's ``cpu_times``: a kernel's worker processes count once the kernel joined
+    them), or None without psutil or when the process cannot be read.
+
+    >>> process_cpu_seconds(os.getpid()) > 0
+    True
+    """
+    try:
+        import psutil
+    except ImportError:
+        return None
+    try:
+        times = psutil.Process(pid).cpu_times()
+    except psutil.Error:
+        return None
+    return times.user + times.system + times.children_user + times.children_system
+
+
+def _kernel_config(cpu_sink=None):
     """Kernel manager configuration: CurveZMQ encryption where the kernelspec offers it,
-    and `kernel_manager_class`."""
+    and `kernel_manager_class` (a subclass that appends the kernel's CPU seconds to the
+    list ``cpu_sink``, when given)."""
     from traitlets.config import Config
 
     config = Config()
     config.KernelManager.transport_encryption = "auto"
-    config.NotebookClient.kernel_manager_class = kernel_manager_class()
+    manager = kernel_manager_class()
+    if cpu_sink is not None:
+        manager = type(manager.__name__, (manager,), {"cpu_sink": cpu_sink})
+    config.NotebookClient.kernel_manager_class = manager
     return config
 
 
@@ -445,6 +488,7 @@ def run_notebook(
     executed_partial = executed.with_name(f"{PARTIAL_PREFIX}{os.getpid()}-{executed.name}")
     params = dict(parameters or {})
     params["output_dir"] = str(staging.resolve())
+    cpu_sink = []
     start = time.perf_counter()
     try:
         try:
@@ -459,7 +503,7 @@ def run_notebook(
                     # write of a failed run, with its traceback), instead of a write of
                     # the whole notebook, figures included, before and after every cell
                     request_save_on_cell_execute=False,
-                    config=_kernel_config(),
+                    config=_kernel_config(cpu_sink),
                     # the kernel's working directory, without papermill's cwd=, which
                     # changes the whole process's (a race between parallel notebooks)
                     resources={"metadata": {"path": str(path.parent)}},
@@ -481,6 +525,7 @@ def run_notebook(
         return record
     finally:
         record.seconds = time.perf_counter() - start
+        record.cpu_seconds = cpu_sink[-1] if cpu_sink else None
         shutil.rmtree(staging, ignore_errors=True)
         executed_partial.unlink(missing_ok=True)
 
@@ -631,7 +676,8 @@ def _run_notebooks(
         record = run_notebook(path, target, executed, params, progress=progress)
         if record.ok:
             _print(
-                f"    {path.name} done in {record.seconds:.1f} s: {len(record.files)} files; "
+                f"    {path.name} done in {record.seconds:.1f} s{_cpu_words(record)}: "
+                f"{len(record.files)} files; "
                 f"executed copy {executed}",
                 stream=stream,
             )
@@ -661,10 +707,16 @@ def _run_notebooks(
         os.chdir(cwd)
     failed = [record for record in records if not record.ok]
     total = sum(record.seconds for record in records)
+    cpu = [record.cpu_seconds for record in records]
+    cpu_words = f", {sum(cpu):.1f} CPU-s in the kernels" if None not in cpu else ""
     if failed:
         _print(f"{len(failed)} of {len(records)} notebooks failed ({total:.1f} s):", stream=stream)
         for record in failed:
             _print(f"  {record.name}: {record.error}", stream=stream)
     else:
-        _print(f"all {len(records)} notebooks ran ({total:.1f} s)", stream=stream)
+        _print(f"all {len(records)} notebooks ran ({total:.1f} s{cpu_words})", stream=stream)
     return records
+
+
+def _cpu_words(record):
+    return "" if record.cpu_seconds is None else f" ({record.cpu_seconds:.1f} CPU-s)"
