@@ -209,10 +209,11 @@ def test_a_kernel_that_dies_is_named_and_leaves_no_copy(tmp_path):
     assert tree(target) == before
 
 
-#: A child process that spends 2 s of CPU, waited for by the kernel.
+#: A child process that spends 1 s of CPU, waited for by the kernel (whose own start
+#: costs about 0.3 s).
 BUSY_CHILD = """
 import subprocess, sys
-burn = "import time\\nt = time.process_time()\\nwhile time.process_time() - t < 2.0: pass"
+burn = "import time\\nt = time.process_time()\\nwhile time.process_time() - t < 1.0: pass"
 subprocess.run([sys.executable, "-c", burn], check=True)
 """
 
@@ -234,8 +235,8 @@ def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
         tmp_path / "busy.ipynb", tmp_path / "out", tmp_path / "executed" / "busy.ipynb"
     )
     assert record.ok, record.error
-    # the child's 2 s, and the kernel's own start on top
-    assert 2.0 < record.cpu_seconds < 2.0 + 30.0
+    # the child's second, and the kernel's own start on top
+    assert 1.0 < record.cpu_seconds < 1.0 + 30.0
 
 
 def test_the_command_line_names_each_notebooks_cpu_time(run):
