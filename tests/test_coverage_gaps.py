@@ -613,7 +613,16 @@ def test_lyapunov_along_at_given_states(lyapunov_system, rng):
 
 # -- the doctests of vslib are collected without the extras ----------------------------
 #: Import names of the optional extras (pybullet, notebooks).
-EXTRAS = ("pybullet", "pybullet_data", "skimage", "papermill", "nbformat", "nbclient", "ipykernel")
+EXTRAS = (
+    "pybullet",
+    "pybullet_data",
+    "skimage",
+    "papermill",
+    "nbformat",
+    "nbclient",
+    "ipykernel",
+    "psutil",
+)
 
 
 def test_every_module_imports_without_the_extras(repo_root):

@@ -297,3 +297,22 @@ def test_kinematics_keeps_the_last_result_as_fresh_copies(make_arm):
         np.testing.assert_array_equal(got, expected)
     for expected, got in zip(fresh.kinematics(q), arm.kinematics(list(q)), strict=True):
         np.testing.assert_array_equal(got, expected)
+    # the same bytes in the other byte order are other angles
+    swapped = q.view(q.dtype.newbyteorder())
+    arm.kinematics(q, check=False)
+    for expected, got in zip(
+        fresh.kinematics(swapped, check=False), arm.kinematics(swapped, check=False), strict=True
+    ):
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_kinematics_computes_a_repeated_q_once():
+    arm, calls = Puma560(), []
+    compute = arm._kinematics
+    arm._kinematics = lambda q: calls.append(q.copy()) or compute(q)
+    q = np.linspace(0.1, 0.6, arm.n)
+    for _ in range(3):
+        arm.kinematics(q, check=False)
+    arm.kinematics(q + 1e-3, check=False)
+    arm.kinematics(q, check=False)
+    assert len(calls) == 3

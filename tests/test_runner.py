@@ -138,6 +138,7 @@ def test_failure_is_named_and_the_others_run(run):
     assert "b_fails.ipynb: RuntimeError" in out and "planted failure" in out
     failed_copy = run["root"] / "executed" / "failed" / "b_fails.ipynb"
     assert failed_copy.exists(), "the failed executed copy (with its traceback) is kept"
+    assert "planted failure" in failed_copy.read_text()
     assert not (run["root"] / "executed" / "b_fails.ipynb").exists()
 
 
@@ -203,6 +204,9 @@ def test_a_kernel_that_dies_is_named_and_leaves_no_copy(tmp_path):
     target, executed = tmp_path / "figures", tmp_path / "executed" / "dies.ipynb"
     populate_old_outputs(target)
     before = tree(target)
+    older = executed.parent / "failed" / "dies.ipynb"  # an earlier run's traceback
+    older.parent.mkdir(parents=True)
+    older.write_text("an earlier failure")
     record = runner.run_notebook(tmp_path / "dies.ipynb", target, executed)
     assert record.error is not None and record.error.startswith("DeadKernelError")
     assert record.executed is None and not list(executed.parent.rglob("*.ipynb"))

@@ -189,9 +189,9 @@ class DHArm:
         """
         if check:
             q = self._check_q(q)
-        if type(q) is not np.ndarray:
+        if type(q) is not np.ndarray or q.dtype.kind != "f":
             return self._kinematics(q)
-        key = (q.dtype.char, q.shape, q.tobytes())
+        key = (q.dtype.str, q.shape, q.tobytes())
         last = self._last_kinematics
         if last is None or last[0] != key:
             te, jac = self._kinematics(q)

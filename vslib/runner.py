@@ -15,9 +15,12 @@ system); only when it finished are its files moved into place:
 * the list of what it wrote to ``<target>/.manifests/<stem>.txt``, so that files an
   earlier version of the notebook wrote and this one no longer writes are removed.
 
-A failed notebook leaves its target untouched; its executed copy (with the traceback)
-goes to ``<executed dir>/failed/<name>``. The executed copy is written once, when the run
-ends (papermill's ``request_save_on_cell_execute=False``), not before and after every cell.
+A failed notebook leaves its target untouched. The executed copy is written once, when
+the run ends (papermill's ``request_save_on_cell_execute=False``), not before and after
+every cell: a notebook that failed in a cell has its copy, with the traceback, in
+``<executed dir>/failed/<name>``; one whose kernel died, timed out, did not start or was
+interrupted has none (its record's ``error`` names the cause), and an older copy there is
+removed.
 
 Each record has the notebook's wall time and the CPU time of its kernel and of the worker
 processes the kernel waited for (`process_cpu_seconds`, read at shutdown): with ``-j 2``
@@ -311,7 +314,8 @@ def process_cpu_seconds(pid):
     (psutil's ``cpu_times``: a kernel's worker processes count once the kernel joined
     them), or None without psutil or when the process cannot be read.
 
-    >>> process_cpu_seconds(os.getpid()) > 0
+    >>> seconds = process_cpu_seconds(os.getpid())
+    >>> seconds is None or seconds > 0
     True
     """
     try:
@@ -463,8 +467,9 @@ def run_notebook(
     executed : Path
         Path of the executed copy (moved into place when it finished). A notebook that
         failed in a cell keeps its copy, with the traceback, in ``executed.parent /
-        "failed"``; one whose kernel died has no copy (the copy is written once, at the
-        end) and its record's ``error`` names the cause (``DeadKernelError: ...``).
+        "failed"``; one whose kernel died, timed out or did not start has no copy (the
+        copy is written once, at the end: an older one there is removed) and its record's
+        ``error`` names the cause (``DeadKernelError: ...``).
     parameters : dict, optional
         Papermill parameters, ``output_dir`` excluded (the runner sets it).
     progress : bool
@@ -510,11 +515,13 @@ def run_notebook(
                 )
         except Exception as error:  # a failing notebook must not stop the others
             record.error = _describe(error)
+            failed = executed.parent / "failed" / executed.name
             if executed_partial.exists():
-                failed = executed.parent / "failed" / executed.name
                 failed.parent.mkdir(exist_ok=True)
                 os.replace(executed_partial, failed)
                 record.executed = failed
+            else:  # no copy of this run: an older run's traceback must not stand for it
+                failed.unlink(missing_ok=True)
             return record
         _name_final_paths(executed_partial, staging, target, executed)
         with _INSTALL_LOCK:
