@@ -234,13 +234,21 @@ def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
         "display_name": "Python 3",
         "language": "python",
     }
-    nbformat.write(notebook, tmp_path / "busy.ipynb")
-    record = runner.run_notebook(
-        tmp_path / "busy.ipynb", tmp_path / "out", tmp_path / "executed" / "busy.ipynb"
+    (tmp_path / "notebooks").mkdir()
+    nbformat.write(notebook, tmp_path / "notebooks" / "busy.ipynb")
+    stream = io.StringIO()
+    (record,) = runner.run_notebooks(
+        tmp_path / "notebooks",
+        output_dir=tmp_path / "out",
+        executed_dir=tmp_path / "executed",
+        progress=False,
+        stream=stream,
     )
     assert record.ok, record.error
     # the child's second, and the kernel's own start on top
     assert 1.0 < record.cpu_seconds < 1.0 + 30.0
+    total = f"({record.seconds:.1f} s, {record.cpu_seconds:.1f} CPU-s in the kernels)"
+    assert f"all 1 notebooks ran {total}" in stream.getvalue()
 
 
 def test_the_command_line_names_each_notebooks_cpu_time(run):
