@@ -72,6 +72,18 @@ _IDENTITY4 = np.eye(4)
 _IDENTITY4.flags.writeable = False
 
 
+def _link_entries(qi, ca, sa, a, d):
+    """The 16 entries (row-major) of ``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` at
+    ``q_i``, from ``cos alpha_i``, ``sin alpha_i``, ``a_i`` and ``d_i``."""
+    c, s = math.cos(qi), math.sin(qi)
+    return (
+        c, -s * ca, s * sa, a * c,
+        s, c * ca, -c * sa, a * s,
+        0.0, sa, ca, d,
+        0.0, 0.0, 0.0, 1.0,
+    )  # fmt: skip
+
+
 class DHArm:
     """A serial arm of revolute joints in standard Denavit-Hartenberg form.
 
@@ -114,16 +126,7 @@ class DHArm:
 
     def link_transform(self, i, qi):
         """DH transform ``T_i`` of joint ``i`` (0-based) at angle ``qi``."""
-        c, s = math.cos(qi), math.sin(qi)
-        ca, sa = self._cos_alpha[i], self._sin_alpha[i]
-        return np.array(
-            [
-                [c, -s * ca, s * sa, self.a[i] * c],
-                [s, c * ca, -c * sa, self.a[i] * s],
-                [0.0, sa, ca, self.d[i]],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
+        return np.array(_link_entries(qi, *self._link_constants[i])).reshape(4, 4)
 
     def fkine_all(self, q):
         """Poses of DH frames 0..n in the base frame, shape ``(n+1, 4, 4)``:
@@ -131,10 +134,8 @@ class DHArm:
         are made in one array, a hot path of the controllers)."""
         q = self._check_q(q)
         entries = []
-        for qi, (ca, sa, a, d) in zip(q.tolist(), self._link_constants, strict=True):
-            c, s = math.cos(qi), math.sin(qi)
-            entries += (c, -s * ca, s * sa, a * c, s, c * ca, -c * sa, a * s)
-            entries += (0.0, sa, ca, d, 0.0, 0.0, 0.0, 1.0)
+        for qi, constants in zip(q.tolist(), self._link_constants, strict=True):
+            entries += _link_entries(qi, *constants)
         links = np.array(entries).reshape(self.n, 4, 4)
         frames = np.empty((self.n + 1, 4, 4))
         frames[0] = _IDENTITY4
