@@ -409,6 +409,11 @@ def run_record(system, result, poses, subspace, q_desired, reprojection=None, ge
     theta_start = np.asarray(system.theta_hat0, dtype=float)
     theta_end = result.theta_hat[-1] if result.t.size else theta_start
     q_end = result.q[-1] if result.t.size else system.q0
+    weighted = {}
+    if generic is not None:  # one at a time, as before: both in one call round differently
+        for when, theta in (("start", theta_start), ("end", theta_end)):
+            error = identifiable_error_along(system, theta, generic)[0]
+            weighted[f"identifiable_error_{when}"] = float(error)
     return {
         "status": summary["status"],
         "time_to_1px_s": summary["time_to_1px_s"],
@@ -418,18 +423,7 @@ def run_record(system, result, poses, subspace, q_desired, reprojection=None, ge
         "reprojection_error_px_end": reprojection(system, theta_end),
         "parameter_error_start": float(subspace.relative_error(system.theta, theta_start)),
         "parameter_error_end": float(subspace.relative_error(system.theta, theta_end)),
-        **(
-            {}
-            if generic is None
-            else {
-                "identifiable_error_start": float(
-                    identifiable_error_along(system, theta_start, generic)[0]
-                ),
-                "identifiable_error_end": float(
-                    identifiable_error_along(system, theta_end, generic)[0]
-                ),
-            }
-        ),
+        **weighted,
         "estimate_change": float(
             np.linalg.norm(theta_end - theta_start) / np.linalg.norm(theta_start)
         ),
