@@ -40,8 +40,13 @@ def cpu_per_call(function, number):
     return (time.process_time() - start) / number
 
 
+def cpu_call(function):
+    """CPU seconds of one call of ``function()`` and its result."""
+    start = time.process_time()
+    result = function()
+    return time.process_time() - start, result
+
+
 def cpu_simulate(system, mode, duration):
     """CPU seconds of one whole ``simulate()`` (loop and post-processing) and its result."""
-    start = time.process_time()
-    result = simulate(system, mode=mode, duration=duration)
-    return time.process_time() - start, result
+    return cpu_call(lambda: simulate(system, mode=mode, duration=duration))

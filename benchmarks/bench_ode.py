@@ -34,6 +34,9 @@ from scipy.linalg.lapack import get_lapack_funcs
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_common import cpu_call, cpu_simulate  # noqa: E402
 
 from vslib import kernels, multirate  # noqa: E402
 from vslib.experiments import build_point_system  # noqa: E402
@@ -66,12 +69,6 @@ def micro(size, rounds, number=2000):
     return {name: statistics.median(values) for name, values in times.items()}
 
 
-def cpu(function):
-    start = time.process_time()
-    result = function()
-    return time.process_time() - start, result
-
-
 def analog_variants(system, duration, rounds):
     """CPU seconds (lists) of the analog loop's three paths, and rhs calls per period."""
     kernel = kernels.compiled("accelerations")
@@ -93,7 +90,7 @@ def analog_variants(system, duration, rounds):
         for _ in range(rounds):
             for name, (solver, chooser) in variants.items():
                 multirate.Radau, multirate.compiled = solver, chooser
-                seconds, result = cpu(
+                seconds, result = cpu_call(
                     lambda: multirate.simulate_hybrid(system, duration, joint_period=0.0)
                 )
                 times[name].append(seconds)
@@ -112,7 +109,7 @@ def continuous_variants(system, duration, rounds):
         for _ in range(rounds):
             for name, solver in variants.items():
                 simulation.Radau = solver
-                seconds, _ = cpu(lambda: simulation.simulate(system, "continuous", duration))
+                seconds, _ = cpu_simulate(system, "continuous", duration)
                 times[name].append(seconds)
     finally:
         simulation.Radau = original
