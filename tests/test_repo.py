@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-
 # Path parts that only ever hold generated or local files.
 GENERATED_PARTS = {
     ".venv",
@@ -107,11 +105,11 @@ def test_the_repository_passes_ruff(repo_root: Path) -> None:
         assert done.returncode == 0, f"{' '.join(command[1:])}:\n{done.stdout}{done.stderr}"
 
 
-def test_the_readme_layout_names_every_module():
-    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+def test_the_readme_layout_names_every_module(repo_root: Path) -> None:
+    readme = (repo_root / "README.md").read_text(encoding="utf-8")
     layout = readme.split("## Layout", 1)[1].split("```")[1]
     named = set(re.findall(r"[a-z0-9_]+\.py", layout))
     modules = {
-        path.name for path in (REPO_ROOT / "vslib").rglob("*.py") if not path.name.startswith("__")
+        path.name for path in (repo_root / "vslib").rglob("*.py") if not path.name.startswith("__")
     }
     assert modules - named == set()

@@ -599,10 +599,10 @@ def test_summary_pairs_each_variant_with_the_adaptive_one(synchronous):
         )
 
 
-def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does():
+def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does(repo_root):
     """data/dask_workers.yaml, read through DASK_CONFIG by a fresh interpreter, gives the
     setting the embedded cluster uses (`MALLOC_TRIM_SETTING`: None)."""
-    path = Path(__file__).resolve().parents[1] / "data" / "dask_workers.yaml"
+    path = repo_root / "data" / "dask_workers.yaml"
     code = (
         "import dask, distributed; from vslib import sweeps; "
         "print(repr(dask.config.get(sweeps.MALLOC_TRIM_SETTING, default='missing')))"
