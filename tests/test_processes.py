@@ -1,6 +1,7 @@
-"""`vslib.processes.worker_pool`: workers that exit when the process that made the pool
-is killed (they used to run their current study to its end, as orphans). That the
-pools compute is tested where they are used (`in_workers`, `run_sensing_variants`)."""
+"""`vslib.processes`: workers that exit when the process that made the pool is killed
+(they used to run their current study to its end, as orphans), and the default number of
+workers (``VSLIB_PROCESSES``, else the cores). That the pools compute is tested where they
+are used (`in_workers`, `run_sensing_variants`)."""
 
 import os
 import signal
@@ -10,7 +11,11 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from vslib.errors import ConfigError
+from vslib.processes import available_cores, default_processes, resolve_processes
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,3 +73,27 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
         parent.wait(10)
         if marker.exists() and marker.read_text() and _alive(int(marker.read_text())):
             os.kill(int(marker.read_text()), signal.SIGKILL)  # the test failed: clean up
+
+
+def test_the_default_is_the_environments_else_the_cores(monkeypatch):
+    monkeypatch.delenv("VSLIB_PROCESSES", raising=False)
+    assert default_processes() == available_cores() == len(os.sched_getaffinity(0))
+    monkeypatch.setenv("VSLIB_PROCESSES", "")
+    assert default_processes() == available_cores()
+    monkeypatch.setenv("VSLIB_PROCESSES", " 3 ")
+    assert default_processes() == 3
+    assert resolve_processes(None) == 3
+    assert resolve_processes(2) == 2 and resolve_processes(np.int64(4)) == 4
+
+
+@pytest.mark.parametrize("text", ["0", "-1", "two", "1.5"])
+def test_a_bad_environment_value_is_named(monkeypatch, text):
+    monkeypatch.setenv("VSLIB_PROCESSES", text)
+    with pytest.raises(ConfigError, match=r"VSLIB_PROCESSES: must be a positive integer.*"):
+        default_processes()
+
+
+@pytest.mark.parametrize("value", [0, -2, True, 1.5, "2"])
+def test_a_bad_count_names_its_key(value):
+    with pytest.raises(ConfigError, match=r"workers: must be a positive integer \(at least 1\)"):
+        resolve_processes(value, "workers")

@@ -36,6 +36,7 @@ fig.savefig(out / f"{stem}.png")
 (out / f"{stem}_run" / "arrays.txt").write_text("new")
 (out / "summary.json").write_text(json.dumps({"label": label, "count": count,
                                                 "backend": matplotlib.get_backend(),
+                                                "processes": os.environ.get("VSLIB_PROCESSES"),
                                                 "cwd": os.getcwd()}))
 """
 
@@ -104,14 +105,18 @@ def run(tmp_path_factory):
         "count=3",
     ]
     saved = os.environ.get("MPLBACKEND")
+    saved_processes = os.environ.pop("VSLIB_PROCESSES", None)  # the runner's own share
     os.environ["MPLBACKEND"] = "Agg"  # as in CI: must not reach the kernels
     stdout = io.StringIO()
     cwd = os.getcwd()
     try:
         with redirect_stdout(stdout):
             code = cli.main(argv)
+        processes_after = os.environ.get("VSLIB_PROCESSES")
     finally:
         os.environ.pop("MPLBACKEND") if saved is None else os.environ.update(MPLBACKEND=saved)
+        if saved_processes is not None:
+            os.environ["VSLIB_PROCESSES"] = saved_processes
     return {
         "root": root,
         "target": target,
@@ -119,6 +124,7 @@ def run(tmp_path_factory):
         "code": code,
         "out": stdout.getvalue(),
         "cwd_kept": os.getcwd() == cwd,
+        "processes_after": processes_after,
     }
 
 
@@ -222,11 +228,15 @@ subprocess.run([sys.executable, "-c", burn], check=True)
 """
 
 
-def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
+def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path, monkeypatch):
     notebook = nbformat.v4.new_notebook(
         cells=[
             nbformat.v4.new_code_cell("output_dir = '.'", metadata={"tags": ["parameters"]}),
             nbformat.v4.new_code_cell(BUSY_CHILD),
+            nbformat.v4.new_code_cell(
+                "import os, pathlib\n(pathlib.Path(output_dir) / 'processes.txt')"
+                ".write_text(os.environ['VSLIB_PROCESSES'])"
+            ),
         ]
     )
     notebook.metadata["kernelspec"] = {
@@ -237,6 +247,7 @@ def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
     (tmp_path / "notebooks").mkdir()
     nbformat.write(notebook, tmp_path / "notebooks" / "busy.ipynb")
     stream = io.StringIO()
+    monkeypatch.setenv("VSLIB_PROCESSES", "5")  # the caller's choice reaches the kernel
     (record,) = runner.run_notebooks(
         tmp_path / "notebooks",
         output_dir=tmp_path / "out",
@@ -249,6 +260,18 @@ def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path):
     assert 1.0 < record.cpu_seconds < 1.0 + 30.0
     total = f"({record.seconds:.1f} s, {record.cpu_seconds:.1f} CPU-s in the kernels)"
     assert f"all 1 notebooks ran {total}" in stream.getvalue()
+    assert (tmp_path / "out" / "processes.txt").read_text() == "5"
+    assert os.environ["VSLIB_PROCESSES"] == "5"
+
+
+def test_two_kernels_at_a_time_share_the_cores(run):
+    """With ``-j 2`` each kernel's pools get the cores over two (VSLIB_PROCESSES), the
+    line says so, and the runner's process is left as it was."""
+    summary = json.loads((run["target"] / "summaries" / "a_ok.json").read_text())
+    share = max(1, len(os.sched_getaffinity(0)) // 2)
+    assert summary["processes"] == str(share)
+    assert f"2 notebooks at a time; the worker pools of each: VSLIB_PROCESSES={share}" in run["out"]
+    assert run["processes_after"] is None
 
 
 def test_the_command_line_names_each_notebooks_cpu_time(run):

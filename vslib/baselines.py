@@ -44,7 +44,7 @@ from .errors import ConfigError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
-from .processes import worker_pool
+from .processes import resolve_processes, worker_pool
 from .simulate import simulate
 from .systems import LineServoSystem
 
@@ -787,7 +787,7 @@ def p3p_study(settings, seed=0, starts=None, duration=None):
 
 
 # -- running independent studies side by side -----------------------------------------------
-def in_workers(calls, processes=2):
+def in_workers(calls, processes=None):
     """Run independent studies ``processes`` at a time, each in its own process.
 
     Parameters
@@ -796,10 +796,11 @@ def in_workers(calls, processes=2):
         Name to ``(function, kwargs)``; ``function`` a module-level function (it is sent
         to the worker by name) whose arguments and result pickle (dicts, arrays,
         `SimulationResult`).
-    processes : int
+    processes : int, optional
         Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
         from a Jupyter kernel's threads, that exits with its parent); 1 runs the calls one
-        after the other in this process. A script calls this under
+        after the other in this process; None: `vslib.processes.default_processes`
+        (``VSLIB_PROCESSES``, else the cores). A script calls this under
         ``if __name__ == "__main__":``; a notebook needs nothing.
 
     Returns
@@ -808,9 +809,7 @@ def in_workers(calls, processes=2):
         Name to the function's result, in the order of ``calls``. The studies are
         deterministic, so the results do not depend on ``processes``.
     """
-    processes = int(processes)
-    if processes < 1:
-        raise ValueError(f"processes must be at least 1, not {processes}")
+    processes = resolve_processes(processes)
     if processes == 1 or len(calls) <= 1:
         return {name: function(**kwargs) for name, (function, kwargs) in calls.items()}
     with worker_pool(min(processes, len(calls))) as pool:

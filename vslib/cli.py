@@ -147,9 +147,9 @@ def add_sweep(subparsers) -> None:
     parser.add_argument(
         "--workers",
         type=int,
-        default=2,
         metavar="N",
-        help="worker processes of the embedded LocalCluster (default 2; not with --scheduler)",
+        help="worker processes of the embedded LocalCluster (default: VSLIB_PROCESSES, else "
+        "the number of cores; not with --scheduler)",
     )
     parser.add_argument(
         "--chunk-size", type=int, metavar="N", help="runs per task (default the spec's)"

@@ -5,17 +5,91 @@ method (a fresh interpreter per worker: safe from a Jupyter kernel's threads) wh
 exit when the process that made the pool is gone. Without that, a kernel killed in the
 middle of notebook 06 or 05 (``vslib notebooks`` stopped by a signal) left its workers
 computing their current study to its end, as orphans.
+
+`default_processes` is how many workers a study starts when its caller does not say:
+``VSLIB_PROCESSES`` if set, else the cores this process may use. ``vslib notebooks -j N``
+sets it to the cores over ``N`` in its kernels (`vslib.runner`), so that notebooks run
+side by side do not also start a pool each on the same cores.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import operator
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing.connection import wait
 
-__all__ = ["worker_pool"]
+from vslib.errors import ConfigError
+
+__all__ = [
+    "PROCESSES_VARIABLE",
+    "available_cores",
+    "default_processes",
+    "resolve_processes",
+    "worker_pool",
+]
+
+#: Environment variable: the number of worker processes of a study whose caller gives none.
+PROCESSES_VARIABLE = "VSLIB_PROCESSES"
+
+
+def available_cores():
+    """The cores this process may run on (its CPU affinity where the system has one).
+
+    >>> available_cores() >= 1
+    True
+    """
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this system (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+def default_processes():
+    """Worker processes of a study whose caller gives none: ``VSLIB_PROCESSES`` if it is
+    set, else `available_cores`.
+
+    Raises
+    ------
+    ConfigError
+        If ``VSLIB_PROCESSES`` is set to anything but a positive integer.
+    """
+    text = os.environ.get(PROCESSES_VARIABLE, "").strip()
+    if not text:
+        return available_cores()
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ConfigError(
+            f"{PROCESSES_VARIABLE}: must be a positive integer (at least 1), got {text!r}"
+        )
+    return value
+
+
+def resolve_processes(processes, key="processes"):
+    """``processes`` as a count of worker processes: None gives `default_processes`.
+
+    >>> resolve_processes(3)
+    3
+
+    Raises
+    ------
+    ConfigError
+        Naming ``key``, for anything but None or an integer of at least 1.
+    """
+    if processes is None:
+        return default_processes()
+    try:
+        value = None if isinstance(processes, bool) else operator.index(processes)
+    except TypeError:
+        value = None
+    if value is None or value < 1:
+        raise ConfigError(f"{key}: must be a positive integer (at least 1), got {processes!r}")
+    return value
 
 
 def _exit_with_parent():

@@ -26,6 +26,13 @@ Each record has the notebook's wall time and the CPU time of its kernel and of t
 processes the kernel waited for (`process_cpu_seconds`, read at shutdown): with ``-j 2``
 the wall times grow with the sharing of the cores and the CPU times do not.
 
+The notebooks that start worker processes (05, 06, 07) start, by default,
+``VSLIB_PROCESSES`` of them (`vslib.processes.default_processes`). The runner sets it in
+the kernels to their share of the cores, the cores over ``jobs`` (`kernel_processes`),
+unless the caller set it: ``-j 2`` on two cores runs each notebook's studies in its own
+kernel, one after the other, instead of two notebooks starting two pools each on the
+same two cores. The results do not depend on the number of processes.
+
 The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
 (``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ
 transport encryption (the kernelspec of ipykernel supports it), which also keeps
@@ -57,6 +64,7 @@ from pathlib import Path
 import yaml
 
 from vslib.errors import VslibError
+from vslib.processes import PROCESSES_VARIABLE, available_cores
 
 __all__ = [
     "INLINE_BACKEND",
@@ -67,6 +75,7 @@ __all__ = [
     "install_outputs",
     "kernel_environment",
     "kernel_manager_class",
+    "kernel_processes",
     "load_ci_parameters",
     "parameter_slug",
     "parse_parameter",
@@ -592,17 +601,47 @@ def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
     """Run notebooks one after the other; go on past failures; return one record each.
 
     See `_run_notebooks` for the options. CI-size runs (``ci=True``) write PNG figures only
-    (`CI_FIGURE_FORMATS`), unless the caller set ``VSLIB_FIGURE_FORMATS``.
+    (`CI_FIGURE_FORMATS`), unless the caller set ``VSLIB_FIGURE_FORMATS``. The kernels'
+    worker pools share the cores (`kernel_processes`), unless the caller set
+    ``VSLIB_PROCESSES``.
     """
-    variable, value = CI_FIGURE_FORMATS
-    added = bool(options.get("ci")) and variable not in os.environ
-    if added:
-        os.environ[variable] = value
-    try:
+    defaults = {PROCESSES_VARIABLE: str(kernel_processes(options.get("jobs", 1)))}
+    if options.get("ci"):
+        variable, value = CI_FIGURE_FORMATS
+        defaults[variable] = value
+    with _environment_defaults(defaults):
         return _run_notebooks(notebook_dir, names, **options)
+
+
+def kernel_processes(jobs, cores=None):
+    """The worker processes that each of ``jobs`` notebooks run at once may start (notebook
+    06's studies, 07's Dask workers, 05's sensing variants): the cores (default
+    `vslib.processes.available_cores`) over ``jobs``, at least 1. The kernels get it as
+    ``VSLIB_PROCESSES`` (`vslib.processes.default_processes`): with two notebooks at a
+    time on two cores, a pool per notebook would only add processes to start and import,
+    and to share the same two cores.
+
+    >>> kernel_processes(2, cores=2), kernel_processes(1, cores=2), kernel_processes(3, cores=8)
+    (1, 2, 2)
+    """
+    cores = available_cores() if cores is None else int(cores)
+    try:
+        jobs = max(1, int(jobs))
+    except (TypeError, ValueError):  # _run_notebooks names a bad --jobs
+        jobs = 1
+    return max(1, cores // jobs)
+
+
+@contextlib.contextmanager
+def _environment_defaults(defaults):
+    """Set the variables of ``defaults`` that the environment lacks; remove them after."""
+    added = [name for name in defaults if name not in os.environ]
+    os.environ.update({name: defaults[name] for name in added})
+    try:
+        yield
     finally:
-        if added:
-            os.environ.pop(variable, None)
+        for name in added:
+            os.environ.pop(name, None)
 
 
 def _run_notebooks(
@@ -632,7 +671,8 @@ def _run_notebooks(
     Parameters are checked against each notebook's ``parameters`` cell: a key that no
     selected notebook declares is an error; a notebook only receives the keys it declares.
     With ``jobs > 1`` that many notebooks run at once (each in its own kernel), without
-    progress bars.
+    progress bars, and each kernel's worker pools get its share of the cores
+    (`kernel_processes`; `run_notebooks` sets it).
     """
     notebooks = find_notebooks(notebook_dir, names)
     parameters = dict(parameters or {})
@@ -662,6 +702,12 @@ def _run_notebooks(
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
     progress = bool(progress) and jobs == 1
+    if jobs > 1:
+        _print(
+            f"{jobs} notebooks at a time; the worker pools of each:"
+            f" {PROCESSES_VARIABLE}={os.environ.get(PROCESSES_VARIABLE, kernel_processes(jobs))}",
+            stream=stream,
+        )
 
     def one(index, path):
         known = declared[path]

@@ -108,6 +108,7 @@ from .errors import ConfigError, SingularEstimateError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
 from .outputs import atomic_directory, write_summary
+from .processes import resolve_processes
 from .simulate import STATUSES, check_start
 from .systems import LineServoSystem
 
@@ -879,7 +880,7 @@ def run_sweep(
     spec,
     runs=None,
     scheduler=None,
-    workers=2,
+    workers=None,
     chunk_size=None,
     out=None,
     progress=True,
@@ -899,8 +900,9 @@ def run_sweep(
         None: an embedded Dask ``LocalCluster`` of ``workers`` processes, one thread each;
         an address (``tcp://127.0.0.1:8786``): an existing cluster, the same tasks;
         ``"synchronous"``: the chunks one after the other in this process, no Dask.
-    workers : int
-        Worker processes of the embedded cluster.
+    workers : int, optional
+        Worker processes of the embedded cluster; default
+        `vslib.processes.default_processes` (``VSLIB_PROCESSES``, else the cores).
     chunk_size : int, optional
         Runs per task (default the spec's ``chunk_size``, or `auto_chunk_size` for the
         workers of the cluster).
@@ -932,8 +934,7 @@ def run_sweep(
             continue
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers: must be a positive integer, got {workers!r}")
+    workers = resolve_processes(workers, "workers")
     if overrides:
         raw = {**spec.model_dump(), **dict(overrides)}
         spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
@@ -1022,10 +1023,11 @@ def write_spec(spec, path, experiment=None, runs=None):
 
 
 @contextlib.contextmanager
-def sweep_client(scheduler=None, workers=2):
+def sweep_client(scheduler=None, workers=None):
     """A Dask client for several `run_sweep` calls (pass it as ``client``), closed at
-    the end: an embedded LocalCluster of ``workers`` processes (``scheduler=None``), an
-    existing cluster (an address), or None for ``"synchronous"`` (no Dask).
+    the end: an embedded LocalCluster of ``workers`` processes (``scheduler=None``;
+    default `vslib.processes.default_processes`), an existing cluster (an address), or
+    None for ``"synchronous"`` (no Dask).
 
     Raises
     ------
@@ -1035,7 +1037,7 @@ def sweep_client(scheduler=None, workers=2):
     if scheduler == "synchronous":
         yield None
         return
-    client, closing = _open_client(scheduler, workers)
+    client, closing = _open_client(scheduler, resolve_processes(workers, "workers"))
     try:
         yield client
     finally:

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import DegenerateLineError, SimulationInputError
 from ..imagelines import chord_length, image_line_segment, line_errors, orient_normal
-from ..processes import worker_pool
+from ..processes import resolve_processes, worker_pool
 from ..simulate import (
     SensorReading,
     SimulationResult,
@@ -388,7 +388,7 @@ def _run_variant(system, duration, sensing, seed):
     return simulate_pybullet(system, duration=duration, sensing=sensing, seed=seed)
 
 
-def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
+def run_sensing_variants(system, variants, duration=None, seed=0, processes=None):
     """`simulate_pybullet` of ``system`` once per sensing option, ``processes`` runs at a
     time, each in its own process with its own `Scene` (a run is single-threaded, so
     two runs on two cores take the time of one).
@@ -406,7 +406,8 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
     processes : int, optional
         Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
         from a Jupyter kernel's threads, that exits with its parent); 1 runs them one
-        after the other in this process. As with any
+        after the other in this process; None: `vslib.processes.default_processes`
+        (``VSLIB_PROCESSES``, else the cores). As with any
         ``spawn`` pool, a script calls this under ``if __name__ == "__main__":`` (the
         workers import the script's main module); a notebook needs nothing.
 
@@ -417,9 +418,7 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=2):
         with that option in this process.
     """
     variants = list(variants)
-    processes = int(processes)
-    if processes < 1:
-        raise ValueError(f"processes must be at least 1, not {processes}")
+    processes = resolve_processes(processes)
     if processes == 1 or len(variants) <= 1:
         return [_run_variant(system, duration, options, seed) for options in variants]
     with worker_pool(min(processes, len(variants))) as pool:
