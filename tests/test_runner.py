@@ -105,7 +105,8 @@ def run(tmp_path_factory):
         "count=3",
     ]
     saved = os.environ.get("MPLBACKEND")
-    saved_processes = os.environ.pop("VSLIB_PROCESSES", None)  # the runner's own share
+    saved_processes = os.environ.pop("VSLIB_PROCESSES", None)
+    os.environ["VSLIB_PROCESSES"] = ""  # empty counts as unset: the runner's own share
     os.environ["MPLBACKEND"] = "Agg"  # as in CI: must not reach the kernels
     stdout = io.StringIO()
     cwd = os.getcwd()
@@ -115,6 +116,7 @@ def run(tmp_path_factory):
         processes_after = os.environ.get("VSLIB_PROCESSES")
     finally:
         os.environ.pop("MPLBACKEND") if saved is None else os.environ.update(MPLBACKEND=saved)
+        os.environ.pop("VSLIB_PROCESSES")
         if saved_processes is not None:
             os.environ["VSLIB_PROCESSES"] = saved_processes
     return {
@@ -271,7 +273,7 @@ def test_two_kernels_at_a_time_share_the_cores(run):
     share = max(1, len(os.sched_getaffinity(0)) // 2)
     assert summary["processes"] == str(share)
     assert f"2 notebooks at a time; the worker pools of each: VSLIB_PROCESSES={share}" in run["out"]
-    assert run["processes_after"] is None
+    assert run["processes_after"] == ""
 
 
 def test_the_command_line_names_each_notebooks_cpu_time(run):

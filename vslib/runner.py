@@ -634,14 +634,19 @@ def kernel_processes(jobs, cores=None):
 
 @contextlib.contextmanager
 def _environment_defaults(defaults):
-    """Set the variables of ``defaults`` that the environment lacks; remove them after."""
-    added = [name for name in defaults if name not in os.environ]
+    """Set the variables of ``defaults`` that the environment lacks or has empty (which
+    their readers take as unset); put the environment back after."""
+    saved = {name: os.environ.get(name) for name in defaults}
+    added = [name for name, value in saved.items() if not (value or "").strip()]
     os.environ.update({name: defaults[name] for name in added})
     try:
         yield
     finally:
         for name in added:
-            os.environ.pop(name, None)
+            if saved[name] is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = saved[name]
 
 
 def _run_notebooks(
@@ -705,7 +710,7 @@ def _run_notebooks(
     if jobs > 1:
         _print(
             f"{jobs} notebooks at a time; the worker pools of each:"
-            f" {PROCESSES_VARIABLE}={os.environ.get(PROCESSES_VARIABLE, kernel_processes(jobs))}",
+            f" {PROCESSES_VARIABLE}={os.environ.get(PROCESSES_VARIABLE) or kernel_processes(jobs)}",
             stream=stream,
         )
 
