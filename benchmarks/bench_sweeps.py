@@ -1,7 +1,8 @@
 """A sweep through ``vslib sweep`` on Dask, side by side with the single-run loop.
 
 Runs ``vslib sweep data/sweeps/one_point.yaml --runs N`` as a command (interpreter start,
-imports, the embedded LocalCluster of 2 worker processes, the tasks, the output written),
+imports, the embedded LocalCluster of 2 worker processes (``--workers 2``, whatever the
+cores), the tasks, the output written),
 times it, and reads its ``summary.json`` for what Dask costs: the cluster's start-up, and
 the scheduling overhead, the time the tasks took less the engine's own time per worker
 (the chunks' build, engine and reprojection times summed over the workers, divided by
@@ -58,9 +59,13 @@ def single_run_seconds(spec, count):
     return float(np.median(samples))
 
 
+#: Worker processes of the embedded cluster: the two cores of the machines we measure on.
+WORKERS = 2
+
+
 def run_cli(runs, controllers, out):
     command = [sys.executable, "-m", "vslib.cli", "sweep", str(SPEC), "--runs", str(runs)]
-    command += ["--out", str(out), "--no-progress"]
+    command += ["--out", str(out), "--no-progress", "--workers", str(WORKERS)]
     if controllers:
         command += ["--controllers", controllers]
     env = {

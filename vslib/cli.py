@@ -251,7 +251,9 @@ def add_notebooks(subparsers) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="run N notebooks at once (each in its own kernel; no progress bars); default 1",
+        help="run N notebooks at once (each in its own kernel; no progress bars), each "
+        "kernel's worker pools getting the cores over N (VSLIB_PROCESSES, unless set); "
+        "default 1",
     )
     progress = parser.add_mutually_exclusive_group()
     progress.add_argument(
