@@ -51,9 +51,10 @@ test-fast: venv
 # executed copies into build/notebooks/. With -p (or --ci) in NOTEBOOKS_ARGS the run goes
 # to build/runs/<notebook>-<parameters>/ instead and the default figures stay.
 # Two notebooks at a time (-j 2: the notebooks wait on their kernels, and on two cores
-# that halves the time); each is named as it starts and as it ends. Each kernel's worker
-# pools (notebooks 05-07) then get the cores over two: one process (VSLIB_PROCESSES). The longest ones
-# start first so that the two slots finish together; NOTEBOOKS_ARGS replaces the list.
+# that halves the time); each is named as it starts and as it ends. The worker pools
+# of notebooks 05-07 then get half the cores each, one on two cores (VSLIB_PROCESSES).
+# The longest ones start first so that the two slots finish together; NOTEBOOKS_ARGS
+# replaces the list.
 FIGURES_ORDER := 06_baselines 07_robustness 05_pybullet 08_identifiability 01_one_point 04_six_dof 03_line 02_three_points
 # After the default run, every number the README quotes is checked against the new
 # summaries (docs/numbers.yaml, docs/numbers.py): a run that changes one fails here.

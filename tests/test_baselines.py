@@ -229,6 +229,21 @@ def test_in_workers_gives_the_same_results_as_one_process():
         vb.in_workers(calls, processes=0)
 
 
+def test_in_workers_follows_vslib_processes_by_default(monkeypatch):
+    """No count: ``VSLIB_PROCESSES`` (1 here: this process, no pool), else the cores."""
+
+    def no_pool(count):
+        raise AssertionError(f"a pool of {count} was started")
+
+    monkeypatch.setattr(vb, "worker_pool", no_pool)
+    monkeypatch.setenv("VSLIB_PROCESSES", "1")
+    calls = {name: (vb.camera_estimate, {"config": A}) for name in ("first", "second")}
+    assert list(vb.in_workers(calls)) == ["first", "second"]
+    monkeypatch.setenv("VSLIB_PROCESSES", "2")
+    with pytest.raises(AssertionError, match="a pool of 2"):
+        vb.in_workers(calls)
+
+
 def test_ibvs_converges_on_experiment_a(grid):
     """The classical baseline works on the paper's arm: the true calibration reaches
     1 px (in about 2.6 s at lambda = 2 1/s) in continuous time."""

@@ -24,6 +24,7 @@ from vslib.plant_pybullet import (  # noqa: E402
     simulate_pybullet,
     torque_limits_from_power,
 )
+from vslib.plant_pybullet import plant as pybullet_plant  # noqa: E402
 from vslib.plant_pybullet.plant import run_sensing_variants  # noqa: E402
 from vslib.simulate import STOP_STATUSES, simulate  # noqa: E402
 from vslib.vision import blob_centroid, detect_line  # noqa: E402
@@ -570,3 +571,19 @@ def test_sensing_variants_in_worker_processes_match_runs_in_this_process(sampled
     assert not np.array_equal(runs[0].y_measured, runs[1].y_measured)
     with pytest.raises(ValueError, match="processes"):
         run_sensing_variants(sampled_system, variants, processes=0)
+
+
+def test_sensing_variants_follow_vslib_processes_by_default(sampled_system, monkeypatch):
+    """No count: ``VSLIB_PROCESSES`` (1: in this process, no pool), else the cores."""
+
+    def no_pool(count):
+        raise AssertionError(f"a pool of {count} was started")
+
+    monkeypatch.setattr(pybullet_plant, "worker_pool", no_pool)
+    monkeypatch.setenv("VSLIB_PROCESSES", "1")
+    ideal = SensingOptions.ideal()
+    runs = run_sensing_variants(sampled_system, [ideal, ideal], duration=0.03)
+    assert [run.status for run in runs] == ["completed", "completed"]
+    monkeypatch.setenv("VSLIB_PROCESSES", "2")
+    with pytest.raises(AssertionError, match="a pool of 2"):
+        run_sensing_variants(sampled_system, [ideal, ideal], duration=0.03)

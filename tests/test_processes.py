@@ -77,7 +77,8 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
 
 def test_the_default_is_the_environments_else_the_cores(monkeypatch):
     monkeypatch.delenv("VSLIB_PROCESSES", raising=False)
-    assert default_processes() == available_cores() == len(os.sched_getaffinity(0))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert default_processes() == available_cores() == cores
     monkeypatch.setenv("VSLIB_PROCESSES", "")
     assert default_processes() == available_cores()
     monkeypatch.setenv("VSLIB_PROCESSES", " 3 ")

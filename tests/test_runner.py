@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from vslib import cli, runner
+from vslib.processes import available_cores
 
 nbformat = pytest.importorskip("nbformat")
 pytest.importorskip("papermill")
@@ -270,7 +271,7 @@ def test_two_kernels_at_a_time_share_the_cores(run):
     """With ``-j 2`` each kernel's pools get the cores over two (VSLIB_PROCESSES), the
     line says so, and the runner's process is left as it was."""
     summary = json.loads((run["target"] / "summaries" / "a_ok.json").read_text())
-    share = max(1, len(os.sched_getaffinity(0)) // 2)
+    share = max(1, available_cores() // 2)
     assert summary["processes"] == str(share)
     assert f"2 notebooks at a time; the worker pools of each: VSLIB_PROCESSES={share}" in run["out"]
     assert run["processes_after"] == ""
@@ -389,6 +390,46 @@ def test_bad_input_exits_2(tmp_path, capsys, monkeypatch):
     assert "no parameter 'mod'" in capsys.readouterr().err
     assert cli.main(["notebooks", "--ci"]) == cli.EXIT_BAD_INPUT
     assert "ci.yaml" in capsys.readouterr().err
+    monkeypatch.setenv("VSLIB_PROCESSES", "0")  # refused before any kernel starts
+    assert cli.main(["notebooks"]) == cli.EXIT_BAD_INPUT
+    assert "VSLIB_PROCESSES: must be a positive integer" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("before", [None, "", " ", "3"])
+def test_environment_defaults_fill_what_is_unset_and_put_it_back(monkeypatch, before):
+    """Unset, empty or blank values get the default; a value the caller set stays; after,
+    the environment is as it was (a variable that was unset is removed again)."""
+    for name in ("VSLIB_PROCESSES", "VSLIB_FIGURE_FORMATS"):
+        if before is None:
+            monkeypatch.delenv(name, raising=False)
+        else:
+            monkeypatch.setenv(name, before)
+    defaults = {"VSLIB_PROCESSES": "1", "VSLIB_FIGURE_FORMATS": "png"}
+    with runner._environment_defaults(defaults):
+        inside = {name: os.environ[name] for name in defaults}
+    after = {name: os.environ.get(name) for name in defaults}
+    assert inside == (dict.fromkeys(defaults, "3") if before == "3" else defaults)
+    assert after == dict.fromkeys(defaults, before)
+
+
+def test_one_notebook_with_two_slots_gets_every_core(tmp_path, monkeypatch):
+    """The share is over the notebooks that run at once: ``-j 2`` with one notebook gives
+    its kernel all the cores (here through a stand-in for the kernel run)."""
+    monkeypatch.delenv("VSLIB_PROCESSES", raising=False)
+    (tmp_path / "notebooks").mkdir()
+    write_notebook(tmp_path / "notebooks" / "a.ipynb", [], stem="a")
+    seen = []
+
+    def fake_run(path, target, executed, parameters, progress=False):
+        seen.append(os.environ.get("VSLIB_PROCESSES"))
+        return runner.NotebookRun(name=path.name, target=target, seconds=0.0)
+
+    monkeypatch.setattr(runner, "run_notebook", fake_run)
+    stream = io.StringIO()
+    runner.run_notebooks(tmp_path / "notebooks", jobs=2, output_dir=tmp_path, stream=stream)
+    assert seen == [str(runner.kernel_processes(1))]
+    assert "notebooks at a time" not in stream.getvalue()
+    assert "VSLIB_PROCESSES" not in os.environ
 
 
 def test_missing_extra_names_it(monkeypatch):

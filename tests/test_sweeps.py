@@ -298,11 +298,27 @@ def test_batched_reprojection_errors_equal_a_per_pose_reference(name):
     assert np.all(batch[-1] < 1e-9)  # the truth reprojects exactly
 
 
+def test_a_bad_vslib_processes_only_matters_to_the_embedded_cluster(
+    tiny_spec, synchronous, monkeypatch
+):
+    """The default worker count is read where a LocalCluster is made: a synchronous run
+    does not read it; an explicit bad count is refused whatever the scheduler."""
+    monkeypatch.setenv("VSLIB_PROCESSES", "many")
+    again = sweeps.run_sweep(tiny_spec, scheduler="synchronous", chunk_size=5, progress=False)
+    assert_same_tables(again.table, synchronous.table)
+    with pytest.raises(ConfigError, match="VSLIB_PROCESSES: must be a positive integer"):
+        sweeps.run_sweep(tiny_spec, progress=False)
+    with pytest.raises(ConfigError, match="workers: must be a positive integer"):
+        sweeps.run_sweep(tiny_spec, scheduler="synchronous", workers=0, progress=False)
+
+
 # -- the Dask engine --------------------------------------------------------------------
 def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path, monkeypatch):
-    """The default engine (an embedded LocalCluster of 2 worker processes), other chunks.
-    Its workers run without the memory trim of Dask's nanny (`MALLOC_TRIM_SETTING`)."""
+    """The default engine (an embedded LocalCluster of ``VSLIB_PROCESSES`` = 2 worker
+    processes, whatever the cores), other chunks. Its workers run without the memory trim
+    of Dask's nanny (`MALLOC_TRIM_SETTING`)."""
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    monkeypatch.setenv("VSLIB_PROCESSES", "2")
     environments = []
     open_client = sweeps._open_client
 

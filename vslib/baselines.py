@@ -808,6 +808,11 @@ def in_workers(calls, processes=None):
     dict
         Name to the function's result, in the order of ``calls``. The studies are
         deterministic, so the results do not depend on ``processes``.
+
+    Raises
+    ------
+    ConfigError
+        For a ``processes`` that is not a positive integer (or a bad ``VSLIB_PROCESSES``).
     """
     processes = resolve_processes(processes)
     if processes == 1 or len(calls) <= 1:

@@ -7,7 +7,7 @@ middle of notebook 06 or 05 (``vslib notebooks`` stopped by a signal) left its w
 computing their current study to its end, as orphans.
 
 `default_processes` is how many workers a study starts when its caller does not say:
-``VSLIB_PROCESSES`` if set, else the cores this process may use. ``vslib notebooks -j N``
+``VSLIB_PROCESSES`` if set and not empty, else the cores this process may use. ``vslib notebooks -j N``
 sets it to the cores over ``N`` in its kernels (`vslib.runner`), so that notebooks run
 side by side do not also start a pool each on the same cores.
 """
@@ -36,7 +36,8 @@ PROCESSES_VARIABLE = "VSLIB_PROCESSES"
 
 
 def available_cores():
-    """The cores this process may run on (its CPU affinity where the system has one).
+    """The cores this process may run on (its CPU affinity where the system has one; a
+    container's CPU quota is not read: set ``VSLIB_PROCESSES`` there).
 
     >>> available_cores() >= 1
     True
@@ -49,7 +50,7 @@ def available_cores():
 
 def default_processes():
     """Worker processes of a study whose caller gives none: ``VSLIB_PROCESSES`` if it is
-    set, else `available_cores`.
+    set and not empty, else `available_cores`.
 
     Raises
     ------
@@ -73,13 +74,25 @@ def default_processes():
 def resolve_processes(processes, key="processes"):
     """``processes`` as a count of worker processes: None gives `default_processes`.
 
-    >>> resolve_processes(3)
-    3
+    Parameters
+    ----------
+    processes : int or None
+        An integer of at least 1 (numpy integers too; not a bool), or None.
+    key : str
+        The name the error gives the value (``"workers"`` for the sweeps).
+
+    Returns
+    -------
+    int
 
     Raises
     ------
     ConfigError
-        Naming ``key``, for anything but None or an integer of at least 1.
+        Naming ``key``, for anything but None or an integer of at least 1, or naming
+        ``VSLIB_PROCESSES`` for a bad value there.
+
+    >>> resolve_processes(3)
+    3
     """
     if processes is None:
         return default_processes()

@@ -28,10 +28,11 @@ the wall times grow with the sharing of the cores and the CPU times do not.
 
 The notebooks that start worker processes (05, 06, 07) start, by default,
 ``VSLIB_PROCESSES`` of them (`vslib.processes.default_processes`). The runner sets it in
-the kernels to their share of the cores, the cores over ``jobs`` (`kernel_processes`),
-unless the caller set it: ``-j 2`` on two cores runs each notebook's studies in its own
-kernel, one after the other, instead of two notebooks starting two pools each on the
-same two cores. The results do not depend on the number of processes.
+the kernels to their share of the cores, the cores over the notebooks run at once
+(`kernel_processes`), unless the caller set it: with ``-j 2`` on two cores, 06 runs its
+studies one after the other in its kernel, 05 its sensing variants, and 07 gets a Dask
+cluster of one worker, instead of two notebooks starting two workers each on the same two
+cores. The results do not depend on the number of processes.
 
 The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
 (``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ
@@ -64,7 +65,7 @@ from pathlib import Path
 import yaml
 
 from vslib.errors import VslibError
-from vslib.processes import PROCESSES_VARIABLE, available_cores
+from vslib.processes import PROCESSES_VARIABLE, available_cores, default_processes
 
 __all__ = [
     "INLINE_BACKEND",
@@ -605,7 +606,7 @@ def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
     worker pools share the cores (`kernel_processes`), unless the caller set
     ``VSLIB_PROCESSES``.
     """
-    defaults = {PROCESSES_VARIABLE: str(kernel_processes(options.get("jobs", 1)))}
+    defaults = {}
     if options.get("ci"):
         variable, value = CI_FIGURE_FORMATS
         defaults[variable] = value
@@ -614,22 +615,30 @@ def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
 
 
 def kernel_processes(jobs, cores=None):
-    """The worker processes that each of ``jobs`` notebooks run at once may start (notebook
-    06's studies, 07's Dask workers, 05's sensing variants): the cores (default
-    `vslib.processes.available_cores`) over ``jobs``, at least 1. The kernels get it as
-    ``VSLIB_PROCESSES`` (`vslib.processes.default_processes`): with two notebooks at a
-    time on two cores, a pool per notebook would only add processes to start and import,
-    and to share the same two cores.
+    """The worker processes that each of ``jobs`` notebooks run at once may start.
+
+    Notebook 06's studies, 07's Dask workers and 05's sensing variants start, by default,
+    ``VSLIB_PROCESSES`` of them (`vslib.processes.default_processes`), which the runner
+    sets in the kernels to this: with two notebooks at a time on two cores, a pool per
+    notebook would only add processes to start and import, and to share the same cores.
+
+    Parameters
+    ----------
+    jobs : int
+        Notebooks run at once (at least 1).
+    cores : int, optional
+        Default `vslib.processes.available_cores`.
+
+    Returns
+    -------
+    int
+        ``cores // jobs``, at least 1.
 
     >>> kernel_processes(2, cores=2), kernel_processes(1, cores=2), kernel_processes(3, cores=8)
     (1, 2, 2)
     """
     cores = available_cores() if cores is None else int(cores)
-    try:
-        jobs = max(1, int(jobs))
-    except (TypeError, ValueError):  # _run_notebooks names a bad --jobs
-        jobs = 1
-    return max(1, cores // jobs)
+    return max(1, cores // max(1, int(jobs)))
 
 
 @contextlib.contextmanager
@@ -707,10 +716,18 @@ def _run_notebooks(
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
     progress = bool(progress) and jobs == 1
-    if jobs > 1:
+    try:  # a bad value of the caller's fails here, not in the middle of three notebooks
+        default_processes()
+    except VslibError as error:
+        raise RunnerError(str(error)) from None
+    # the kernels' share of the cores, over the notebooks that do run at once
+    at_once = min(int(jobs), len(notebooks))
+    share = {PROCESSES_VARIABLE: str(kernel_processes(at_once))}
+    if at_once > 1:
+        shown = os.environ.get(PROCESSES_VARIABLE, "").strip() or share[PROCESSES_VARIABLE]
         _print(
-            f"{jobs} notebooks at a time; the worker pools of each:"
-            f" {PROCESSES_VARIABLE}={os.environ.get(PROCESSES_VARIABLE) or kernel_processes(jobs)}",
+            f"{at_once} notebooks at a time; the worker pools of each:"
+            f" {PROCESSES_VARIABLE}={shown}",
             stream=stream,
         )
 
@@ -752,15 +769,16 @@ def _run_notebooks(
     # own); restore it anyway, should a notebook engine change it.
     cwd = os.getcwd()
     try:
-        if jobs == 1:
-            records = [one(index, path) for index, path in enumerate(notebooks, 1)]
-        else:
-            with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
-                futures = [
-                    pool.submit(_in_worker_thread, one, i, path)
-                    for i, path in enumerate(notebooks, 1)
-                ]
-                records = [future.result() for future in futures]
+        with _environment_defaults(share):
+            if jobs == 1:
+                records = [one(index, path) for index, path in enumerate(notebooks, 1)]
+            else:
+                with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
+                    futures = [
+                        pool.submit(_in_worker_thread, one, i, path)
+                        for i, path in enumerate(notebooks, 1)
+                    ]
+                    records = [future.result() for future in futures]
     finally:
         os.chdir(cwd)
     failed = [record for record in records if not record.ok]

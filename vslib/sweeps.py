@@ -864,6 +864,7 @@ def _open_client(scheduler, workers):
                 " (start some: dask worker ADDRESS)"
             ) from None
         return client, [client]
+    workers = resolve_processes(workers, "workers")
     with dask.config.set({MALLOC_TRIM_SETTING: None}):
         cluster = LocalCluster(
             n_workers=workers,
@@ -923,7 +924,8 @@ def run_sweep(
     Raises
     ------
     ConfigError
-        For a bad spec, experiment, run count, chunk size or scheduler address.
+        For a bad spec, experiment, run count, chunk size, worker count (or
+        ``VSLIB_PROCESSES``, for the embedded cluster's default) or scheduler address.
     """
     started = time.perf_counter()
     spec = load_sweep(spec)
@@ -934,7 +936,8 @@ def run_sweep(
             continue
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
-    workers = resolve_processes(workers, "workers")
+    if workers is not None:  # None: resolved where the embedded cluster is made
+        workers = resolve_processes(workers, "workers")
     if overrides:
         raw = {**spec.model_dump(), **dict(overrides)}
         spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
@@ -1032,12 +1035,13 @@ def sweep_client(scheduler=None, workers=None):
     Raises
     ------
     ConfigError
-        If the scheduler cannot be reached.
+        If the scheduler cannot be reached, or for a bad ``workers`` (or
+        ``VSLIB_PROCESSES``, for the embedded cluster's default).
     """
     if scheduler == "synchronous":
         yield None
         return
-    client, closing = _open_client(scheduler, resolve_processes(workers, "workers"))
+    client, closing = _open_client(scheduler, workers)
     try:
         yield client
     finally:

@@ -416,6 +416,11 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=None
     list of PybulletResult
         In the order of ``variants``; each the same arrays as a `simulate_pybullet` run
         with that option in this process.
+
+    Raises
+    ------
+    ConfigError
+        For a ``processes`` that is not a positive integer (or a bad ``VSLIB_PROCESSES``).
     """
     variants = list(variants)
     processes = resolve_processes(processes)
