@@ -312,6 +312,28 @@ def test_a_bad_vslib_processes_only_matters_to_the_embedded_cluster(
         sweeps.run_sweep(tiny_spec, scheduler="synchronous", workers=0, progress=False)
 
 
+def test_one_worker_runs_the_chunks_in_this_process(tiny_spec, synchronous, monkeypatch):
+    """An embedded cluster of one worker would do this process's work after its start-up:
+    ``workers=1`` (given, or the default through ``VSLIB_PROCESSES``) runs the chunks here,
+    and `sweep_client` opens nothing for it."""
+
+    def no_cluster(scheduler, workers):
+        raise AssertionError("a cluster was started")
+
+    monkeypatch.setattr(sweeps, "_open_client", no_cluster)
+    one = sweeps.run_sweep(tiny_spec, workers=1, chunk_size=5, progress=False)
+    assert one.summary["scheduler"] == "synchronous" and one.summary["workers"] == 1
+    assert_same_tables(one.table, synchronous.table)
+    monkeypatch.setenv("VSLIB_PROCESSES", "1")
+    with sweeps.sweep_client() as client:
+        assert client is None
+    default = sweeps.run_sweep(tiny_spec, client=client, chunk_size=5, progress=False)
+    assert default.summary["scheduler"] == "synchronous"
+    monkeypatch.setenv("VSLIB_PROCESSES", "2")
+    with pytest.raises(AssertionError, match="a cluster was started"):
+        sweeps.run_sweep(tiny_spec, chunk_size=5, progress=False)
+
+
 # -- the Dask engine --------------------------------------------------------------------
 def test_local_cluster_gives_the_synchronous_table(tiny_spec, synchronous, tmp_path, monkeypatch):
     """The default engine (an embedded LocalCluster of ``VSLIB_PROCESSES`` = 2 worker

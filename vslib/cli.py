@@ -149,7 +149,8 @@ def add_sweep(subparsers) -> None:
         type=int,
         metavar="N",
         help="worker processes of the embedded LocalCluster (default: VSLIB_PROCESSES, else "
-        "the number of cores; not with --scheduler)",
+        "the number of cores; 1 runs the chunks in this process, as --scheduler synchronous; "
+        "not with --scheduler)",
     )
     parser.add_argument(
         "--chunk-size", type=int, metavar="N", help="runs per task (default the spec's)"

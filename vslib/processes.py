@@ -7,9 +7,10 @@ middle of notebook 06 or 05 (``vslib notebooks`` stopped by a signal) left its w
 computing their current study to its end, as orphans.
 
 `default_processes` is how many workers a study starts when its caller does not say:
-``VSLIB_PROCESSES`` if set and not empty, else the cores this process may use. ``vslib notebooks -j N``
-sets it to the cores over ``N`` in its kernels (`vslib.runner`), so that notebooks run
-side by side do not also start a pool each on the same cores.
+``VSLIB_PROCESSES`` if set and not empty, else the cores this process may use.
+``vslib notebooks -j N`` sets it to the cores over ``N`` in its kernels (`vslib.runner`),
+so that notebooks run side by side do not also start a pool each on the same cores. One
+process means no pool: the work runs in the caller's process.
 """
 
 from __future__ import annotations

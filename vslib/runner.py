@@ -30,9 +30,10 @@ The notebooks that start worker processes (05, 06, 07) start, by default,
 ``VSLIB_PROCESSES`` of them (`vslib.processes.default_processes`). The runner sets it in
 the kernels to their share of the cores, the cores over the notebooks run at once
 (`kernel_processes`), unless the caller set it: with ``-j 2`` on two cores, 06 runs its
-studies one after the other in its kernel, 05 its sensing variants, and 07 gets a Dask
-cluster of one worker, instead of two notebooks starting two workers each on the same two
-cores. The results do not depend on the number of processes.
+studies one after the other in its kernel, 05 its sensing variants and 07 its sweeps'
+chunks (a Dask cluster of one worker would only add its start-up), instead of two
+notebooks starting two workers each on the same two cores. The results do not depend on
+the number of processes.
 
 The kernels use the inline matplotlib backend, whatever ``MPLBACKEND`` the caller has
 (``Agg`` in CI), so the executed copies show every figure. They run with CurveZMQ

@@ -842,6 +842,17 @@ def _run_dask(job, chunks, bar, client):
     return parts
 
 
+def _in_this_process(scheduler, client, workers):
+    """Whether `run_sweep` runs the chunks here: ``"synchronous"``, or no client and an
+    embedded cluster of one worker (its one process would do the same work as this one,
+    after its start-up, and send the tables back)."""
+    if client is not None:
+        return False
+    if scheduler == "synchronous":
+        return True
+    return scheduler is None and resolve_processes(workers, "workers") == 1
+
+
 def _open_client(scheduler, workers):
     """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
     try:
@@ -898,8 +909,10 @@ def run_sweep(
     runs : int, optional
         Number of runs (default the spec's); runs ``0 .. runs - 1``, whatever the chunks.
     scheduler : str, optional
-        None: an embedded Dask ``LocalCluster`` of ``workers`` processes, one thread each;
-        an address (``tcp://127.0.0.1:8786``): an existing cluster, the same tasks;
+        None: an embedded Dask ``LocalCluster`` of ``workers`` processes, one thread each
+        (for one worker, the chunks run in this process, as with ``"synchronous"``: a
+        worker process would only add its start-up and the transfers); an address
+        (``tcp://127.0.0.1:8786``): an existing cluster, the same tasks;
         ``"synchronous"``: the chunks one after the other in this process, no Dask.
     workers : int, optional
         Worker processes of the embedded cluster; default
@@ -949,7 +962,7 @@ def run_sweep(
     timing = {"startup": 0.0}
     with _progress(runs, progress) as bar:
         try:
-            if scheduler == "synchronous" and client is None:
+            if _in_this_process(scheduler, client, workers):
                 chunk_size = chunk_size or auto_chunk_size(runs, 1, n_params)
                 chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
@@ -1027,10 +1040,12 @@ def write_spec(spec, path, experiment=None, runs=None):
 
 @contextlib.contextmanager
 def sweep_client(scheduler=None, workers=None):
-    """A Dask client for several `run_sweep` calls (pass it as ``client``), closed at
-    the end: an embedded LocalCluster of ``workers`` processes (``scheduler=None``;
-    default `vslib.processes.default_processes`), an existing cluster (an address), or
-    None for ``"synchronous"`` (no Dask).
+    """A Dask client for several `run_sweep` calls (pass it as ``client``, with the same
+    ``scheduler`` and ``workers``), closed at the end: an embedded LocalCluster of
+    ``workers`` processes (``scheduler=None``; default
+    `vslib.processes.default_processes`), an existing cluster (an address), or None for
+    ``"synchronous"`` and for an embedded cluster of one worker (`run_sweep` then runs
+    the chunks in this process).
 
     Raises
     ------
@@ -1038,7 +1053,7 @@ def sweep_client(scheduler=None, workers=None):
         If the scheduler cannot be reached, or for a bad ``workers`` (or
         ``VSLIB_PROCESSES``, for the embedded cluster's default).
     """
-    if scheduler == "synchronous":
+    if _in_this_process(scheduler, None, workers):
         yield None
         return
     client, closing = _open_client(scheduler, workers)
