@@ -308,6 +308,12 @@ def test_a_bad_vslib_processes_only_matters_to_the_embedded_cluster(
     assert_same_tables(again.table, synchronous.table)
     with pytest.raises(ConfigError, match="VSLIB_PROCESSES: must be a positive integer"):
         sweeps.run_sweep(tiny_spec, progress=False)
+    with pytest.raises(ConfigError, match="VSLIB_PROCESSES: must be a positive integer"):
+        with sweeps.sweep_client():
+            pass
+    # not read for an existing cluster (an address) or a client given
+    assert not sweeps._in_this_process("tcp://127.0.0.1:8786", None, None)
+    assert not sweeps._in_this_process(None, object(), None)
     with pytest.raises(ConfigError, match="workers: must be a positive integer"):
         sweeps.run_sweep(tiny_spec, scheduler="synchronous", workers=0, progress=False)
 
@@ -324,14 +330,19 @@ def test_one_worker_runs_the_chunks_in_this_process(tiny_spec, synchronous, monk
     one = sweeps.run_sweep(tiny_spec, workers=1, chunk_size=5, progress=False)
     assert one.summary["scheduler"] == "synchronous" and one.summary["workers"] == 1
     assert_same_tables(one.table, synchronous.table)
-    monkeypatch.setenv("VSLIB_PROCESSES", "1")
-    with sweeps.sweep_client() as client:
-        assert client is None
-    default = sweeps.run_sweep(tiny_spec, client=client, chunk_size=5, progress=False)
-    assert default.summary["scheduler"] == "synchronous"
-    monkeypatch.setenv("VSLIB_PROCESSES", "2")
+    with sweeps.sweep_client(workers=1) as client:
+        assert client == "synchronous"
+    monkeypatch.setenv("VSLIB_PROCESSES", "2")  # the client decides, not the default
+    given = sweeps.run_sweep(tiny_spec, client=client, chunk_size=5, progress=False)
+    assert given.summary["scheduler"] == "synchronous"
     with pytest.raises(AssertionError, match="a cluster was started"):
         sweeps.run_sweep(tiny_spec, chunk_size=5, progress=False)
+    monkeypatch.setenv("VSLIB_PROCESSES", "1")
+    with sweeps.sweep_client() as client:
+        assert client == "synchronous"
+    assert not sweeps._in_this_process("tcp://127.0.0.1:8786", None, 1)  # a cluster's
+    with pytest.raises(ConfigError, match="client: a Dask client or 'synchronous'"):
+        sweeps.run_sweep(tiny_spec, client="local", progress=False)
 
 
 # -- the Dask engine --------------------------------------------------------------------

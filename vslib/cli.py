@@ -131,7 +131,8 @@ def add_sweep(subparsers) -> None:
         "sweep",
         help="run a Monte-Carlo sweep (data/sweeps/*.yaml) on Dask",
         description="Run a sweep: chunks of runs handed to the batched engine on an "
-        "embedded Dask LocalCluster (default) or on an existing cluster (--scheduler). "
+        "embedded Dask LocalCluster (default; with one worker, in this process) or on an "
+        "existing cluster (--scheduler). "
         "Writes results.parquet, the spec and summary.json into DIR (atomically) and prints "
         "the summary's main numbers. Exit 0 when the sweep finished, 2 for bad input.",
     )
@@ -141,7 +142,7 @@ def add_sweep(subparsers) -> None:
         "--scheduler",
         metavar="ADDRESS",
         help="address of an existing Dask scheduler (tcp://host:port); 'synchronous' runs "
-        "the chunks in this process; default an embedded LocalCluster",
+        "the chunks in this process; default an embedded LocalCluster (--workers)",
     )
     parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
     parser.add_argument(

@@ -618,7 +618,7 @@ def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
 def kernel_processes(jobs, cores=None):
     """The worker processes that each of ``jobs`` notebooks run at once may start.
 
-    Notebook 06's studies, 07's Dask workers and 05's sensing variants start, by default,
+    Notebook 06's studies, 07's sweep workers and 05's sensing variants start, by default,
     ``VSLIB_PROCESSES`` of them (`vslib.processes.default_processes`), which the runner
     sets in the kernels to this: with two notebooks at a time on two cores, a pool per
     notebook would only add processes to start and import, and to share the same cores.

@@ -24,8 +24,9 @@ run in sampled mode (the experiment's ``sampled.gain_scale``) by the batched eng
 
 `run_sweep` cuts the runs into chunks and hands each chunk to a Dask worker: by default on
 an embedded ``LocalCluster`` (processes, one thread each, without the memory trim of Dask's
-nanny: `MALLOC_TRIM_SETTING`), with ``scheduler`` an address (``tcp://host:port``) on an
-existing cluster, with ``scheduler="synchronous"`` one chunk
+nanny: `MALLOC_TRIM_SETTING`; as many as `vslib.processes.default_processes`, and for one
+worker no cluster: the chunks run in this process), with ``scheduler`` an address
+(``tcp://host:port``) on an existing cluster, with ``scheduler="synchronous"`` one chunk
 after the other in this process (no Dask); the chunks are `auto_chunk_size` unless given.
 The result is a table, one row per run and controller (`COLUMNS`), written as
 ``results.parquet`` beside the spec as run (``sweep.yaml``, naming its copy of the
@@ -842,13 +843,17 @@ def _run_dask(job, chunks, bar, client):
     return parts
 
 
+#: ``scheduler`` (and the ``client`` of `sweep_client`) that runs the chunks in this process.
+SYNCHRONOUS = "synchronous"
+
+
 def _in_this_process(scheduler, client, workers):
     """Whether `run_sweep` runs the chunks here: ``"synchronous"``, or no client and an
     embedded cluster of one worker (its one process would do the same work as this one,
     after its start-up, and send the tables back)."""
     if client is not None:
         return False
-    if scheduler == "synchronous":
+    if scheduler == SYNCHRONOUS:
         return True
     return scheduler is None and resolve_processes(workers, "workers") == 1
 
@@ -926,13 +931,22 @@ def run_sweep(
         (`vslib.outputs.atomic_directory`).
     progress : bool
         A progress bar of the runs done (tqdm, on stderr).
-    client : distributed.Client, optional
-        Use this client (not closed here) instead of ``scheduler``.
+    client : distributed.Client or "synchronous", optional
+        Use this client (not closed here) instead of ``scheduler``; ``"synchronous"``
+        (what `sweep_client` gives where there is no cluster) runs the chunks here.
     controllers : sequence of str, optional
         Run only these of the spec's variants (labels of `SweepSpec.variants`).
     overrides : mapping, optional
         Top-level keys of the spec replaced (``{"seed": 1, "duration": 1.0}``; a section
         is replaced whole), validated again.
+
+    Returns
+    -------
+    SweepResult
+        Its summary's ``scheduler`` is ``"local"`` (an embedded cluster), the address of
+        an existing one, or ``"synchronous"`` (the chunks ran in this process: asked for,
+        or one worker), and ``workers`` the workers that ran the tasks (1 in this
+        process). ``worker_*_s`` sum the chunks' times wherever they ran.
 
     Raises
     ------
@@ -941,6 +955,10 @@ def run_sweep(
         ``VSLIB_PROCESSES``, for the embedded cluster's default) or scheduler address.
     """
     started = time.perf_counter()
+    if isinstance(client, str):
+        if client != SYNCHRONOUS:
+            raise ConfigError(f"client: a Dask client or {SYNCHRONOUS!r}, got {client!r}")
+        client, scheduler = None, SYNCHRONOUS
     spec = load_sweep(spec)
     runs = spec.runs if runs is None else runs
     chunk_size = spec.chunk_size if chunk_size is None else chunk_size
@@ -1040,12 +1058,11 @@ def write_spec(spec, path, experiment=None, runs=None):
 
 @contextlib.contextmanager
 def sweep_client(scheduler=None, workers=None):
-    """A Dask client for several `run_sweep` calls (pass it as ``client``, with the same
-    ``scheduler`` and ``workers``), closed at the end: an embedded LocalCluster of
-    ``workers`` processes (``scheduler=None``; default
-    `vslib.processes.default_processes`), an existing cluster (an address), or None for
-    ``"synchronous"`` and for an embedded cluster of one worker (`run_sweep` then runs
-    the chunks in this process).
+    """A Dask client for several `run_sweep` calls (pass it as ``client``), closed at the
+    end: an embedded LocalCluster of ``workers`` processes (``scheduler=None``; default
+    `vslib.processes.default_processes`), an existing cluster (an address), or the string
+    ``"synchronous"`` for ``scheduler="synchronous"`` and for an embedded cluster of one
+    worker: `run_sweep` then runs the chunks in this process.
 
     Raises
     ------
@@ -1054,7 +1071,7 @@ def sweep_client(scheduler=None, workers=None):
         ``VSLIB_PROCESSES``, for the embedded cluster's default).
     """
     if _in_this_process(scheduler, None, workers):
-        yield None
+        yield SYNCHRONOUS
         return
     client, closing = _open_client(scheduler, workers)
     try:
