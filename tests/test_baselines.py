@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 import vslib.baselines as vb
+import vslib.processes
 from vslib.control import (
     CalibratedController,
     ClassicalIBVSController,
@@ -235,7 +236,7 @@ def test_in_workers_follows_vslib_processes_by_default(monkeypatch):
     def no_pool(count):
         raise AssertionError(f"a pool of {count} was started")
 
-    monkeypatch.setattr(vb, "worker_pool", no_pool)
+    monkeypatch.setattr(vslib.processes, "worker_pool", no_pool)
     monkeypatch.setenv("VSLIB_PROCESSES", "1")
     calls = {name: (vb.camera_estimate, {"config": A}) for name in ("first", "second")}
     assert list(vb.in_workers(calls)) == ["first", "second"]

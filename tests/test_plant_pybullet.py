@@ -10,6 +10,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+import vslib.processes  # noqa: E402
 from vslib.camera import Camera  # noqa: E402
 from vslib.config import load_config, validate_config  # noqa: E402
 from vslib.errors import ConfigError  # noqa: E402
@@ -24,7 +25,6 @@ from vslib.plant_pybullet import (  # noqa: E402
     simulate_pybullet,
     torque_limits_from_power,
 )
-from vslib.plant_pybullet import plant as pybullet_plant  # noqa: E402
 from vslib.plant_pybullet.plant import run_sensing_variants  # noqa: E402
 from vslib.simulate import STOP_STATUSES, simulate  # noqa: E402
 from vslib.vision import blob_centroid, detect_line  # noqa: E402
@@ -579,7 +579,7 @@ def test_sensing_variants_follow_vslib_processes_by_default(sampled_system, monk
     def no_pool(count):
         raise AssertionError(f"a pool of {count} was started")
 
-    monkeypatch.setattr(pybullet_plant, "worker_pool", no_pool)
+    monkeypatch.setattr(vslib.processes, "worker_pool", no_pool)
     monkeypatch.setenv("VSLIB_PROCESSES", "1")
     ideal = SensingOptions.ideal()
     runs = run_sensing_variants(sampled_system, [ideal, ideal], duration=0.03)

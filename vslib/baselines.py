@@ -44,7 +44,7 @@ from .errors import ConfigError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
-from .processes import resolve_processes, worker_pool
+from .processes import run_side_by_side
 from .simulate import simulate
 from .systems import LineServoSystem
 
@@ -797,11 +797,11 @@ def in_workers(calls, processes=None):
         to the worker by name) whose arguments and result pickle (dicts, arrays,
         `SimulationResult`).
     processes : int, optional
-        Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
-        from a Jupyter kernel's threads, that exits with its parent); 1 runs the calls one
-        after the other in this process; None: `vslib.processes.default_processes`
-        (``VSLIB_PROCESSES``, else the cores). A script calls this under
-        ``if __name__ == "__main__":``; a notebook needs nothing.
+        Worker processes (`vslib.processes.run_side_by_side`: a fresh interpreter each,
+        safe from a Jupyter kernel's threads, that exits with its parent); 1 runs the
+        calls one after the other in this process; None:
+        `vslib.processes.default_processes` (``VSLIB_PROCESSES``, else the cores). A
+        script calls this under ``if __name__ == "__main__":``; a notebook needs nothing.
 
     Returns
     -------
@@ -814,14 +814,7 @@ def in_workers(calls, processes=None):
     ConfigError
         For a ``processes`` that is not a positive integer (or a bad ``VSLIB_PROCESSES``).
     """
-    processes = resolve_processes(processes)
-    if processes == 1 or len(calls) <= 1:
-        return {name: function(**kwargs) for name, (function, kwargs) in calls.items()}
-    with worker_pool(min(processes, len(calls))) as pool:
-        futures = {
-            name: pool.submit(function, **kwargs) for name, (function, kwargs) in calls.items()
-        }
-        return {name: future.result() for name, future in futures.items()}
+    return dict(zip(calls, run_side_by_side(calls.values(), processes), strict=True))
 
 
 # -- tables -----------------------------------------------------------------------------------

@@ -9,8 +9,9 @@ computing their current study to its end, as orphans.
 `default_processes` is how many workers a study starts when its caller does not say:
 ``VSLIB_PROCESSES`` if set and not empty, else the cores this process may use.
 ``vslib notebooks -j N`` sets it to the cores over ``N`` in its kernels (`vslib.runner`),
-so that notebooks run side by side do not also start a pool each on the same cores. One
-process means no pool: the work runs in the caller's process.
+so that notebooks run side by side do not also start a pool each on the same cores.
+`run_side_by_side` runs independent calls in such a pool; one process means no pool: the
+calls run in the caller's process.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
     "available_cores",
     "default_processes",
     "resolve_processes",
+    "run_side_by_side",
     "worker_pool",
 ]
 
@@ -143,3 +145,39 @@ def worker_pool(max_workers):
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_exit_with_parent,
     )
+
+
+def run_side_by_side(calls, processes=None):
+    """Run independent ``calls``, ``processes`` at a time, each in a worker of `worker_pool`.
+
+    Parameters
+    ----------
+    calls : iterable of (function, dict)
+        ``function(**kwargs)`` each; ``function`` a module-level function (sent to the
+        worker by name) whose arguments and result pickle.
+    processes : int, optional
+        `resolve_processes` (None: `default_processes`). With 1, or a single call, the
+        calls run one after the other in this process and no pool is made. As with any
+        ``spawn`` pool, a script calls this under ``if __name__ == "__main__":`` (the
+        workers import the script's main module); a notebook needs nothing.
+
+    Returns
+    -------
+    list
+        The results, in the order of ``calls``.
+
+    Raises
+    ------
+    ConfigError
+        For a bad ``processes`` (or ``VSLIB_PROCESSES``).
+
+    >>> run_side_by_side([(pow, {"base": 2, "exp": 5}), (round, {"number": 2.5})], 1)
+    [32, 2]
+    """
+    calls = list(calls)
+    processes = resolve_processes(processes)
+    if processes == 1 or len(calls) <= 1:
+        return [function(**kwargs) for function, kwargs in calls]
+    with worker_pool(min(processes, len(calls))) as pool:
+        futures = [pool.submit(function, **kwargs) for function, kwargs in calls]
+        return [future.result() for future in futures]

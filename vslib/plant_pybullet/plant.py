@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import DegenerateLineError, SimulationInputError
 from ..imagelines import chord_length, image_line_segment, line_errors, orient_normal
-from ..processes import resolve_processes, worker_pool
+from ..processes import run_side_by_side
 from ..simulate import (
     SensorReading,
     SimulationResult,
@@ -404,8 +404,8 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=None
     seed : int, optional
         The pixel-noise seed of every run.
     processes : int, optional
-        Worker processes (`vslib.processes.worker_pool`: a fresh interpreter each, safe
-        from a Jupyter kernel's threads, that exits with its parent); 1 runs them one
+        Worker processes (`vslib.processes.run_side_by_side`: a fresh interpreter each,
+        safe from a Jupyter kernel's threads, that exits with its parent); 1 runs them one
         after the other in this process; None: `vslib.processes.default_processes`
         (``VSLIB_PROCESSES``, else the cores). As with any
         ``spawn`` pool, a script calls this under ``if __name__ == "__main__":`` (the
@@ -422,12 +422,8 @@ def run_sensing_variants(system, variants, duration=None, seed=0, processes=None
     ConfigError
         For a ``processes`` that is not a positive integer (or a bad ``VSLIB_PROCESSES``).
     """
-    variants = list(variants)
-    processes = resolve_processes(processes)
-    if processes == 1 or len(variants) <= 1:
-        return [_run_variant(system, duration, options, seed) for options in variants]
-    with worker_pool(min(processes, len(variants))) as pool:
-        futures = [
-            pool.submit(_run_variant, system, duration, options, seed) for options in variants
-        ]
-        return [future.result() for future in futures]
+    calls = [
+        (_run_variant, {"system": system, "duration": duration, "sensing": options, "seed": seed})
+        for options in variants
+    ]
+    return run_side_by_side(calls, processes)
