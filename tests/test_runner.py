@@ -432,6 +432,26 @@ def test_one_notebook_with_two_slots_gets_every_core(tmp_path, monkeypatch):
     assert "VSLIB_PROCESSES" not in os.environ
 
 
+def test_ci_runs_write_png_only_unless_the_caller_chose(tmp_path, monkeypatch):
+    """``ci`` puts ``VSLIB_FIGURE_FORMATS=png`` in the kernels' environment, unless set."""
+    monkeypatch.delenv("VSLIB_FIGURE_FORMATS", raising=False)
+    (tmp_path / "notebooks").mkdir()
+    write_notebook(tmp_path / "notebooks" / "a.ipynb", [], stem="a")
+    (tmp_path / "ci.yaml").write_text("a: {}\n")
+    seen = []
+
+    def fake_run(path, target, executed, parameters, progress=False):
+        seen.append(os.environ.get("VSLIB_FIGURE_FORMATS"))
+        return runner.NotebookRun(name=path.name, target=target, seconds=0.0)
+
+    monkeypatch.setattr(runner, "run_notebook", fake_run)
+    options = {"ci": True, "ci_file": tmp_path / "ci.yaml", "output_dir": tmp_path}
+    runner.run_notebooks(tmp_path / "notebooks", stream=io.StringIO(), **options)
+    monkeypatch.setenv("VSLIB_FIGURE_FORMATS", "pdf,png")
+    runner.run_notebooks(tmp_path / "notebooks", stream=io.StringIO(), **options)
+    assert seen == ["png", "pdf,png"]
+
+
 def test_missing_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "papermill", None)
     with pytest.raises(runner.RunnerError, match=r"'notebooks' extra"):

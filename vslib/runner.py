@@ -599,22 +599,6 @@ def plan_outputs(
     return target, executed
 
 
-def run_notebooks(notebook_dir, names=None, **options) -> list[NotebookRun]:
-    """Run notebooks one after the other; go on past failures; return one record each.
-
-    See `_run_notebooks` for the options. CI-size runs (``ci=True``) write PNG figures only
-    (`CI_FIGURE_FORMATS`), unless the caller set ``VSLIB_FIGURE_FORMATS``. The kernels'
-    worker pools share the cores (`kernel_processes`), unless the caller set
-    ``VSLIB_PROCESSES``.
-    """
-    defaults = {}
-    if options.get("ci"):
-        variable, value = CI_FIGURE_FORMATS
-        defaults[variable] = value
-    with _environment_defaults(defaults):
-        return _run_notebooks(notebook_dir, names, **options)
-
-
 def kernel_processes(jobs, cores=None):
     """The worker processes that each of ``jobs`` notebooks run at once may start.
 
@@ -659,7 +643,7 @@ def _environment_defaults(defaults):
                 os.environ[name] = saved[name]
 
 
-def _run_notebooks(
+def run_notebooks(
     notebook_dir,
     names=None,
     *,
@@ -686,8 +670,11 @@ def _run_notebooks(
     Parameters are checked against each notebook's ``parameters`` cell: a key that no
     selected notebook declares is an error; a notebook only receives the keys it declares.
     With ``jobs > 1`` that many notebooks run at once (each in its own kernel), without
-    progress bars, and each kernel's worker pools get its share of the cores
-    (`kernel_processes`; `run_notebooks` sets it).
+    progress bars.
+
+    The kernels' environment, unless the caller set these: CI-size runs (``ci``) write
+    PNG figures only (`CI_FIGURE_FORMATS`), and the kernels' worker pools get their share
+    of the cores (``VSLIB_PROCESSES``: `kernel_processes` of the notebooks run at once).
     """
     notebooks = find_notebooks(notebook_dir, names)
     parameters = dict(parameters or {})
@@ -717,20 +704,12 @@ def _run_notebooks(
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
     progress = bool(progress) and jobs == 1
-    try:  # a bad value of the caller's fails here, not in the middle of three notebooks
-        default_processes()
-    except VslibError as error:
-        raise RunnerError(str(error)) from None
     # the kernels' share of the cores, over the notebooks that do run at once
     at_once = min(int(jobs), len(notebooks))
-    share = {PROCESSES_VARIABLE: str(kernel_processes(at_once))}
-    if at_once > 1:
-        shown = os.environ.get(PROCESSES_VARIABLE, "").strip() or share[PROCESSES_VARIABLE]
-        _print(
-            f"{at_once} notebooks at a time; the worker pools of each:"
-            f" {PROCESSES_VARIABLE}={shown}",
-            stream=stream,
-        )
+    defaults = {PROCESSES_VARIABLE: str(kernel_processes(at_once))}
+    if ci:
+        variable, value = CI_FIGURE_FORMATS
+        defaults[variable] = value
 
     def one(index, path):
         known = declared[path]
@@ -770,7 +749,17 @@ def _run_notebooks(
     # own); restore it anyway, should a notebook engine change it.
     cwd = os.getcwd()
     try:
-        with _environment_defaults(share):
+        with _environment_defaults(defaults):
+            try:  # a bad value of the caller's fails here, not in the middle of a notebook
+                processes = default_processes()
+            except VslibError as error:
+                raise RunnerError(str(error)) from None
+            if at_once > 1:
+                _print(
+                    f"{at_once} notebooks at a time; the worker pools of each:"
+                    f" {PROCESSES_VARIABLE}={processes}",
+                    stream=stream,
+                )
             if jobs == 1:
                 records = [one(index, path) for index, path in enumerate(notebooks, 1)]
             else:
