@@ -985,7 +985,7 @@ def run_sweep(
                 chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
                 parts = _run_synchronous(job, chunks, bar)
-                where = {"scheduler": "synchronous", "workers": 1}
+                where = {"scheduler": SYNCHRONOUS, "workers": 1}
             else:
                 clock = time.perf_counter()
                 if client is None:
