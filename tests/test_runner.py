@@ -396,20 +396,29 @@ def test_bad_input_exits_2(tmp_path, capsys, monkeypatch):
 
 
 @pytest.mark.parametrize("before", [None, "", " ", "3"])
-def test_environment_defaults_fill_what_is_unset_and_put_it_back(monkeypatch, before):
-    """Unset, empty or blank values get the default; a value the caller set stays; after,
-    the environment is as it was (a variable that was unset is removed again)."""
-    for name in ("VSLIB_PROCESSES", "VSLIB_FIGURE_FORMATS"):
+def test_kernel_environment_fills_what_is_unset_and_leaves_this_process_alone(monkeypatch, before):
+    """Unset, empty or blank values get the default, a value the caller set stays, the
+    backend is always the inline one, and this process's environment is not touched."""
+    names = ("VSLIB_PROCESSES", "VSLIB_FIGURE_FORMATS", *runner.KERNEL_THREAD_VARIABLES)
+    for name in names:
         if before is None:
             monkeypatch.delenv(name, raising=False)
         else:
             monkeypatch.setenv(name, before)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("VSLIB_TEST_OTHER", "kept")
+    snapshot = dict(os.environ)
     defaults = {"VSLIB_PROCESSES": "1", "VSLIB_FIGURE_FORMATS": "png"}
-    with runner._environment_defaults(defaults):
-        inside = {name: os.environ[name] for name in defaults}
-    after = {name: os.environ.get(name) for name in defaults}
-    assert inside == (dict.fromkeys(defaults, "3") if before == "3" else defaults)
-    assert after == dict.fromkeys(defaults, before)
+    environment = runner.kernel_environment(defaults)
+    assert dict(os.environ) == snapshot
+    expected = {**dict.fromkeys(runner.KERNEL_THREAD_VARIABLES, "1"), **defaults}
+    if before == "3":
+        expected = dict.fromkeys(expected, "3")
+    assert {name: environment[name] for name in names} == expected
+    assert environment["MPLBACKEND"] == runner.INLINE_BACKEND
+    assert environment["VSLIB_TEST_OTHER"] == "kept"
+    # another mapping than this process's
+    assert runner.kernel_environment(environ={})["OMP_NUM_THREADS"] == "1"
 
 
 def test_one_notebook_with_two_slots_gets_every_core(tmp_path, monkeypatch):
@@ -420,8 +429,9 @@ def test_one_notebook_with_two_slots_gets_every_core(tmp_path, monkeypatch):
     write_notebook(tmp_path / "notebooks" / "a.ipynb", [], stem="a")
     seen = []
 
-    def fake_run(path, target, executed, parameters, progress=False):
-        seen.append(os.environ.get("VSLIB_PROCESSES"))
+    def fake_run(path, target, executed, parameters, progress=False, environment=None):
+        assert "VSLIB_PROCESSES" not in os.environ, "the runner changed its own environment"
+        seen.append(environment.get("VSLIB_PROCESSES"))
         return runner.NotebookRun(name=path.name, target=target, seconds=0.0)
 
     monkeypatch.setattr(runner, "run_notebook", fake_run)
@@ -440,8 +450,8 @@ def test_ci_runs_write_png_only_unless_the_caller_chose(tmp_path, monkeypatch):
     (tmp_path / "ci.yaml").write_text("a: {}\n")
     seen = []
 
-    def fake_run(path, target, executed, parameters, progress=False):
-        seen.append(os.environ.get("VSLIB_FIGURE_FORMATS"))
+    def fake_run(path, target, executed, parameters, progress=False, environment=None):
+        seen.append(environment.get("VSLIB_FIGURE_FORMATS"))
         return runner.NotebookRun(name=path.name, target=target, seconds=0.0)
 
     monkeypatch.setattr(runner, "run_notebook", fake_run)

@@ -51,16 +51,26 @@ def available_cores():
         return os.cpu_count() or 1
 
 
-def default_processes():
+def default_processes(environ=None):
     """Worker processes of a study whose caller gives none: ``VSLIB_PROCESSES`` if it is
     set and not empty, else `available_cores`.
+
+    Parameters
+    ----------
+    environ : mapping, optional
+        Where to read ``VSLIB_PROCESSES``; default this process's environment (the
+        notebook runner checks the one its kernels will get).
 
     Raises
     ------
     ConfigError
         If ``VSLIB_PROCESSES`` is set to anything but a positive integer.
+
+    >>> default_processes({"VSLIB_PROCESSES": " 3 "})
+    3
     """
-    text = os.environ.get(PROCESSES_VARIABLE, "").strip()
+    environ = os.environ if environ is None else environ
+    text = environ.get(PROCESSES_VARIABLE, "").strip()
     if not text:
         return available_cores()
     try:

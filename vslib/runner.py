@@ -48,7 +48,6 @@ papermill, nbclient, ipykernel and nbformat come with the ``notebooks`` extra
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import functools
 import hashlib
 import os
@@ -234,55 +233,44 @@ def inspect_parameters(path) -> dict[str, object]:
         raise RunnerError(f"cannot read the parameters of {path}: {_describe(error)}") from error
 
 
-class _KernelEnvironment:
-    """The environment of the kernels, set while any notebook runs (thread-safe: with
-    ``jobs > 1`` several notebooks start kernels at once): ``MPLBACKEND`` is the inline
-    backend, and BLAS gets one thread per kernel unless the caller chose a number
-    (`KERNEL_THREAD_VARIABLES`). The notebooks' matrices are small: with two kernels on
-    two cores, OpenBLAS's threads fight, and a rank study of notebook 04 took 10 s
-    instead of 0.1 s."""
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._users = 0
-        self._saved = {}
-
-    def _settings(self):
-        settings = {"MPLBACKEND": INLINE_BACKEND}
-        for name in KERNEL_THREAD_VARIABLES:
-            settings[name] = os.environ.get(name, "1")
-        return settings
-
-    @contextlib.contextmanager
-    def __call__(self):
-        with self._lock:
-            if self._users == 0:
-                settings = self._settings()
-                self._saved = {name: os.environ.get(name) for name in settings}
-                os.environ.update(settings)
-            self._users += 1
-        try:
-            yield
-        finally:
-            with self._lock:
-                self._users -= 1
-                if self._users == 0:
-                    for name, value in self._saved.items():
-                        if value is None:
-                            os.environ.pop(name, None)
-                        else:
-                            os.environ[name] = value
-
-
 #: What CI-size runs (``--ci``) put in the environment unless it is set: PNG figures only
 #: (`vslib.figures.FIGURE_FORMATS_VARIABLE`).
 CI_FIGURE_FORMATS = ("VSLIB_FIGURE_FORMATS", "png")
 #: Thread counts of the numeric libraries, 1 in the kernels unless already set.
 KERNEL_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-#: Context manager: the environment inherited by the kernels, the inline matplotlib
-#: backend. ``MPLBACKEND=Agg`` (CI, the tests) would otherwise reach the kernels, and the
-#: executed copies would show no figure.
-kernel_environment = _KernelEnvironment()
+
+
+def kernel_environment(defaults=None, environ=None) -> dict[str, str]:
+    """The environment a notebook's kernel starts with: ``environ`` (default this
+    process's) with the inline matplotlib backend, and defaults for what it leaves unset.
+
+    ``MPLBACKEND`` is always `INLINE_BACKEND`: ``MPLBACKEND=Agg`` (CI, the tests) would
+    otherwise reach the kernels, and the executed copies would show no figure. BLAS gets
+    one thread per kernel (`KERNEL_THREAD_VARIABLES`): the notebooks' matrices are small,
+    and with two kernels on two cores OpenBLAS's threads fight (a rank study of notebook
+    04 took 10 s instead of 0.1 s). ``defaults`` adds variables of the runner's own
+    (`CI_FIGURE_FORMATS`, the share of the cores in ``VSLIB_PROCESSES``). A variable that
+    is unset, empty or blank gets its default (their readers take those as unset); a
+    value the caller set stays. The kernel gets this mapping when it starts
+    (`kernel_manager_class`): this process's environment is never changed, so notebooks
+    run in threads at once do not see each other's.
+
+    >>> env = kernel_environment({"VSLIB_PROCESSES": "1"}, environ={"OMP_NUM_THREADS": "4"})
+    >>> env["OMP_NUM_THREADS"], env["OPENBLAS_NUM_THREADS"], env["VSLIB_PROCESSES"]
+    ('4', '1', '1')
+    >>> env["MPLBACKEND"] == INLINE_BACKEND
+    True
+    """
+    environment = dict(os.environ if environ is None else environ)
+    wanted = dict.fromkeys(KERNEL_THREAD_VARIABLES, "1")
+    wanted.update(defaults or {})
+    for name, value in wanted.items():
+        if not environment.get(name, "").strip():
+            environment[name] = value
+    environment["MPLBACKEND"] = INLINE_BACKEND
+    return environment
+
+
 #: Serializes the moves into a target folder shared by notebooks that run in parallel.
 _INSTALL_LOCK = threading.Lock()
 
@@ -298,6 +286,10 @@ def kernel_manager_class():
     shutdown request and jupyter_client's SIGTERM and SIGKILL after it are kept: a kernel
     still busy at shutdown (its notebook's run aborted) ignores the request and is
     terminated after half of ``shutdown_wait_time``, then killed, without its exit hooks.
+
+    A kernel starts with the class's ``kernel_env`` as its environment, when set
+    (`run_notebook` gives each run a subclass with `kernel_environment`'s mapping), unless
+    its caller passed one.
     """
     from jupyter_client.manager import AsyncKernelManager
 
@@ -305,6 +297,13 @@ def kernel_manager_class():
         #: A list, or None: where `shutdown_kernel` appends the kernel's CPU seconds
         #: (`process_cpu_seconds`); `run_notebook` gives each run a subclass with its own.
         cpu_sink = None
+        #: A mapping, or None (this process's environment): the kernel's environment.
+        kernel_env = None
+
+        async def start_kernel(self, **kw):
+            if self.kernel_env is not None:
+                kw.setdefault("env", dict(self.kernel_env))
+            await super().start_kernel(**kw)
 
         async def _async_interrupt_kernel(self):
             if self.shutting_down:
@@ -340,17 +339,20 @@ def process_cpu_seconds(pid):
     return times.user + times.system + times.children_user + times.children_system
 
 
-def _kernel_config(cpu_sink=None):
+def _kernel_config(cpu_sink=None, environment=None):
     """Kernel manager configuration: CurveZMQ encryption where the kernelspec offers it,
     and `kernel_manager_class` (a subclass that appends the kernel's CPU seconds to the
-    list ``cpu_sink``, when given)."""
+    list ``cpu_sink`` and starts the kernel with the environment ``environment``, each
+    when given)."""
     from traitlets.config import Config
 
     config = Config()
     config.KernelManager.transport_encryption = "auto"
     manager = kernel_manager_class()
-    if cpu_sink is not None:
-        manager = type(manager.__name__, (manager,), {"cpu_sink": cpu_sink})
+    attributes = {"cpu_sink": cpu_sink, "kernel_env": environment}
+    attributes = {name: value for name, value in attributes.items() if value is not None}
+    if attributes:
+        manager = type(manager.__name__, (manager,), attributes)
     config.NotebookClient.kernel_manager_class = manager
     return config
 
@@ -466,6 +468,7 @@ def run_notebook(
     *,
     progress=False,
     kernel_name=KERNEL_NAME,
+    environment=None,
 ) -> NotebookRun:
     """Execute one notebook into ``target`` atomically; never raises for a failed notebook.
 
@@ -485,8 +488,13 @@ def run_notebook(
         Papermill parameters, ``output_dir`` excluded (the runner sets it).
     progress : bool
         Show papermill's progress bar.
+    kernel_name : str
+        The kernelspec.
+    environment : mapping, optional
+        The kernel's environment; default `kernel_environment` of this process's.
     """
     papermill = _require_extra()
+    environment = kernel_environment() if environment is None else dict(environment)
     # Absolute paths: nothing below depends on the working directory, which stays as it is
     # (the kernel gets its own, the notebook's folder, so notebooks can run in threads).
     path, target, executed = (
@@ -508,22 +516,21 @@ def run_notebook(
     start = time.perf_counter()
     try:
         try:
-            with kernel_environment():
-                papermill.execute_notebook(
-                    str(path),
-                    str(executed_partial),
-                    parameters=params,
-                    kernel_name=kernel_name,
-                    progress_bar=progress,
-                    # one write of the executed copy when the run ends (and papermill's
-                    # write of a failed run, with its traceback), instead of a write of
-                    # the whole notebook, figures included, before and after every cell
-                    request_save_on_cell_execute=False,
-                    config=_kernel_config(cpu_sink),
-                    # the kernel's working directory, without papermill's cwd=, which
-                    # changes the whole process's (a race between parallel notebooks)
-                    resources={"metadata": {"path": str(path.parent)}},
-                )
+            papermill.execute_notebook(
+                str(path),
+                str(executed_partial),
+                parameters=params,
+                kernel_name=kernel_name,
+                progress_bar=progress,
+                # one write of the executed copy when the run ends (and papermill's write
+                # of a failed run, with its traceback), instead of a write of the whole
+                # notebook, figures included, before and after every cell
+                request_save_on_cell_execute=False,
+                config=_kernel_config(cpu_sink, environment),
+                # the kernel's working directory, without papermill's cwd=, which changes
+                # the whole process's (a race between parallel notebooks)
+                resources={"metadata": {"path": str(path.parent)}},
+            )
         except Exception as error:  # a failing notebook must not stop the others
             record.error = _describe(error)
             failed = executed.parent / "failed" / executed.name
@@ -626,23 +633,6 @@ def kernel_processes(jobs, cores=None):
     return max(1, cores // max(1, int(jobs)))
 
 
-@contextlib.contextmanager
-def _environment_defaults(defaults):
-    """Set the variables of ``defaults`` that the environment lacks or has empty (which
-    their readers take as unset); put the environment back after."""
-    saved = {name: os.environ.get(name) for name in defaults}
-    added = [name for name, value in saved.items() if not (value or "").strip()]
-    os.environ.update({name: defaults[name] for name in added})
-    try:
-        yield
-    finally:
-        for name in added:
-            if saved[name] is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = saved[name]
-
-
 def run_notebooks(
     notebook_dir,
     names=None,
@@ -672,9 +662,10 @@ def run_notebooks(
     With ``jobs > 1`` that many notebooks run at once (each in its own kernel), without
     progress bars.
 
-    The kernels' environment, unless the caller set these: CI-size runs (``ci``) write
-    PNG figures only (`CI_FIGURE_FORMATS`), and the kernels' worker pools get their share
-    of the cores (``VSLIB_PROCESSES``: `kernel_processes` of the notebooks run at once).
+    The kernels' environment (`kernel_environment`), unless the caller set these: CI-size
+    runs (``ci``) write PNG figures only (`CI_FIGURE_FORMATS`), and the kernels' worker
+    pools get their share of the cores (``VSLIB_PROCESSES``: `kernel_processes` of the
+    notebooks run at once). This process's environment is left as it is.
     """
     notebooks = find_notebooks(notebook_dir, names)
     parameters = dict(parameters or {})
@@ -710,6 +701,11 @@ def run_notebooks(
     if ci:
         variable, value = CI_FIGURE_FORMATS
         defaults[variable] = value
+    environment = kernel_environment(defaults)
+    try:  # a bad value of the caller's fails here, not in the middle of a notebook
+        processes = default_processes(environment)
+    except VslibError as error:
+        raise RunnerError(str(error)) from None
 
     def one(index, path):
         known = declared[path]
@@ -728,7 +724,9 @@ def run_notebooks(
         _print(f"[{index}/{len(notebooks)}] {path.name} ({shown}) -> {target}/", stream=stream)
         if ignored:
             _print(f"    (it has no parameter {', '.join(ignored)})", stream=stream)
-        record = run_notebook(path, target, executed, params, progress=progress)
+        record = run_notebook(
+            path, target, executed, params, progress=progress, environment=environment
+        )
         if record.ok:
             _print(
                 f"    {path.name} done in {record.seconds:.1f} s{_cpu_words(record)}: "
@@ -748,27 +746,22 @@ def run_notebooks(
     # The runner never changes the working directory (run_notebook gives each kernel its
     # own); restore it anyway, should a notebook engine change it.
     cwd = os.getcwd()
+    if at_once > 1:
+        _print(
+            f"{at_once} notebooks at a time; the worker pools of each:"
+            f" {PROCESSES_VARIABLE}={processes}",
+            stream=stream,
+        )
     try:
-        with _environment_defaults(defaults):
-            try:  # a bad value of the caller's fails here, not in the middle of a notebook
-                processes = default_processes()
-            except VslibError as error:
-                raise RunnerError(str(error)) from None
-            if at_once > 1:
-                _print(
-                    f"{at_once} notebooks at a time; the worker pools of each:"
-                    f" {PROCESSES_VARIABLE}={processes}",
-                    stream=stream,
-                )
-            if jobs == 1:
-                records = [one(index, path) for index, path in enumerate(notebooks, 1)]
-            else:
-                with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
-                    futures = [
-                        pool.submit(_in_worker_thread, one, i, path)
-                        for i, path in enumerate(notebooks, 1)
-                    ]
-                    records = [future.result() for future in futures]
+        if jobs == 1:
+            records = [one(index, path) for index, path in enumerate(notebooks, 1)]
+        else:
+            with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
+                futures = [
+                    pool.submit(_in_worker_thread, one, i, path)
+                    for i, path in enumerate(notebooks, 1)
+                ]
+                records = [future.result() for future in futures]
     finally:
         os.chdir(cwd)
     failed = [record for record in records if not record.ok]
