@@ -421,6 +421,72 @@ def test_kernel_environment_fills_what_is_unset_and_leaves_this_process_alone(mo
     assert runner.kernel_environment(environ={})["OMP_NUM_THREADS"] == "1"
 
 
+def test_running_notebooks_leaves_this_process_environment_alone(tmp_path, monkeypatch):
+    """The mapping goes to the kernel manager (its ``kernel_env``); papermill, and what it
+    starts in this process, see this process's environment unchanged, during and after."""
+    import papermill
+
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    for name in ("VSLIB_PROCESSES", "VSLIB_FIGURE_FORMATS", *runner.KERNEL_THREAD_VARIABLES):
+        monkeypatch.delenv(name, raising=False)
+    (tmp_path / "notebooks").mkdir()
+    write_notebook(tmp_path / "notebooks" / "a.ipynb", [], stem="a")
+    (tmp_path / "ci.yaml").write_text("a: {}\n")
+    before = dict(os.environ)
+    seen = []
+
+    def fake_execute(*args, config=None, **kwargs):
+        seen.append((dict(os.environ), config.NotebookClient.kernel_manager_class.kernel_env))
+        raise RuntimeError("stand-in for a kernel")
+
+    monkeypatch.setattr(papermill, "execute_notebook", fake_execute)
+    options = {"ci": True, "ci_file": tmp_path / "ci.yaml", "output_dir": tmp_path / "out"}
+    (record,) = runner.run_notebooks(tmp_path / "notebooks", stream=io.StringIO(), **options)
+    assert "stand-in for a kernel" in record.error
+    ((during, kernel_env),) = seen
+    assert during == before and dict(os.environ) == before
+    assert kernel_env["MPLBACKEND"] == runner.INLINE_BACKEND
+    assert kernel_env["VSLIB_FIGURE_FORMATS"] == "png" and kernel_env["OMP_NUM_THREADS"] == "1"
+
+
+def test_the_manager_starts_the_kernel_with_its_mapping_unless_given_one(monkeypatch):
+    from jupyter_client.manager import AsyncKernelManager
+
+    calls = []
+
+    async def fake_start(self, **kw):
+        calls.append(kw.get("env"))
+
+    monkeypatch.setattr(AsyncKernelManager, "start_kernel", fake_start)
+    config = runner._kernel_config(environment={"A": "1"})
+    manager = config.NotebookClient.kernel_manager_class()
+    asyncio.run(manager.start_kernel())
+    asyncio.run(manager.start_kernel(env={"B": "2"}))
+    assert calls == [{"A": "1"}, {"B": "2"}]
+
+
+def test_the_printed_share_is_the_kernels_whatever_the_cores(tmp_path, monkeypatch):
+    """With four cores and two notebooks at a time, the line names the kernels' share, 2,
+    not this process's default, 4 (so the check does not hold only on two cores)."""
+    monkeypatch.delenv("VSLIB_PROCESSES", raising=False)
+    monkeypatch.setattr(runner, "available_cores", lambda: 4)
+    monkeypatch.setattr("vslib.processes.available_cores", lambda: 4)
+    (tmp_path / "notebooks").mkdir()
+    for stem in ("a", "b"):
+        write_notebook(tmp_path / "notebooks" / f"{stem}.ipynb", [], stem=stem)
+    seen = []
+
+    def fake_run(path, target, executed, parameters, progress=False, environment=None):
+        seen.append(environment["VSLIB_PROCESSES"])
+        return runner.NotebookRun(name=path.name, target=target, seconds=0.0)
+
+    monkeypatch.setattr(runner, "run_notebook", fake_run)
+    stream = io.StringIO()
+    runner.run_notebooks(tmp_path / "notebooks", jobs=2, output_dir=tmp_path, stream=stream)
+    assert seen == ["2", "2"]
+    assert "the worker pools of each: VSLIB_PROCESSES=2" in stream.getvalue()
+
+
 def test_one_notebook_with_two_slots_gets_every_core(tmp_path, monkeypatch):
     """The share is over the notebooks that run at once: ``-j 2`` with one notebook gives
     its kernel all the cores (here through a stand-in for the kernel run)."""

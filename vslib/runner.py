@@ -233,7 +233,7 @@ def inspect_parameters(path) -> dict[str, object]:
         raise RunnerError(f"cannot read the parameters of {path}: {_describe(error)}") from error
 
 
-#: What CI-size runs (``--ci``) put in the environment unless it is set: PNG figures only
+#: What CI-size runs (``--ci``) put in the kernels' environment unless set: PNG figures only
 #: (`vslib.figures.FIGURE_FORMATS_VARIABLE`).
 CI_FIGURE_FORMATS = ("VSLIB_FIGURE_FORMATS", "png")
 #: Thread counts of the numeric libraries, 1 in the kernels unless already set.
@@ -491,7 +491,9 @@ def run_notebook(
     kernel_name : str
         The kernelspec.
     environment : mapping, optional
-        The kernel's environment; default `kernel_environment` of this process's.
+        The kernel's whole environment, used as it is (make it with `kernel_environment`
+        to keep the inline backend and the thread counts); default `kernel_environment`
+        of this process's.
     """
     papermill = _require_extra()
     environment = kernel_environment() if environment is None else dict(environment)
