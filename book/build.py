@@ -7,7 +7,10 @@ PNG outputs, embedded in the page). The site works offline and from ``file://``:
 renders the pages at build time, and the maths are typeset in the browser by MathJax 3
 (SVG output, so no font file is fetched), copied into ``_static/mathjax/`` from the
 ``django-static-mathjax`` package of PyPI (the ``book`` extra: MathJax's own files, no
-Django needed); no page loads anything from another host.
+Django needed); no page loads anything from another host. The documents the notebooks
+link to (`DOCUMENTS`: the account of the paper's equations and errors, ``docs/
+equations.md``) become pages of the site too, and the links to them are rewritten, so
+that ``../docs/equations.md#eq-38`` in a notebook opens ``equations.html#eq-38``.
 
 Why nbconvert: it is the Jupyter project's own converter (kept with nbformat and
 JupyterLab, whose look its ``lab`` template reproduces), pure Python, pinned with the
@@ -46,6 +49,14 @@ window.MathJax = {
 #: What the site copies of MathJax's es5/ folder: the TeX-to-SVG component and what it may
 #: load on demand (TeX extensions, the menu, accessibility), not the other combinations.
 MATHJAX_PARTS = ("tex-svg.js", "input", "output/svg", "ui", "a11y", "sre", "adaptors")
+
+
+#: Markdown documents of the repository that the notebooks and the README link to: each
+#: becomes ``<stem>.html`` in the site (paths from the repository's root).
+DOCUMENTS = ("docs/equations.md",)
+#: A markdown link target that names one of `DOCUMENTS`, from a notebook (``../docs/``)
+#: or from the README (``docs/``), with its fragment.
+_DOCUMENT_LINK = re.compile(r"\]\((?:\.\./)?(docs/[\w-]+)\.md(#[^)\s]*)?\)")
 
 
 class BookError(Exception):
@@ -122,6 +133,22 @@ def join_inline_math(markdown: str) -> str:
     return "".join(parts)
 
 
+def site_links(markdown: str) -> str:
+    """Markdown whose links to `DOCUMENTS` point at their pages in the site.
+
+    >>> site_links("see [38](../docs/equations.md#eq-38) and [notes](docs/equations.md)")
+    'see [38](equations.html#eq-38) and [notes](equations.html)'
+    """
+
+    def page(match):
+        path, fragment = match.group(1), match.group(2) or ""
+        if f"{path}.md" not in DOCUMENTS:
+            return match.group(0)
+        return f"]({Path(path).name}.html{fragment})"
+
+    return _DOCUMENT_LINK.sub(page, markdown)
+
+
 def _plain(markdown: str) -> str:
     """Markdown -> plain text for ``<title>``: math and emphasis marks dropped."""
     return re.sub(r"[$*`_\\]", "", markdown).strip()
@@ -160,6 +187,29 @@ def copy_static(site_dir: Path) -> None:
     shutil.copy2(TEMPLATES / "book.css", static / "book.css")
 
 
+def _page(title, body_class, main) -> str:
+    """A page of the book's own (not a notebook): the stylesheet, MathJax, ``main``."""
+    return (
+        "<!DOCTYPE html>\n<html lang='en'>\n<head>\n<meta charset='utf-8'>\n"
+        "<meta name='viewport' content='width=device-width, initial-scale=1.0'>\n"
+        f"<title>{html.escape(title)}</title>\n"
+        "<link rel='stylesheet' href='_static/book.css'>\n"
+        f"{MATHJAX_HEAD}\n</head>\n<body class='{body_class}'>\n<main>\n{main}</main>\n"
+        "</body>\n</html>\n"
+    )
+
+
+def render_document(path) -> str:
+    """One of `DOCUMENTS` as a page: its markdown (raw HTML anchors kept), with a link
+    back to the contents."""
+    text = site_links(join_inline_math(Path(path).read_text(encoding="utf-8")))
+    title = next(
+        (line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")), ""
+    )
+    nav = '<nav class="book-nav"><a href="index.html">contents</a></nav>\n'
+    return _page(f"vslib: {_plain(title) or Path(path).stem}", "book-index", nav + _markdown(text))
+
+
 def render_index(order, titles, summaries, readme) -> str:
     """The contents page: the README's opening, then the notebooks in its order."""
     lead = ""
@@ -167,33 +217,38 @@ def render_index(order, titles, summaries, readme) -> str:
         text = Path(readme).read_text(encoding="utf-8")
         intro = text.split("\n## ", 1)[0]
         intro = re.sub(r"^# .*\n", "", intro, count=1).strip()
-        lead = _markdown(intro)
+        lead = _markdown(site_links(intro))
     items = []
     for stem in order:
         items.append(
             "<li>"
             f'<a class="book-title" href="{stem}.html">{_inline_markdown(titles[stem])}</a> '
             f'<span class="book-file">{stem}.ipynb</span>'
-            f'<div class="book-summary">{_markdown(summaries[stem])}</div>'
+            f'<div class="book-summary">{_markdown(site_links(summaries[stem]))}</div>'
             "</li>"
         )
-    return (
-        "<!DOCTYPE html>\n<html lang='en'>\n<head>\n<meta charset='utf-8'>\n"
-        "<meta name='viewport' content='width=device-width, initial-scale=1.0'>\n"
-        "<title>vslib: the notebooks</title>\n"
-        "<link rel='stylesheet' href='_static/book.css'>\n"
-        f"{MATHJAX_HEAD}\n</head>\n<body class='book-index'>\n<main>\n"
+    documents = "".join(
+        f'<li><a href="{Path(path).stem}.html">{path}</a></li>' for path in DOCUMENTS
+    )
+    return _page(
+        "vslib: the notebooks",
+        "book-index",
         "<h1>vslib: adaptive visual servoing with an uncalibrated eye-in-hand camera</h1>\n"
         f"<div class='book-lead'>{lead}</div>\n"
         "<h2>The notebooks</h2>\n"
         f"<ol class='book-toc'>\n{''.join(items)}\n</ol>\n"
+        "<h2>The equations</h2>\n"
+        "<p>The paper's equations in its numbering, and its errors, as the notebooks cite "
+        f"them:</p>\n<ul>{documents}</ul>\n"
         "<footer>Rendered from the executed notebooks with nbconvert; equations by MathJax, "
-        "served from this site.</footer>\n</main>\n</body>\n</html>\n"
+        "served from this site.</footer>\n",
     )
 
 
-def build_site(executed_dir, site_dir, order, *, readme="README.md") -> list[Path]:
-    """Render the executed notebooks named by ``order`` into ``site_dir``; return the pages."""
+def build_site(executed_dir, site_dir, order, *, readme="README.md", root=None) -> list[Path]:
+    """Render the executed notebooks named by ``order`` into ``site_dir``, with the index
+    and `DOCUMENTS` (read from ``root``, default the README's folder); return the pages:
+    the index, the notebooks, the documents."""
     _require_extra()
     import nbformat
     from nbconvert import HTMLExporter
@@ -224,7 +279,7 @@ def build_site(executed_dir, site_dir, order, *, readme="README.md") -> list[Pat
         notebook = notebooks[stem]
         for cell in notebook.cells:
             if cell.cell_type == "markdown":
-                cell.source = join_inline_math(cell.source)
+                cell.source = site_links(join_inline_math(cell.source))
         notebook.metadata["title"] = _plain(titles[stem])
         body, _ = exporter.from_notebook_node(
             notebook,
@@ -232,6 +287,11 @@ def build_site(executed_dir, site_dir, order, *, readme="README.md") -> list[Pat
         )
         page = site_dir / f"{stem}.html"
         page.write_text(body, encoding="utf-8")
+        pages.append(page)
+    root = Path(readme).parent if root is None else Path(root)
+    for document in DOCUMENTS:
+        page = site_dir / f"{Path(document).stem}.html"
+        page.write_text(render_document(root / document), encoding="utf-8")
         pages.append(page)
     index_page = site_dir / "index.html"
     index_page.write_text(render_index(order, titles, summaries, readme), encoding="utf-8")

@@ -4,9 +4,10 @@
 opens ``index.html`` and every page from ``file://``, as a reader would, and reports per
 page: images that did not load (natural width 0), equations left as raw TeX (``$`` in
 the visible text of the prose) or that MathJax could not typeset, JavaScript errors
-(console errors, uncaught exceptions, failed requests) and any request to another host
-(the site must work offline). It saves a screenshot of the top of each page and of its
-first figure into ``<site>/screenshots/``.
+(console errors, uncaught exceptions, failed requests), any request to another host
+(the site must work offline) and links within the site that lead nowhere (a missing file,
+or a ``#fragment`` that no element of the target has as its ``id``). It saves a
+screenshot of the top of each page and of its first figure into ``<site>/screenshots/``.
 
 Chromium is the system's (Debian: ``apt-get install chromium``), driven by playwright
 with ``executable_path``; playwright's own browser download is never used.
@@ -15,10 +16,14 @@ with ``executable_path``; playwright's own browser download is never used.
 from __future__ import annotations
 
 import argparse
+import functools
 import shutil
 import sys
 from dataclasses import dataclass, field
+from html.parser import HTMLParser
 from pathlib import Path
+from urllib.parse import unquote, urlsplit
+from urllib.request import url2pathname
 
 #: Flags for a headless Chromium in a container, without any network of its own.
 CHROMIUM_ARGS = [
@@ -58,6 +63,7 @@ class PageReport:
     js_errors: list[str] = field(default_factory=list)
     external_requests: list[str] = field(default_factory=list)
     screenshots: list[Path] = field(default_factory=list)
+    broken_links: list[str] = field(default_factory=list)
 
     @property
     def problems(self) -> list[str]:
@@ -72,6 +78,8 @@ class PageReport:
             found.append(f"JavaScript errors: {self.js_errors[:3]}")
         if self.external_requests:
             found.append(f"requests to other hosts: {self.external_requests[:3]}")
+        if self.broken_links:
+            found.append(f"links that lead nowhere: {self.broken_links[:3]}")
         return found
 
 
@@ -91,6 +99,42 @@ def _raw_tex(text: str) -> list[str]:
         snippets.append(" ".join(text[max(0, index - 40) : index + 40].split()))
         start = index + 1
     return snippets
+
+
+class _Ids(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.ids = set()
+
+    def handle_starttag(self, tag, attrs):
+        self.ids.update(value for name, value in attrs if name in ("id", "name") and value)
+
+
+@functools.cache
+def _element_ids(path: Path) -> frozenset[str]:
+    """The ``id`` (and ``name``) attributes of the HTML file ``path``."""
+    parser = _Ids()
+    parser.feed(path.read_text(encoding="utf-8", errors="replace"))
+    return frozenset(parser.ids)
+
+
+def broken_links(hrefs) -> list[str]:
+    """Those of the absolute ``hrefs`` (``file:`` URLs; other schemes are not followed)
+    whose file does not exist, or whose fragment is no ``id`` in it."""
+    broken = []
+    for href in hrefs:
+        parts = urlsplit(href)
+        if parts.scheme != "file":
+            continue
+        target = Path(url2pathname(parts.path))
+        if not target.is_file():
+            broken.append(href)
+        elif parts.fragment:
+            # as a browser does: the fragment as it is, then percent-decoded
+            ids = _element_ids(target)
+            if parts.fragment not in ids and unquote(parts.fragment) not in ids:
+                broken.append(href)
+    return broken
 
 
 def check_page(browser, path: Path, screenshots: Path | None) -> PageReport:
@@ -120,6 +164,8 @@ def check_page(browser, path: Path, screenshots: Path | None) -> PageReport:
         report.images = len(images)
         report.broken_images = [label for width, label in images if not width]
         report.raw_tex = _raw_tex(page.evaluate(PROSE_TEXT))
+        hrefs = page.evaluate("() => Array.from(document.querySelectorAll('a[href]'), a => a.href)")
+        report.broken_links = broken_links(hrefs)
         if screenshots is not None:
             screenshots.mkdir(parents=True, exist_ok=True)
             top = screenshots / f"{path.stem}.png"

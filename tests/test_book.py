@@ -14,6 +14,7 @@ import importlib.util
 import os
 import re
 import sys
+from pathlib import Path
 
 import pytest
 from notebook_runs import REPO_ROOT, ci_runs, output_base
@@ -68,12 +69,16 @@ def site(request, tmp_path_factory):
 
 def test_index_lists_the_notebooks_in_readme_order(site):
     index = (site["pages"][0]).read_text(encoding="utf-8")
-    links = re.findall(r'href="([\w-]+)\.html"', index)
+    contents = index.split("<ol class='book-toc'>", 1)[1].split("</ol>", 1)[0]
+    links = re.findall(r'href="([\w-]+)\.html"', contents)
     assert links == site["order"]
     readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
     positions = [readme.index(f"{stem}.ipynb") for stem in site["order"]]
     assert positions == sorted(positions)
-    assert set(site["reports"]) == {"index.html", *(f"{s}.html" for s in site["order"])}
+    documents = {f"{Path(d).stem}.html" for d in build.DOCUMENTS}
+    assert set(site["reports"]) == {"index.html", *(f"{s}.html" for s in site["order"]), *documents}
+    for document in documents:  # the index links to the equations too
+        assert f'href="{document}"' in index
 
 
 def test_every_image_loaded(site):
@@ -99,6 +104,15 @@ def test_no_javascript_error_and_nothing_from_other_hosts(site):
     for page in site["pages"]:
         html = page.read_text(encoding="utf-8")
         assert not re.search(r"<(script|link)[^>]+(src|href)=[\"']?(https?:)?//", html), page
+
+
+def test_every_link_within_the_site_leads_somewhere(site):
+    """Links to the equations (``equations.html#eq-38``, rewritten from the notebooks'
+    ``../docs/equations.md#eq-38``), heading anchors and the page navigation."""
+    broken = {name: r.broken_links for name, r in site["reports"].items() if r.broken_links}
+    assert not broken, f"links that lead nowhere: {broken}"
+    equations = (site["pages"][0].parent / "01_one_point.html").read_text(encoding="utf-8")
+    assert 'href="equations.html#eq-38"' in equations and 'href="../docs/' not in equations
 
 
 def test_screenshots_saved(site):

@@ -4,7 +4,7 @@ Split by concern: `vslib.plant_pybullet.sensing` (sensing models),
 `vslib.plant_pybullet.scene` (the rendered scene) and `vslib.plant_pybullet.plant` (the
 plant behind the sampled loop of `vslib.simulate`, and `simulate_pybullet`).
 
-The exact ODE plant of `vslib.simulate` proves the theory; this module puts the same
+The exact ODE plant of `vslib.simulate` is the model the theory assumes; this module puts the same
 controller (38)/(46) where a real robot would put it:
 
 * **the plant** is pybullet (Featherstone dynamics, semi-implicit Euler at a 1 kHz

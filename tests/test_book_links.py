@@ -1,0 +1,103 @@
+"""The book's links and blurbs, from the sources (no browser, no notebook run).
+
+tests/test_book.py opens the built site in Chromium; these check what it is built from:
+every link of a notebook or of the README to a document of the repository names one that
+the site renders (`book.build.DOCUMENTS`) and an anchor that exists there, and each
+notebook's first paragraph, the blurb of the index, reads as a sentence.
+"""
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((REPO_ROOT / "notebooks").glob("*.ipynb"))
+
+
+def load_book_module(name):
+    spec = importlib.util.spec_from_file_location(
+        f"book_links_{name}", REPO_ROOT / "book" / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look themselves up there
+    spec.loader.exec_module(module)
+    return module
+
+
+build = load_book_module("build")
+check = load_book_module("check")
+
+#: A markdown link to a markdown file of the repository: ``](path.md#fragment)``.
+MD_LINK = re.compile(r"\]\(([^)\s#]+\.md)(#[^)\s]*)?\)")
+
+
+def anchors(path):
+    """The ``<a id=...>`` anchors and heading ids a markdown document offers."""
+    text = path.read_text(encoding="utf-8")
+    return set(re.findall(r"""<a\s+(?:id|name)=["']([^"']+)["']""", text))
+
+
+def markdown_sources():
+    """``(label, folder, markdown)`` of every markdown cell and of the README."""
+    for path in NOTEBOOKS:
+        notebook = nbformat.read(path, as_version=4)
+        for index, cell in enumerate(notebook.cells):
+            if cell.cell_type == "markdown":
+                yield f"{path.name} cell {index}", path.parent, cell.source
+    yield "README.md", REPO_ROOT, (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+
+
+def test_every_link_to_a_document_is_rendered_and_its_anchor_exists():
+    rendered = {(REPO_ROOT / document).resolve() for document in build.DOCUMENTS}
+    seen = 0
+    for label, folder, markdown in markdown_sources():
+        for target, fragment in MD_LINK.findall(markdown):
+            path = (folder / target).resolve()
+            if path == (REPO_ROOT / "README.md").resolve():
+                continue
+            seen += 1
+            assert path in rendered, f"{label}: {target} is not a page of the book (DOCUMENTS)"
+            if fragment:
+                assert fragment[1:] in anchors(path), f"{label}: no anchor {fragment} in {target}"
+            # and the site's copy of the link leads to the document's page
+            assert build.site_links(f"]({target}{fragment})") == f"]({path.stem}.html{fragment})"
+    assert seen > 50, seen  # the notebooks cite the equations throughout
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_the_index_blurb_is_a_whole_paragraph(path):
+    """The index shows a notebook's first paragraph: it must not end in the middle of a
+    thought ("...would put it:" before a list the index leaves out)."""
+    title, blurb = build.describe(nbformat.read(path, as_version=4))
+    assert title and blurb, path.name
+    assert re.search(r"[.!?)]$", blurb.strip()), f"{path.name}: the blurb ends {blurb[-40:]!r}"
+
+
+def test_site_links_leave_other_links_alone():
+    text = "[a](../docs/equations.md#eq-9) [b](notes.md) [c](https://x.org/docs/y.md) [d](#x)"
+    assert build.site_links(text) == (
+        "[a](equations.html#eq-9) [b](notes.md) [c](https://x.org/docs/y.md) [d](#x)"
+    )
+
+
+def test_broken_links_are_found_as_a_browser_resolves_them(tmp_path):
+    page = tmp_path / "a.html"
+    page.write_text(
+        '<h2 id="Eq.-(15):-the-Pl%C3%BCcker-like-vector">x</h2><p id="it\'s">y</p>'
+        '<a name="old-style"></a>',
+        encoding="utf-8",
+    )
+    base = page.as_uri()
+    good = [
+        base,
+        f"{base}#Eq.-(15):-the-Pl%C3%BCcker-like-vector",  # the id as it is written
+        f"{base}#it's",
+        f"{base}#old-style",
+        "https://example.org/not/followed",
+    ]
+    bad = [f"{base}#missing", (tmp_path / "b.html").as_uri(), f"{tmp_path.as_uri()}/b.html#x"]
+    assert check.broken_links(good + bad) == bad
