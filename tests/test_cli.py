@@ -215,12 +215,72 @@ def test_atomic_directory_keeps_the_old_folder_on_failure(tmp_path):
 def test_atomic_directory_replaces_the_whole_folder_on_success(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
+    (target / "summary.json").write_text("old", encoding="utf-8")  # an earlier output
     (target / "old_only.txt").write_text("old", encoding="utf-8")
     with atomic_directory(target) as partial:
         (partial / "summary.json").write_text("new", encoding="utf-8")
-        assert not (target / "summary.json").exists()  # nothing shows before the end
+        assert snapshot(target)["summary.json"] == b"old"  # nothing shows before the end
     assert snapshot(target) == {"summary.json": b"new"}  # no mix of old and new files
     assert leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+@pytest.mark.parametrize("kind", ["folder of other files", "file", "current folder"])
+def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypatch, command, kind):
+    """``--out`` replaces its folder whole, so a file, or a folder that holds files but no
+    summary.json (a folder vslib did not write), is refused before anything runs."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("mine", encoding="utf-8")
+    target = {"folder of other files": mine, "file": mine / "thesis.tex", "current folder": "."}
+    monkeypatch.chdir(mine)
+    before = snapshot(mine)
+    spec = REPO_ROOT / "data" / "sweeps" / "one_point.yaml"
+    argv = {
+        "run": ["run", str(ONE_POINT), "--duration", "0.1"],
+        "sweep": ["sweep", str(spec), "--runs", "2", "--scheduler", "synchronous"],
+    }[command]
+    code = cli.main([*argv, "--out", str(target[kind])])
+    out, err = capsys.readouterr()
+    assert code == cli.EXIT_BAD_INPUT, err
+    assert err.startswith(f"vslib {command}: error: --out:") and "Traceback" not in err
+    assert ("is a file" if kind == "file" else "thesis.tex") in err
+    assert snapshot(mine) == before and out == ""
+
+
+def test_out_replaces_an_earlier_output_and_an_empty_folder(tmp_path, capsys):
+    for prepare in ("empty", "earlier output"):
+        out_dir = tmp_path / prepare.replace(" ", "_")
+        out_dir.mkdir()
+        argv = ["run", str(ONE_POINT), "--duration", "0.1", "--out", str(out_dir)]
+        assert cli.main(argv) == cli.EXIT_OK, capsys.readouterr().err
+        if prepare == "earlier output":
+            assert cli.main(argv) == cli.EXIT_OK, capsys.readouterr().err
+        assert (out_dir / "summary.json").is_file()
+    assert leftovers(tmp_path) == []
+
+
+def test_a_missing_extra_exits_2_with_the_install_hint(monkeypatch, capsys):
+    import builtins
+
+    import vslib.urdf
+    from vslib.errors import MissingExtraError
+
+    real_import = builtins.__import__
+
+    def no_pybullet(name, *args, **kwargs):
+        if name == "pybullet":
+            raise ImportError("No module named 'pybullet'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.delitem(sys.modules, "pybullet", raising=False)
+    monkeypatch.setattr(builtins, "__import__", no_pybullet)
+    with pytest.raises(MissingExtraError, match=r"pip install -e '\.\[pybullet\]'"):
+        vslib.urdf.import_pybullet()
+    code = cli.main(["run", str(ONE_POINT), "--mode", "pybullet", "--duration", "0.1"])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_BAD_INPUT
+    assert "pybullet is not installed" in err and "Traceback" not in err
 
 
 def test_atomic_directory_creates_a_missing_target(tmp_path):

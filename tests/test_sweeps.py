@@ -523,6 +523,15 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     argv = ["sweep", str(good), "--runs", "0", "--scheduler", "synchronous"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT
     assert "runs: must be an integer" in capsys.readouterr().err
+    # a misspelled scheduler is no address (Dask's own ValueError, before: a traceback)
+    argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronus", "--no-progress"]
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "scheduler: 'synchronus' is not an address" in err and "'synchronous'" in err
+    # --workers is for the embedded cluster only
+    argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronous", "--workers", "2"]
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    assert "--workers: only for the embedded cluster" in capsys.readouterr().err
 
 
 def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):

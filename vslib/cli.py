@@ -14,11 +14,13 @@ and sets ``func``, the function that runs it and returns the exit code:
   notebooks of a checkout through papermill (``make figures``).
 
 Exit codes: 0 success (``run``: the run completed, converged or not); 1 a notebook
-failed; 2 bad input (a `VslibError` raised before anything ran: a bad file, key, mode or
-duration); 3 ``run``: the run stopped before its duration with a status of
-`vslib.simulate.STOP_STATUSES` (left the image, non-finite state, ...). ``sweep``: 0 when
-every task finished (whatever the runs' statuses: see the table), 2 for a bad spec,
-experiment, count or scheduler address.
+failed; 2 bad input (a `VslibError` raised before anything ran: a bad file, key, mode,
+duration or output folder, or a missing extra, `MissingExtraError`); 3 ``run``: the run
+stopped before its duration with a status of `vslib.simulate.STOP_STATUSES` (left the
+image, non-finite state, ...). ``sweep``: 0 when every task finished (whatever the runs'
+statuses: see the table), 2 for a bad spec, experiment, count, output folder or scheduler
+address. ``--out`` must be a new or empty folder, or one that vslib wrote (it holds a
+``summary.json``): the output replaces it whole (`vslib.outputs.check_output_folder`).
 """
 
 from __future__ import annotations
@@ -30,9 +32,9 @@ import time
 
 from . import runner, sweeps
 from .config import load_config
-from .errors import VslibError
+from .errors import ConfigError, VslibError
 from .experiments import build_system
-from .outputs import RUN_MODES, describe_run, run_experiment
+from .outputs import RUN_MODES, check_output_folder, describe_run, run_experiment
 
 __all__ = ["main", "build_parser"]
 
@@ -40,6 +42,11 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_STOPPED = 3
+#: The help of ``--out`` (``run`` and ``sweep``).
+OUT_HELP = (
+    "output folder, replaced whole when the run finished: a new or empty folder, or one "
+    "that vslib wrote (default: print only)"
+)
 #: A run longer than this (wall seconds) prints that it is still running.
 PROGRESS_AFTER_S = 3.0
 
@@ -49,8 +56,8 @@ def add_check(subparsers) -> None:
     parser = subparsers.add_parser(
         "check",
         help="validate experiment files and print what they would run",
-        description="Validate each file (exit 2 at the first problem, naming the file and "
-        "the key) and print the experiment each would run.",
+        description="Validate each file and print the experiment it would run, or its "
+        "first problem, naming the file and the key; exit 2 if any file has one.",
     )
     parser.add_argument("configs", nargs="+", metavar="CONFIG", help="experiment YAML files")
     parser.set_defaults(func=check)
@@ -88,7 +95,7 @@ def add_run(subparsers) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="simulated seconds (default the file's)"
     )
-    parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
+    parser.add_argument("--out", metavar="DIR", help=OUT_HELP)
     parser.add_argument("--seed", type=int, default=0, help="seed of the pybullet pixel noise")
     parser.set_defaults(func=run)
 
@@ -109,6 +116,8 @@ def _still_running(label):
 
 def run(args) -> int:
     """Run ``vslib run``; see `add_run`."""
+    if args.out is not None:  # before the run, naming the option
+        check_output_folder(args.out, "--out")
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
         outcome = run_experiment(args.config, args.mode, args.duration, args.out, args.seed)
@@ -144,7 +153,7 @@ def add_sweep(subparsers) -> None:
         help="address of an existing Dask scheduler (tcp://host:port); 'synchronous' runs "
         "the chunks in this process; default an embedded LocalCluster (--workers)",
     )
-    parser.add_argument("--out", metavar="DIR", help="output folder (default: print only)")
+    parser.add_argument("--out", metavar="DIR", help=OUT_HELP)
     parser.add_argument(
         "--workers",
         type=int,
@@ -169,6 +178,13 @@ def add_sweep(subparsers) -> None:
 
 def sweep(args) -> int:
     """Run ``vslib sweep``; see `add_sweep`."""
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError(
+            "--workers: only for the embedded cluster, not with --scheduler (a scheduler's"
+            " own workers run the chunks)"
+        )
+    if args.out is not None:
+        check_output_folder(args.out, "--out")
     result = sweeps.run_sweep(
         args.spec,
         runs=args.runs,

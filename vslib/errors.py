@@ -14,6 +14,7 @@ __all__ = [
     "SingularEstimateError",
     "DegenerateLineError",
     "SimulationInputError",
+    "MissingExtraError",
 ]
 
 
@@ -54,3 +55,8 @@ class DegenerateLineError(VslibError, ValueError):
 class SimulationInputError(VslibError, ValueError):
     """A simulator was asked for something it cannot run: an unknown mode, a duration
     that is not positive, more samples than the simulator's bound."""
+
+
+class MissingExtraError(VslibError, ImportError):
+    """An optional package is not installed; the message names the extra that has it
+    and how to install it (``vslib run`` and ``vslib sweep`` exit 2 with it)."""

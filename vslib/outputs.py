@@ -47,6 +47,7 @@ __all__ = [
     "SummaryError",
     "atomic_directory",
     "check_notebook_parameters",
+    "check_output_folder",
     "describe_run",
     "require_completed",
     "run_experiment",
@@ -56,16 +57,69 @@ __all__ = [
 
 #: Modes of ``vslib run``: the exact plant, continuous or sampled, and the pybullet plant.
 RUN_MODES = (*MODES, "pybullet")
+#: The file name of a notebook's one summary inside its ``output_dir``. The notebook
+#: runner (`vslib.runner`, its ``SUMMARY_NAME``) moves this file to
+#: ``<target>/summaries/<notebook>.json``; ``make figures`` keeps it as
+#: ``figures/summaries/<notebook>.json``. It is also the summary of a ``vslib run`` or
+#: ``vslib sweep`` folder, and marks a folder that vslib wrote (`check_output_folder`).
+SUMMARY_FILE = "summary.json"
+
+
+def check_output_folder(target, key="out"):
+    """Refuse an output folder whose replacement would lose files that are not vslib's.
+
+    An output folder is replaced whole (`atomic_directory`), so ``target`` must be new, an
+    empty folder, or a folder that vslib wrote before (it holds a ``summary.json``).
+
+    Parameters
+    ----------
+    target : str or Path
+    key : str
+        The name the error gives the value (``"--out"`` for the command line).
+
+    Returns
+    -------
+    Path
+        ``target``, resolved.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``key``, for a file, or for a folder with other contents.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     _ = (Path(folder) / "thesis.tex").write_text("mine")
+    ...     check_output_folder(folder)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    vslib.errors.ConfigError: out: ... is a folder with other files (thesis.tex) ...
+    """
+    target = Path(target).resolve()
+    if target.exists() and not target.is_dir():
+        raise ConfigError(f"{key}: {target} is a file, not a folder")
+    if target.is_dir() and not (target / SUMMARY_FILE).is_file():
+        contents = sorted(path.name for path in target.iterdir())
+        if contents:
+            shown = ", ".join(contents[:3]) + (", ..." if len(contents) > 3 else "")
+            raise ConfigError(
+                f"{key}: {target} is a folder with other files ({shown}) and no "
+                f"{SUMMARY_FILE}: the output replaces its folder whole; give a new or an "
+                "empty folder, or one that vslib wrote"
+            )
+    return target
 
 
 @contextlib.contextmanager
-def atomic_directory(target):
+def atomic_directory(target, key="out"):
     """A temporary folder beside ``target`` that replaces ``target`` on a clean exit.
 
     On an exception the temporary folder is removed and ``target`` is left as it was.
-    The swap is two renames on one file system; the old folder is removed last.
+    The swap is two renames on one file system; the old folder is removed last. The
+    target is checked first (`check_output_folder`): a file, or a folder with files that
+    vslib did not write, is refused, naming ``key``.
     """
-    target = Path(target).resolve()
+    target = check_output_folder(target, key)
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
     try:
@@ -155,7 +209,8 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     duration : float, optional
         Simulated time (s); default the configuration's for the mode.
     out_dir : str or Path, optional
-        Where ``summary.json``, ``arrays.npz`` and the figures go; nothing is written
+        Where ``summary.json``, ``arrays.npz`` and the figures go, replacing the folder
+        (new, empty, or an earlier output: `check_output_folder`); nothing is written
         when None.
     seed : int
         Seed of the pybullet plant's pixel noise.
@@ -167,7 +222,8 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     Raises
     ------
     VslibError
-        For bad input (the configuration, the mode, the duration), before anything runs.
+        For bad input (the configuration, the mode, the duration, the output folder),
+        before anything runs.
     """
     if mode not in RUN_MODES:
         raise SimulationInputError(f"mode: must be one of {', '.join(RUN_MODES)}; got {mode!r}")
@@ -178,6 +234,8 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
         system = system.with_gains(config.sampled.gain_scale)
     if duration is not None:
         check_run_length(duration, config.sampling_period, key="--duration")
+    if out_dir is not None:
+        check_output_folder(out_dir, "out_dir")
     if mode == "pybullet":
         result = simulate_pybullet(
             system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
@@ -187,7 +245,7 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     summary = summarize(system, result)
     summary["config"] = str(getattr(config, "source", "")) or None
     if out_dir is not None:
-        with atomic_directory(out_dir) as partial:
+        with atomic_directory(out_dir, "out_dir") as partial:
             result.save(partial, summary=summary)
             _figures(system, result, partial)
     return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)
@@ -260,11 +318,6 @@ def require_completed(result, expect_stop=False, what="the run"):
 
 
 # -- the one summary of a notebook ----------------------------------------------------
-#: The file name of a notebook's one summary inside its ``output_dir``. The notebook
-#: runner (`vslib.runner`, its ``SUMMARY_NAME``) moves this file to
-#: ``<target>/summaries/<notebook>.json``; ``make figures`` keeps it as
-#: ``figures/summaries/<notebook>.json``.
-SUMMARY_FILE = "summary.json"
 #: Names a run folder may not take: the summary, the runner's own folders.
 _RESERVED_RUN_NAMES = {SUMMARY_FILE, "summaries", ".manifests"}
 _JSON_TYPES = (str, int, float, bool, type(None))

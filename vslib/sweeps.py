@@ -105,10 +105,10 @@ from .config import (
     read_yaml,
     validate_config,
 )
-from .errors import ConfigError, SingularEstimateError, VslibError
+from .errors import ConfigError, MissingExtraError, SingularEstimateError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
-from .outputs import atomic_directory, write_summary
+from .outputs import atomic_directory, check_output_folder, write_summary
 from .processes import resolve_processes
 from .simulate import STATUSES, check_start
 from .systems import LineServoSystem
@@ -807,7 +807,7 @@ def _chunks(runs, size):
 
 def _missing(error):
     """The error for a missing optional package (the ``sweeps`` extra)."""
-    return VslibError(
+    return MissingExtraError(
         f"vslib.sweeps needs {error.name or 'an optional package'}: install the sweeps extra"
         " (pip install -e '.[sweeps]'; make installs it)"
     )
@@ -869,6 +869,11 @@ def _open_client(scheduler, workers):
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
+        except ValueError as error:  # not an address at all ("synchronus")
+            raise ConfigError(
+                f"scheduler: {scheduler!r} is not an address ({error}): give a scheduler's"
+                f" address, tcp://host:port, or {SYNCHRONOUS!r}"
+            ) from None
         except (OSError, TimeoutError) as error:
             raise ConfigError(f"scheduler: cannot connect to {scheduler!r}: {error}") from None
         try:
@@ -928,7 +933,8 @@ def run_sweep(
     out : str or Path, optional
         Output folder: ``results.parquet``, ``sweep.yaml``, ``experiment.yaml`` and
         ``summary.json``, moved into place when all are written
-        (`vslib.outputs.atomic_directory`).
+        (`vslib.outputs.atomic_directory`), replacing the folder: it must be new, empty
+        or an earlier output (`vslib.outputs.check_output_folder`, checked first).
     progress : bool
         A progress bar of the runs done (tqdm, on stderr).
     client : distributed.Client or "synchronous", optional
@@ -969,6 +975,8 @@ def run_sweep(
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
+    if out is not None:
+        check_output_folder(out, "out")
     if overrides:
         raw = {**spec.model_dump(), **dict(overrides)}
         spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import MissingExtraError
+
 __all__ = ["dh_to_urdf", "physical_inertia", "write_urdf", "load_torque_controlled"]
 
 _COLOURS = ("0.85 0.45 0.1 1", "0.2 0.4 0.8 1", "0.3 0.7 0.3 1")
@@ -265,8 +267,8 @@ def import_pybullet():
 
     Raises
     ------
-    ImportError
-        With the install hint, when pybullet is not installed.
+    MissingExtraError
+        (an ImportError) With the install hint, when pybullet is not installed.
     """
     if "pybullet" in sys.modules:
         return sys.modules["pybullet"]
@@ -282,7 +284,9 @@ def import_pybullet():
         try:
             import pybullet
         except ImportError as error:
-            raise ImportError("pybullet is not installed: pip install 'vslib[pybullet]'") from error
+            raise MissingExtraError(
+                "pybullet is not installed: pip install -e '.[pybullet]' (make installs it)"
+            ) from error
     finally:
         if saved is not None:
             os.dup2(saved, 2)
