@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from vslib.checks import summarize, summarize_line
-from vslib.errors import ConfigError
+from vslib.errors import ConfigError, SimulationInputError
 from vslib.experiments import build_line_system, build_point_system
 from vslib.simulate import STATUSES, STOP_STATUSES, simulate
 
@@ -291,6 +291,9 @@ def test_summaries_of_a_line_run(tmp_path):
     assert set(record) == set(summarize_line(system, result))
     assert record["final_error_px"] == line_summary["final_error_px"]
     json.loads(json.dumps(record, allow_nan=False))
+    # the points' image_error has no meaning for a line: a clear error, not a reshape's
+    with pytest.raises(SimulationInputError, match="line_errors"):
+        result.image_error  # noqa: B018
 
 
 # -- same config and seed, two processes ------------------------------------------------

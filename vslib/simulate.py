@@ -159,7 +159,20 @@ class SimulationResult:
 
     @property
     def image_error(self):
-        """Image error norm of each point (px), shape ``(T, S)``."""
+        """Image error norm of each point (px), shape ``(T, S)``.
+
+        Raises
+        ------
+        SimulationInputError
+            For a line run, whose ``y`` is the line's normal: its errors in pixels and
+            degrees need the image size (`vslib.imagelines.line_errors`, or `summarize`).
+        """
+        if self.y.shape[-1] != 2 * self.depth.shape[-1]:
+            raise SimulationInputError(
+                "image_error: a line run's y is the line's normal, not image points; its"
+                " errors are vslib.imagelines.line_errors(result.y, result.yd, width,"
+                " height), or vslib.summarize(system, result)"
+            )
         error = (self.y - self.yd[None, :]).reshape(len(self.t), -1, 2)
         return np.linalg.norm(error, axis=2)
 
@@ -286,6 +299,12 @@ def simulate(
     ----------
     system : PointServoSystem or LineServoSystem
     mode : {"continuous", "sampled"}
+        The exact plant, in continuous time, or under the controller's zero-order hold
+        at the sampling period. The gains are the system's own: for the paper's
+        experiments the literal gains are unstable under the hold (this light arm, see
+        `vslib.checks.hold_stability`), so build a sampled system with
+        ``build_system(config, gain_scale=config.sampled.gain_scale)``, as ``vslib run
+        --mode sampled`` and the notebooks do.
     duration : float, optional
         Simulated time (s). Default: the system's own (``system.duration``, or
         ``system.sampled_duration`` in sampled mode), as the configuration gives it.

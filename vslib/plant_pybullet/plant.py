@@ -340,8 +340,10 @@ def simulate_pybullet(
     ----------
     system : PointServoSystem or LineServoSystem
         The same object `vslib.simulate.simulate` takes (rescale its gains with
-        ``system.with_gains(cfg["sampled"]["gain_scale"])``: the literal gains are unstable
-        under a hold for this light arm, see `vslib.checks.damping_loop_poles`). A line
+        ``system.with_gains(config.sampled.gain_scale)``, or build it with
+        ``build_system(config, gain_scale=config.sampled.gain_scale)``: the literal gains
+        are unstable under a hold for this light arm, see
+        `vslib.checks.damping_loop_poles`). A line
         system's line is rendered as a bar and measured by `vslib.vision.LineTracker`
         with the sign rule of `vslib.lines` (`LineMeasurement`).
     duration : float, optional
