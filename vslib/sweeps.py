@@ -1127,8 +1127,10 @@ def summarize_sweep(spec, table, runs=None):
     ``success.by_time_s``; `run_sweep` adds the deadline itself, ``success_deadline_s``);
     ``success_rate`` (successes
     over the rows that started, i.e. all but
-    ``"not_started"``), ``time_to_1px_s_median`` and ``time_to_1px_s_p90`` (over the rows
-    whose error got below the tolerance; None when none did), ``status_counts``,
+    ``"not_started"``), ``time_to_1px_s_median`` and ``time_to_1px_s_p90`` (the time
+    from which the error stays below ``tolerance_px``, over the rows whose error got
+    below it; None when none did: the names keep "1px", the default tolerance, also for
+    a spec with another, such as ``data/sweeps/three_points.yaml``'s 3 px), ``status_counts``,
     ``n_not_started``, and the medians of ``reprojection_error_px_start`` and ``_end``
     over the rows that started; with an ``adaptive`` variant, ``paired_with_adaptive``:
     each other variant against it on the same draws (`paired_comparison`, the other
