@@ -330,6 +330,9 @@ def test_plot_controller_comparison_marks_a_stopped_run():
     crosses = [line for line in left.get_lines() if line.get_marker() == "x"]
     assert len(crosses) == 1 and crosses[0].get_xdata()[0] == t[2]  # last finite sample
     assert right.get_lines()[0].get_ydata()[0] == 50.0  # the worst of two points
+    # the frozen estimate is dashed (it lies on the adaptive run at the paper's Gamma)
+    assert right.get_lines()[0].get_linestyle() == "--"
+    assert left.get_lines()[0].get_linestyle() == "-"
     _finite_lines(fig)
 
 

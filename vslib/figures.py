@@ -2232,6 +2232,10 @@ CONTROLLER_LABELS = {
     "ibvs_true": "classical IBVS, true calibration",
     "ibvs_wrong": "classical IBVS, paper's initial calibration",
 }
+#: Line styles of the controllers in `plot_controller_comparison` (solid otherwise): the
+#: frozen estimate is dashed, so that where it is the adaptive run (at the paper's
+#: ``Gamma`` the estimate hardly moves) the adaptive curve shows between its dashes.
+CONTROLLER_LINESTYLES = {"frozen": (0, (5, 4))}
 
 
 def _controller_style(name, index):
@@ -2250,7 +2254,8 @@ def plot_controller_comparison(panels, threshold=1.0, *, title=None):
     panels : dict of str to dict
         Panel title to ``{controller: (t, error) or (t, error, status)}``; ``error`` is
         ``(T,)`` or ``(T, S)`` (the largest is drawn). Controller names of
-        `CONTROLLER_LABELS` get their words and fixed colours. A run that stopped is
+        `CONTROLLER_LABELS` get their words and fixed colours (and the styles of
+        `CONTROLLER_LINESTYLES`: the frozen estimate is dashed). A run that stopped is
         marked with a cross at its last sample and its status is added in words.
     threshold : float, optional
         The dashed reference line (px).
@@ -2273,9 +2278,10 @@ def plot_controller_comparison(panels, threshold=1.0, *, title=None):
             label, colour = _controller_style(name, index)
             if status is not None and status not in ("completed", "converged"):
                 label += f" ({status_words(status)})"
-            drawn = _plot_positive(ax, t, error, label=label, color=colour)
+            style = {"color": colour, "linestyle": CONTROLLER_LINESTYLES.get(name, "-")}
+            drawn = _plot_positive(ax, t, error, label=label, **style)
             if not drawn:
-                ax.plot([], [], color=colour, label=label)
+                ax.plot([], [], label=label, **style)
             stopped = status is not None and status not in (
                 "completed",
                 "converged",
