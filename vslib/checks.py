@@ -599,11 +599,55 @@ def _empty_record(system, result, extra_keys):
 def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
     """The ``summary.json`` record of a run: points here, a line by `summarize_line`.
 
-    ``final_error_px`` is the largest final image error over the points; ``status`` is
-    ``"converged"`` when the run completed with it below ``tolerance_px`` (see
-    `_run_record`). Adds ``min_rank_A`` (Property 3) and ``min_rank_dXdq`` (Prop. 1).
-    Numbers that a run too short to have them cannot give (a run stopped at its first
-    sample) are None (``null`` in JSON).
+    Parameters
+    ----------
+    system : PointServoSystem or LineServoSystem
+    result : SimulationResult
+        The run of ``system`` (`vslib.simulate.simulate`, or the pybullet plant's).
+    tolerance_px : float
+        The error below which a run counts as converged.
+    rtol : float
+        Relative tolerance of the rank of the stored frames.
+
+    Returns
+    -------
+    dict
+        Plain numbers and strings, ready for strict JSON; a number that a run too short
+        to have it cannot give (a run stopped at its first sample) is None (``null``):
+
+        * ``experiment``, ``mode``; ``duration_s``, the last logged time (s);
+        * ``status``: ``"converged"`` when the run completed with its worst error below
+          ``tolerance_px`` over its last `CONVERGED_WINDOW_S` seconds, ``"not_converged"``
+          when it completed otherwise, else the simulator's stop status (`vslib.simulate.
+          STOP_STATUSES`); ``simulator_status`` (``"completed"`` or that stop) and
+          ``message``, the simulator's words;
+        * ``final_error_px``: the worst feature's image error at the end (px; for a line,
+          the largest distance of the desired line's chord ends from the final line);
+          ``time_to_1px_s``: the time from which that error stays below ``tolerance_px``
+          (None if it never does);
+        * ``V_initial``, ``V_final``: the Lyapunov function, Eq. (48) (a line: (68));
+          ``V_max_rise_rel``: its largest rise between logged samples over ``V(0)``
+          (negative when it falls everywhere); ``V_max_rise_rel_decrease``: that rise over
+          the total decrease ``V(0) - min V`` (the sharper test, None if ``V`` never
+          falls); ``vdot_identity_max_rel_error``: the largest gap between the model's
+          ``Vdot`` (52) and the predicted (54), over the largest predicted;
+        * ``identifiability_rank``: the rank of the stored frames' regressors at the end
+          (Prop. 3) out of ``n_params``; ``n_frames``, the frames stored then;
+        * ``min_rank_A`` (Property 3) and ``min_rank_dXdq`` (Prop. 1): their smallest
+          ranks along the run; for a line instead (`summarize_line`): the initial and
+          final normal, offset (px) and angle (deg) errors, ``min_rank_L`` (Eq. (34)),
+          ``min_rank_invariant_matrix`` (Eq. (77)) and ``parameterization``;
+        * ``wall_time_s``: the simulation's wall time.
+
+    Examples
+    --------
+    Experiment A (run from the repository's root):
+
+    >>> import vslib
+    >>> system = vslib.build_system("data/experiments/one_point.yaml")
+    >>> record = vslib.summarize(system, vslib.simulate(system))
+    >>> record["status"], record["time_to_1px_s"] < 3.5, record["identifiability_rank"] < 32
+    ('converged', True, True)
     """
     if isinstance(system, LineServoSystem):
         return summarize_line(system, result, tolerance_px, rtol)

@@ -218,6 +218,9 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     Returns
     -------
     RunOutcome
+        Its ``summary`` is `vslib.checks.summarize`'s record (every key explained there)
+        with ``config``, the file; ``summary.json`` adds the simulator's ``info``, and
+        ``arrays.npz`` holds the arrays of `vslib.simulate.SimulationResult`.
 
     Raises
     ------

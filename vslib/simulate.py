@@ -121,7 +121,11 @@ _NUMERIC_ERRORS = (ArithmeticError, ValueError, np.linalg.LinAlgError)
 class SimulationResult:
     """Arrays of one run, logged at ``t``; saved as ``arrays.npz`` plus ``summary.json``.
 
-    ``y`` is ``(T, 2 S)`` (pixels; ``(T, 3)``, the normal, for a line), ``depth``
+    ``t`` ``(T,)`` the logged times (s); ``q``, ``qd`` ``(T, n)`` the joints (rad) and
+    their rates (rad/s); ``theta_hat`` ``(T, p)`` the estimate, laid out as the true
+    ``system.theta`` (`vslib.points`, *Parameter layout*; names from the feature's
+    ``parameter_names()``); ``yd`` the desired image features, shaped as one row of
+    ``y``. ``y`` is ``(T, 2 S)`` (pixels; ``(T, 3)``, the normal, for a line), ``depth``
     ``(T, S)`` the scaled depth of the truth and ``depth_hat`` ``(T, S)`` that of the
     estimate (``Theta_hat_3 h`` per point, ``|b_hat|`` for a line), ``tau`` the torque
     applied after each sample (the control law at the logged state),
