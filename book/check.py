@@ -5,8 +5,8 @@ opens ``index.html`` and every page from ``file://``, as a reader would, and rep
 page: images that did not load (natural width 0), equations left as raw TeX (``$`` in
 the visible text of the prose) or that MathJax could not typeset, JavaScript errors
 (console errors, uncaught exceptions, failed requests), any request to another host
-(the site must work offline) and links within the site that lead nowhere (a missing file,
-or a ``#fragment`` that no element of the target has as its ``id``). It saves a
+(the site must work offline) and links that lead nowhere or out of the site (a missing
+file, or a ``#fragment`` that no element of the target has as its ``id``). It saves a
 screenshot of the top of each page and of its first figure into ``<site>/screenshots/``.
 
 Chromium is the system's (Debian: ``apt-get install chromium``), driven by playwright
@@ -107,29 +107,33 @@ class _Ids(HTMLParser):
         self.ids = set()
 
     def handle_starttag(self, tag, attrs):
-        self.ids.update(value for name, value in attrs if name in ("id", "name") and value)
+        # any element's id; the old-style name only on <a>, as browsers take it
+        wanted = ("id", "name") if tag == "a" else ("id",)
+        self.ids.update(value for name, value in attrs if name in wanted and value)
 
 
 @functools.cache
 def _element_ids(path: Path) -> frozenset[str]:
-    """The ``id`` (and ``name``) attributes of the HTML file ``path``."""
+    """The ``id`` attributes of the HTML file ``path`` (and ``name`` of its ``<a>``)."""
     parser = _Ids()
     parser.feed(path.read_text(encoding="utf-8", errors="replace"))
     return frozenset(parser.ids)
 
 
-def broken_links(hrefs) -> list[str]:
+def broken_links(hrefs, site_dir) -> list[str]:
     """Those of the absolute ``hrefs`` (``file:`` URLs; other schemes are not followed)
-    whose file does not exist, or whose fragment is no ``id`` in it."""
+    that leave ``site_dir``, whose file does not exist, or whose fragment is no ``id`` in
+    it (``#top`` is the top of any page)."""
+    site_dir = Path(site_dir).resolve()
     broken = []
     for href in hrefs:
         parts = urlsplit(href)
         if parts.scheme != "file":
             continue
-        target = Path(url2pathname(parts.path))
-        if not target.is_file():
+        target = Path(url2pathname(parts.path)).resolve()
+        if site_dir not in target.parents or not target.is_file():
             broken.append(href)
-        elif parts.fragment:
+        elif parts.fragment and parts.fragment.lower() != "top":
             # as a browser does: the fragment as it is, then percent-decoded
             ids = _element_ids(target)
             if parts.fragment not in ids and unquote(parts.fragment) not in ids:
@@ -165,7 +169,7 @@ def check_page(browser, path: Path, screenshots: Path | None) -> PageReport:
         report.broken_images = [label for width, label in images if not width]
         report.raw_tex = _raw_tex(page.evaluate(PROSE_TEXT))
         hrefs = page.evaluate("() => Array.from(document.querySelectorAll('a[href]'), a => a.href)")
-        report.broken_links = broken_links(hrefs)
+        report.broken_links = broken_links(hrefs, path.parent)
         if screenshots is not None:
             screenshots.mkdir(parents=True, exist_ok=True)
             top = screenshots / f"{path.stem}.png"

@@ -36,7 +36,7 @@ MD_LINK = re.compile(r"\]\(([^)\s#]+\.md)(#[^)\s]*)?\)")
 
 
 def anchors(path):
-    """The ``<a id=...>`` anchors and heading ids a markdown document offers."""
+    """The ``<a id=...>`` (or ``name=``) anchors a markdown document writes out."""
     text = path.read_text(encoding="utf-8")
     return set(re.findall(r"""<a\s+(?:id|name)=["']([^"']+)["']""", text))
 
@@ -85,19 +85,32 @@ def test_site_links_leave_other_links_alone():
 
 
 def test_broken_links_are_found_as_a_browser_resolves_them(tmp_path):
-    page = tmp_path / "a.html"
+    site = tmp_path / "site"
+    site.mkdir()
+    page = site / "a.html"
     page.write_text(
-        '<h2 id="Eq.-(15):-the-Pl%C3%BCcker-like-vector">x</h2><p id="it\'s">y</p>'
-        '<a name="old-style"></a>',
+        "<meta name='viewport'>"
+        '<h2 id="Eq.-(15):-the-Pl%C3%BCcker-like-vector">x</h2><h3 id="Plücker">z</h3>'
+        '<p id="it\'s">y</p><a name="old-style"></a>',
         encoding="utf-8",
     )
+    (tmp_path / "outside.html").write_text("<p id='x'></p>", encoding="utf-8")
     base = page.as_uri()
     good = [
         base,
         f"{base}#Eq.-(15):-the-Pl%C3%BCcker-like-vector",  # the id as it is written
+        f"{base}#Pl%C3%BCcker",  # the id, percent-decoded
         f"{base}#it's",
-        f"{base}#old-style",
+        f"{base}#old-style",  # the name of an <a>
+        f"{base}#top",
+        f"{base}?query=1",
         "https://example.org/not/followed",
     ]
-    bad = [f"{base}#missing", (tmp_path / "b.html").as_uri(), f"{tmp_path.as_uri()}/b.html#x"]
-    assert check.broken_links(good + bad) == bad
+    bad = [
+        f"{base}#missing",
+        f"{base}#viewport",  # the name of a <meta> is no anchor
+        (site / "b.html").as_uri(),
+        f"{site.as_uri()}/b.html#x",
+        f"{(tmp_path / 'outside.html').as_uri()}#x",  # out of the site
+    ]
+    assert check.broken_links(good + bad, site) == bad

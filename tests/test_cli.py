@@ -201,7 +201,7 @@ def test_atomic_directory_keeps_the_old_folder_on_failure(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
     (target / "summary.json").write_text("old", encoding="utf-8")
-    (target / "old_only.txt").write_text("old", encoding="utf-8")
+    (target / "arrays.npz").write_text("old", encoding="utf-8")
     before = snapshot(target)
     with pytest.raises(RuntimeError, match="killed halfway"):
         with atomic_directory(target) as partial:
@@ -216,7 +216,7 @@ def test_atomic_directory_replaces_the_whole_folder_on_success(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
     (target / "summary.json").write_text("old", encoding="utf-8")  # an earlier output
-    (target / "old_only.txt").write_text("old", encoding="utf-8")
+    (target / "lyapunov.pdf").write_text("old", encoding="utf-8")
     with atomic_directory(target) as partial:
         (partial / "summary.json").write_text("new", encoding="utf-8")
         assert snapshot(target)["summary.json"] == b"old"  # nothing shows before the end
@@ -224,27 +224,55 @@ def test_atomic_directory_replaces_the_whole_folder_on_success(tmp_path):
     assert leftovers(tmp_path) == []
 
 
+OUT_KINDS = {
+    "folder of other files": ("thesis.tex",),
+    "an output and a file of mine": ("summary.json", "arrays.npz", "notes.txt"),
+    "hidden file only": (".gitkeep",),
+    "file": ("thesis.tex",),
+    "current folder": ("summary.json",),
+    "folder of the config": ("summary.json",),
+}
+
+
 @pytest.mark.parametrize("command", ["run", "sweep"])
-@pytest.mark.parametrize("kind", ["folder of other files", "file", "current folder"])
+@pytest.mark.parametrize("kind", list(OUT_KINDS))
 def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypatch, command, kind):
-    """``--out`` replaces its folder whole, so a file, or a folder that holds files but no
-    summary.json (a folder vslib did not write), is refused before anything runs."""
+    """``--out`` replaces its folder whole, so a file, a folder that holds anything vslib
+    does not write there (a summary.json beside it included), and a folder holding the
+    working directory or the file being run are refused before anything runs."""
     mine = tmp_path / "mine"
     mine.mkdir()
-    (mine / "thesis.tex").write_text("mine", encoding="utf-8")
-    target = {"folder of other files": mine, "file": mine / "thesis.tex", "current folder": "."}
-    monkeypatch.chdir(mine)
-    before = snapshot(mine)
+    for name in OUT_KINDS[kind]:
+        (mine / name).write_text("mine", encoding="utf-8")
     spec = REPO_ROOT / "data" / "sweeps" / "one_point.yaml"
+    config = {"run": ONE_POINT, "sweep": spec}[command]
+    if kind == "folder of the config":
+        config = mine / config.name
+        config.write_text(
+            {"run": ONE_POINT, "sweep": spec}[command]
+            .read_text(encoding="utf-8")
+            .replace("../experiments/", str(REPO_ROOT / "data" / "experiments") + "/"),
+            encoding="utf-8",
+        )
+    target = {"file": mine / "thesis.tex", "current folder": "."}.get(kind, mine)
+    monkeypatch.chdir(mine if kind == "current folder" else tmp_path)
+    before = snapshot(mine)
     argv = {
-        "run": ["run", str(ONE_POINT), "--duration", "0.1"],
-        "sweep": ["sweep", str(spec), "--runs", "2", "--scheduler", "synchronous"],
+        "run": ["run", str(config), "--duration", "0.1"],
+        "sweep": ["sweep", str(config), "--runs", "2", "--scheduler", "synchronous"],
     }[command]
-    code = cli.main([*argv, "--out", str(target[kind])])
+    code = cli.main([*argv, "--out", str(target)])
     out, err = capsys.readouterr()
     assert code == cli.EXIT_BAD_INPUT, err
     assert err.startswith(f"vslib {command}: error: --out:") and "Traceback" not in err
-    assert ("is a file" if kind == "file" else "thesis.tex") in err
+    expected = {
+        "file": "is a file",
+        "current folder": "the working directory",
+        "folder of the config": config.name,
+        "an output and a file of mine": "(notes.txt)",
+        "hidden file only": "(.gitkeep)",
+    }
+    assert expected.get(kind, "(thesis.tex)") in err
     assert snapshot(mine) == before and out == ""
 
 

@@ -17,6 +17,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -294,6 +295,20 @@ def test_summaries_of_a_line_run(tmp_path):
     # the points' image_error has no meaning for a line: a clear error, not a reshape's
     with pytest.raises(SimulationInputError, match="line_errors"):
         result.image_error  # noqa: B018
+
+
+@pytest.mark.parametrize("config", [LINE, "one_point.yaml"])
+def test_a_run_without_samples_has_the_keys_of_a_full_one(config):
+    """A run stopped before its first sample gives None for every number, under the same
+    keys as a run that has them (a line's record lacked five of its keys)."""
+    system = (build_line_system if config == LINE else build_point_system)(EXPERIMENTS / config)
+    result = simulate(system, duration=0.1)
+    per_sample = "t q qd theta_hat y tau depth depth_hat V Vdot Vdot_predicted".split()
+    empty = replace(result, **{name: getattr(result, name)[:0] for name in per_sample})
+    full_record, empty_record = summarize(system, result), summarize(system, empty)
+    assert set(empty_record) == set(full_record)
+    numbers = {key for key, value in full_record.items() if isinstance(value, float)}
+    assert all(empty_record[key] is None for key in numbers - {"wall_time_s", "duration_s"})
 
 
 # -- same config and seed, two processes ------------------------------------------------

@@ -630,13 +630,15 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
           (negative when it falls everywhere); ``V_max_rise_rel_decrease``: that rise over
           the total decrease ``V(0) - min V`` (the sharper test, None if ``V`` never
           falls); ``vdot_identity_max_rel_error``: the largest gap between the model's
-          ``Vdot`` (52) and the predicted (54), over the largest predicted;
+          ``Vdot`` (52) and the predicted (54) (a line: (72) and (73)), over the largest
+          predicted;
         * ``identifiability_rank``: the rank of the stored frames' regressors at the end
           (Prop. 3) out of ``n_params``; ``n_frames``, the frames stored then;
         * ``min_rank_A`` (Property 3) and ``min_rank_dXdq`` (Prop. 1): their smallest
           ranks along the run; for a line instead (`summarize_line`): the initial and
           final normal, offset (px) and angle (deg) errors, ``min_rank_L`` (Eq. (34)),
-          ``min_rank_invariant_matrix`` (Eq. (77)) and ``parameterization``;
+          ``min_rank_invariant_matrix`` (Eq. (77); None also where the normal error is
+          exactly zero at every sample) and ``parameterization``;
         * ``wall_time_s``: the simulation's wall time.
 
     Examples
@@ -795,6 +797,10 @@ def line_ranks_along(system, result, rtol=1e-8):
     return sv, rank_l, rank_77
 
 
+#: The line's errors a summary gives at the start and at the end (``initial_``/``final_``).
+LINE_ERROR_KEYS = ("normal_error", "offset_error_px", "angle_error_deg")
+
+
 def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None):
     """The ``summary.json`` record of a line run (keys of experiment A where they apply).
 
@@ -805,10 +811,19 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     """
 
     if result.t.size == 0:
-        keys = ("final_normal_error", "final_offset_error_px", "final_angle_error_deg")
-        record = _empty_record(system, result, keys)
+        keys = [f"{when}_{name}" for when in ("final", "initial") for name in LINE_ERROR_KEYS]
+        record = _empty_record(system, result, (*keys, "min_rank_L", "min_rank_invariant_matrix"))
         record["parameterization"] = system.feature.parameterization
-        return record
+    else:
+        record = _line_record(system, result, tolerance_px, rtol)
+    if audit is not None:
+        for key in ("n_params_paper", "rank_paper", "n_params_minimal", "rank_minimal"):
+            record[key] = int(audit[key])
+    return record
+
+
+def _line_record(system, result, tolerance_px, rtol):
+    """`summarize_line`'s record of a run with samples."""
     camera = system.camera
     errors = line_errors(result.y, result.yd, camera.width, camera.height)
     _, rank_l, rank_77 = line_ranks_along(system, result)
@@ -828,9 +843,6 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
             "parameterization": system.feature.parameterization,
         }
     )
-    if audit is not None:
-        for key in ("n_params_paper", "rank_paper", "n_params_minimal", "rank_minimal"):
-            record[key] = int(audit[key])
     return record
 
 

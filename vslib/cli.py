@@ -19,8 +19,9 @@ duration or output folder, or a missing extra, `MissingExtraError`); 3 ``run``: 
 stopped before its duration with a status of `vslib.simulate.STOP_STATUSES` (left the
 image, non-finite state, ...). ``sweep``: 0 when every task finished (whatever the runs'
 statuses: see the table), 2 for a bad spec, experiment, count, output folder or scheduler
-address. ``--out`` must be a new or empty folder, or one that vslib wrote (it holds a
-``summary.json``): the output replaces it whole (`vslib.outputs.check_output_folder`).
+address. ``--out`` must be a new or empty folder, or an earlier output of the same kind
+(only files that vslib writes there), and must not hold the working directory or the
+file being run: the output replaces it whole (`vslib.outputs.check_output_folder`).
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ def _still_running(label):
 def run(args) -> int:
     """Run ``vslib run``; see `add_run`."""
     if args.out is not None:  # before the run, naming the option
-        check_output_folder(args.out, "--out")
+        check_output_folder(args.out, "--out", keep=(args.config,))
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
         outcome = run_experiment(args.config, args.mode, args.duration, args.out, args.seed)
@@ -184,7 +185,8 @@ def sweep(args) -> int:
             " own workers run the chunks)"
         )
     if args.out is not None:
-        check_output_folder(args.out, "--out")
+        spec = sweeps.load_sweep(args.spec)
+        check_output_folder(args.out, "--out", sweeps.SWEEP_FILES, sweeps.output_keeps(spec))
     result = sweeps.run_sweep(
         args.spec,
         runs=args.runs,

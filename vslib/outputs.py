@@ -40,6 +40,7 @@ from .simulate import MODES, STOP_STATUSES, simulate, strict_json
 from .systems import LineServoSystem
 
 __all__ = [
+    "RUN_FILES",
     "RUN_MODES",
     "SUMMARY_FILE",
     "RunOutcome",
@@ -61,21 +62,36 @@ RUN_MODES = (*MODES, "pybullet")
 #: runner (`vslib.runner`, its ``SUMMARY_NAME``) moves this file to
 #: ``<target>/summaries/<notebook>.json``; ``make figures`` keeps it as
 #: ``figures/summaries/<notebook>.json``. It is also the summary of a ``vslib run`` or
-#: ``vslib sweep`` folder, and marks a folder that vslib wrote (`check_output_folder`).
+#: ``vslib sweep`` folder.
 SUMMARY_FILE = "summary.json"
+#: The figures of a ``vslib run`` folder (`run_experiment`), each as PDF and PNG.
+RUN_FIGURES = ("image_error", "lyapunov")
+#: Every file a ``vslib run`` folder can hold: what `check_output_folder` lets an output
+#: replace.
+RUN_FILES = (
+    SUMMARY_FILE,
+    "arrays.npz",
+    *(f"{name}.{suffix}" for name in RUN_FIGURES for suffix in ("pdf", "png")),
+)
 
 
-def check_output_folder(target, key="out"):
-    """Refuse an output folder whose replacement would lose files that are not vslib's.
+def check_output_folder(target, key="out", names=(), keep=()):
+    """Refuse an output folder whose replacement would lose what vslib did not write.
 
-    An output folder is replaced whole (`atomic_directory`), so ``target`` must be new, an
-    empty folder, or a folder that vslib wrote before (it holds a ``summary.json``).
+    An output folder is replaced whole (`atomic_directory`), so ``target`` must be new,
+    an empty folder, or an earlier output: a folder whose every entry is a file that
+    vslib writes there (`RUN_FILES`, or ``names``). It must not be or hold the working
+    directory, nor any of the paths ``keep`` (the configuration being run).
 
     Parameters
     ----------
     target : str or Path
     key : str
         The name the error gives the value (``"--out"`` for the command line).
+    names : iterable of str
+        Further file names of an output of the caller's (`vslib.sweeps` adds its own).
+    keep : iterable of str or Path
+        Paths that the replacement must not remove.
 
     Returns
     -------
@@ -85,7 +101,8 @@ def check_output_folder(target, key="out"):
     Raises
     ------
     ConfigError
-        Naming ``key``, for a file, or for a folder with other contents.
+        Naming ``key``: for a file; a folder with other entries (named); a folder that
+        is or holds the working directory or a path of ``keep``.
 
     >>> import tempfile
     >>> with tempfile.TemporaryDirectory() as folder:
@@ -93,33 +110,45 @@ def check_output_folder(target, key="out"):
     ...     check_output_folder(folder)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    vslib.errors.ConfigError: out: ... is a folder with other files (thesis.tex) ...
+    vslib.errors.ConfigError: out: ... holds what vslib did not write (thesis.tex): ...
     """
     target = Path(target).resolve()
     if target.exists() and not target.is_dir():
         raise ConfigError(f"{key}: {target} is a file, not a folder")
-    if target.is_dir() and not (target / SUMMARY_FILE).is_file():
-        contents = sorted(path.name for path in target.iterdir())
-        if contents:
-            shown = ", ".join(contents[:3]) + (", ..." if len(contents) > 3 else "")
+    for path, what in [(Path.cwd(), "the working directory"), *((p, None) for p in keep)]:
+        path = Path(path).resolve()
+        if path == target or target in path.parents:
             raise ConfigError(
-                f"{key}: {target} is a folder with other files ({shown}) and no "
-                f"{SUMMARY_FILE}: the output replaces its folder whole; give a new or an "
-                "empty folder, or one that vslib wrote"
+                f"{key}: {target} holds {what or path}, which replacing the folder would"
+                " remove; give another folder"
+            )
+    if target.is_dir():
+        allowed = {*RUN_FILES, *names}
+        others = sorted(
+            entry.name
+            for entry in target.iterdir()
+            if entry.name not in allowed or not entry.is_file() or entry.is_symlink()
+        )
+        if others:
+            shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
+            raise ConfigError(
+                f"{key}: {target} holds what vslib did not write ({shown}): the output"
+                " replaces its folder whole; give a new or an empty folder, or an earlier"
+                " output"
             )
     return target
 
 
 @contextlib.contextmanager
-def atomic_directory(target, key="out"):
+def atomic_directory(target, key="out", names=(), keep=()):
     """A temporary folder beside ``target`` that replaces ``target`` on a clean exit.
 
     On an exception the temporary folder is removed and ``target`` is left as it was.
     The swap is two renames on one file system; the old folder is removed last. The
-    target is checked first (`check_output_folder`): a file, or a folder with files that
-    vslib did not write, is refused, naming ``key``.
+    target is checked first (`check_output_folder` with ``key``, ``names`` and ``keep``):
+    a file, or a folder with what vslib did not write, is refused.
     """
-    target = check_output_folder(target, key)
+    target = check_output_folder(target, key, names, keep)
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
     try:
@@ -174,7 +203,7 @@ def _figures(system, result, directory):
         equations,
     )
     written = []
-    for name, fig in (("image_error", error_fig), ("lyapunov", lyapunov_fig)):
+    for name, fig in zip(RUN_FIGURES, (error_fig, lyapunov_fig), strict=True):
         written.extend(save_figure(fig, name, directory))
         matplotlib.pyplot.close(fig)
     return written
@@ -237,8 +266,10 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
         system = system.with_gains(config.sampled.gain_scale)
     if duration is not None:
         check_run_length(duration, config.sampling_period, key="--duration")
+    source = getattr(config, "source", None)
+    keep = () if source is None else (source,)
     if out_dir is not None:
-        check_output_folder(out_dir, "out_dir")
+        check_output_folder(out_dir, "out_dir", keep=keep)
     if mode == "pybullet":
         result = simulate_pybullet(
             system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
@@ -248,7 +279,7 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     summary = summarize(system, result)
     summary["config"] = str(getattr(config, "source", "")) or None
     if out_dir is not None:
-        with atomic_directory(out_dir, "out_dir") as partial:
+        with atomic_directory(out_dir, "out_dir", keep=keep) as partial:
             result.save(partial, summary=summary)
             _figures(system, result, partial)
     return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)

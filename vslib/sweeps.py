@@ -108,7 +108,7 @@ from .config import (
 from .errors import ConfigError, MissingExtraError, SingularEstimateError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
-from .outputs import atomic_directory, check_output_folder, write_summary
+from .outputs import SUMMARY_FILE, atomic_directory, check_output_folder, write_summary
 from .processes import resolve_processes
 from .simulate import STATUSES, check_start
 from .systems import LineServoSystem
@@ -137,6 +137,8 @@ __all__ = [
     "read_table",
     "write_table",
     "TABLE_FILE",
+    "SWEEP_FILES",
+    "output_keeps",
     "write_spec",
     "sweep_client",
     "run_system",
@@ -763,6 +765,9 @@ def _empty_part(problems):
 TABLE_FILE = "results.parquet"
 SPEC_FILE = "sweep.yaml"
 EXPERIMENT_FILE = "experiment.yaml"
+#: Every file a sweep's output folder holds (`run_sweep`), which a new output may replace
+#: (`vslib.outputs.check_output_folder`).
+SWEEP_FILES = (TABLE_FILE, SPEC_FILE, EXPERIMENT_FILE, SUMMARY_FILE)
 
 
 @dataclass
@@ -976,7 +981,7 @@ def run_sweep(
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
     if out is not None:
-        check_output_folder(out, "out")
+        check_output_folder(out, "out", SWEEP_FILES, keep=output_keeps(spec))
     if overrides:
         raw = {**spec.model_dump(), **dict(overrides)}
         spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
@@ -1043,7 +1048,7 @@ def run_sweep(
     out_dir = None
     if out is not None:
         out_dir = Path(out).resolve()
-        with atomic_directory(out_dir) as folder:
+        with atomic_directory(out_dir, "out", SWEEP_FILES, output_keeps(spec)) as folder:
             write_table(table, folder / TABLE_FILE)
             write_spec(spec, folder / SPEC_FILE, experiment=EXPERIMENT_FILE, runs=runs)
             shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
@@ -1087,6 +1092,13 @@ def sweep_client(scheduler=None, workers=None):
     finally:
         for item in closing:
             item.close()
+
+
+def output_keeps(spec):
+    """The files a sweep's output must not replace: its spec and its experiment file."""
+    return tuple(
+        path for path in (spec.source, spec.experiment_path) if not str(path).startswith("<")
+    )
 
 
 def run_system(spec, index):
