@@ -84,7 +84,7 @@ def test_check_names_the_dotted_key_of_a_bad_file(tmp_path, capsys):
     assert code == cli.EXIT_BAD_INPUT
     assert f"{ONE_POINT}: ok" in out  # the good file is still checked and reported
     assert f"{bad}: ok" not in out
-    assert "gains.K9" in err and str(bad) in err
+    assert "gains.K9" in err and err.count(str(bad)) == 1  # the file named once
 
 
 def test_check_names_the_key_of_a_wrong_type(tmp_path, capsys):
@@ -195,6 +195,15 @@ def test_python_m_vslib_help():
     assert done.returncode == 0, done.stderr
     for command in ("check", "run", "notebooks"):
         assert command in done.stdout
+    assert "examples:" in done.stdout and "exit codes:" in done.stdout
+    assert "``" not in done.stdout  # no reStructuredText in the help
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.startswith("vslib ")
 
 
 def test_atomic_directory_keeps_the_old_folder_on_failure(tmp_path):

@@ -27,6 +27,7 @@ file being run: the output replaces it whole (`vslib.outputs.check_output_folder
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import sys
 import threading
 import time
@@ -72,7 +73,9 @@ def check(args) -> int:
             config = load_config(path)
             system = build_system(config)
         except VslibError as error:
-            print(f"{path}: error: {error}", file=sys.stderr)
+            message = str(error)  # most name the file first: say it once
+            message = message.removeprefix(f"{path}: ")
+            print(f"{path}: error: {message}", file=sys.stderr)
             failed += 1
             continue
         print(f"{path}: ok")
@@ -301,8 +304,35 @@ def notebooks(args) -> int:
     return EXIT_OK if all(record.ok for record in records) else EXIT_FAILED
 
 
+#: The end of ``vslib --help``: examples and the exit codes.
+EPILOG = """examples:
+  vslib check data/experiments/*.yaml
+  vslib run data/experiments/one_point.yaml --mode sampled --out build/runs/A
+  vslib sweep data/sweeps/one_point.yaml --runs 200 --out build/sweeps/A
+  vslib notebooks 01 --ci
+
+exit codes: 0 done (run: completed, converged or not); 1 a notebook failed;
+2 bad input (file, key, value, output folder) or a missing extra, named;
+3 run: the run stopped early (left_image, non_finite, ...: see its status)."""
+
+
+def _version():
+    try:
+        return importlib.metadata.version("vslib")
+    except importlib.metadata.PackageNotFoundError:  # imported from a checkout, not installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="vslib", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="vslib",
+        description="Adaptive visual servoing with an uncalibrated eye-in-hand camera (Wang,"
+        " Liu and Zhou, IEEE T-RO 2008): check and run its experiments, run Monte-Carlo"
+        " sweeps and the notebooks.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"vslib {_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_check(subparsers)
     add_run(subparsers)
