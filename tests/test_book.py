@@ -10,30 +10,17 @@ Runs where Chromium is installed (``apt-get install chromium``; .ci/run does it)
 skipped elsewhere, except in CI (``CI=true``), where a missing Chromium fails.
 """
 
-import importlib.util
 import os
 import re
-import sys
 from pathlib import Path
 
 import pytest
+from book_modules import build, check
 from notebook_runs import REPO_ROOT, ci_runs, output_base
 
 pytestmark = [pytest.mark.browser, pytest.mark.notebook]
 
 IN_CI = os.environ.get("CI") == "true"
-
-
-def load_book_module(name):
-    spec = importlib.util.spec_from_file_location(f"book_{name}", REPO_ROOT / "book" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look themselves up there
-    spec.loader.exec_module(module)
-    return module
-
-
-build = load_book_module("build")
-check = load_book_module("check")
 
 
 def require_browser():

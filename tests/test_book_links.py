@@ -6,30 +6,16 @@ the site renders (`book.build.DOCUMENTS`) and an anchor that exists there, and e
 notebook's first paragraph, the blurb of the index, reads as a sentence.
 """
 
-import importlib.util
 import re
-import sys
 from pathlib import Path
 
 import nbformat
 import pytest
+from book_modules import build, check
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO_ROOT / "notebooks").glob("*.ipynb"))
 
-
-def load_book_module(name):
-    spec = importlib.util.spec_from_file_location(
-        f"book_links_{name}", REPO_ROOT / "book" / f"{name}.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look themselves up there
-    spec.loader.exec_module(module)
-    return module
-
-
-build = load_book_module("build")
-check = load_book_module("check")
 
 #: A markdown link to a markdown file of the repository: ``](path.md#fragment)``.
 MD_LINK = re.compile(r"\]\(([^)\s#]+\.md)(#[^)\s]*)?\)")
