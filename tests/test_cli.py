@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vslib import cli
-from vslib.outputs import atomic_directory
+from vslib.outputs import RUN_FILES, atomic_directory, check_output_folder
 from vslib.simulate import STOP_STATUSES
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -286,14 +286,16 @@ def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypat
 
 
 def test_out_replaces_an_earlier_output_and_an_empty_folder(tmp_path, capsys):
-    for prepare in ("empty", "earlier output"):
-        out_dir = tmp_path / prepare.replace(" ", "_")
-        out_dir.mkdir()
-        argv = ["run", str(ONE_POINT), "--duration", "0.1", "--out", str(out_dir)]
-        assert cli.main(argv) == cli.EXIT_OK, capsys.readouterr().err
-        if prepare == "earlier output":
-            assert cli.main(argv) == cli.EXIT_OK, capsys.readouterr().err
-        assert (out_dir / "summary.json").is_file()
+    """A run into an empty folder; what it wrote (PDF and PNG figures) is an earlier
+    output that the next run may replace: every file is one of `RUN_FILES`."""
+    out_dir = tmp_path / "empty"
+    out_dir.mkdir()
+    argv = ["run", str(ONE_POINT), "--duration", "0.1", "--out", str(out_dir)]
+    assert cli.main(argv) == cli.EXIT_OK, capsys.readouterr().err
+    written = {path.name for path in out_dir.iterdir()}
+    assert {"summary.json", "arrays.npz", "image_error.pdf", "lyapunov.png"} <= written
+    assert written <= set(RUN_FILES)
+    assert check_output_folder(out_dir, "--out") == out_dir.resolve()
     assert leftovers(tmp_path) == []
 
 

@@ -31,6 +31,7 @@ from vslib.config import load_config
 from vslib.errors import ConfigError
 from vslib.experiments import build_system
 from vslib.imagelines import image_line_segment
+from vslib.outputs import check_output_folder
 from vslib.simulate import simulate
 from vslib.systems import LineServoSystem
 
@@ -539,6 +540,11 @@ def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
     out = tmp_path / "out"
     sweeps.run_sweep(tiny_spec, runs=3, scheduler="synchronous", out=out, progress=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
+    # what a sweep writes is an output the next may replace (and nothing else)
+    assert set(before) == set(sweeps.SWEEP_FILES)
+    assert check_output_folder(out, "out", sweeps.SWEEP_FILES) == out.resolve()
+    with pytest.raises(ConfigError, match=r"holds what vslib did not write \(experiment.yaml"):
+        check_output_folder(out, "out")  # a run's output may not replace a sweep's
 
     def broken(table, path):
         Path(path).write_bytes(b"PAR1 half a table")
