@@ -8,6 +8,7 @@ inside a function, and no module may use another module's underscore names.
 
 import ast
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -245,3 +246,12 @@ def test_notebook_code_cells_stay_short(path):
         if cell["cell_type"] == "code" and len("".join(cell["source"]).splitlines()) > 40
     ]
     assert not long, f"code cells longer than 40 lines: {long}"
+
+
+def test_the_package_docstring_lists_every_module():
+    """``help(vslib)`` names every module of the order above, so a reader finds them."""
+    import vslib
+
+    listed = set(re.findall(r"``([a-z_]+)``", vslib.__doc__.split("Modules, bottom to top", 1)[1]))
+    modules = {name for name in ORDER if name and name != "__main__" and "." not in name}
+    assert modules - listed == set(), f"not in vslib's docstring: {sorted(modules - listed)}"

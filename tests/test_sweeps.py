@@ -535,6 +535,23 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert "--workers: only for the embedded cluster" in capsys.readouterr().err
 
 
+def test_a_missing_pyarrow_is_named_before_the_sweep_runs(tiny_spec, tmp_path, monkeypatch):
+    import importlib.util
+
+    from vslib.errors import MissingExtraError
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "pyarrow" else find_spec(name, *a),
+    )
+    monkeypatch.setattr(sweeps, "_run_synchronous", lambda *a: pytest.fail("the sweep ran"))
+    with pytest.raises(MissingExtraError, match="needs pyarrow: install the sweeps extra"):
+        sweeps.run_sweep(tiny_spec, runs=2, scheduler="synchronous", out=tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+
+
 def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
     """A sweep that fails while writing leaves the previous output as it was."""
     out = tmp_path / "out"

@@ -169,3 +169,23 @@ def test_line_tracker_refuses_a_jump_to_another_line():
         tracker.measure(elsewhere)
     with pytest.raises(FeatureLostError, match="no line"):
         tracker.measure(_canvas())
+
+
+def test_a_missing_scikit_image_names_the_extra(monkeypatch):
+    """The Hough transform of the line tracker comes with the pybullet extra: without it
+    the error says so (a `MissingExtraError`, which ``vslib run`` turns into exit 2)."""
+    import builtins
+
+    from vslib import vision
+    from vslib.errors import MissingExtraError
+
+    real_import = builtins.__import__
+
+    def no_skimage(name, *args, **kwargs):
+        if name.startswith("skimage"):
+            raise ImportError("No module named 'skimage'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_skimage)
+    with pytest.raises(MissingExtraError, match=r"scikit-image .* pip install -e '\.\[pybullet\]'"):
+        vision._hough_peak(np.zeros((4, 4), dtype=bool), np.linspace(0.0, 3.0, 4), "red")

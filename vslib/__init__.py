@@ -15,22 +15,32 @@ The top level holds what a user needs to run an experiment:
 
 Modules, bottom to top (imports run one way; ``tests/test_layers.py`` checks it):
 
-``errors``, ``linalg``, ``gains``, ``protocols``   exceptions, small linear algebra, gains,
-                                                   the interfaces (typing.Protocol)
-``robots``, ``urdf``     kinematics and dynamics (PaperArm, Puma560), Sec. III.A, V
+``errors``, ``linalg``, ``ode``    exceptions, small linear algebra, the implicit solver
+``processes``            worker processes and their default count (VSLIB_PROCESSES)
+``gains``, ``protocols``  gains; the interfaces (typing.Protocol)
+``urdf``, ``robots``     kinematics and dynamics (PaperArm, Puma560), Sec. III.A, V
+``kernels``              the compiled kernels of the fast extra (numba), optional
 ``camera``               the pinhole camera, Eqs. (1)-(6), (16)-(20)
 ``imagelines``           image-line geometry: the sign rule, chords, line errors
 ``points``               point features: A, a, regressors, Eqs. (7)-(14), (40)-(43)
 ``lines``                line features: b, L, c, regressors, Eqs. (16)-(35), (64)-(65)
-``estimation``           stored frames, frame policies, the adaptive law, Eqs. (46), (66)
+``estimation``           stored frames, frame policies, the adaptive laws, Eqs. (46), (66)
 ``control``              the point and line controllers, Eqs. (38), (61), (62)
+``excitation``           null-space excitation of the estimate (ours: (E3))
 ``systems``              servo systems: everything one closed-loop run needs
 ``lyapunov``             V and its derivative, Eqs. (48)-(54), (68)-(73)
 ``simulate``             continuous and sampled simulation (exact plant), statuses
+``batched``              many sampled runs at once, in arrays (the sweeps' engine)
 ``vision``               feature measurement from rendered images
 ``plant_pybullet``       pybullet plant with a rendered eye-in-hand camera
-``checks``, ``figures``  ranks, Lyapunov checks, summaries, hold stability; the figures
+``checks``               ranks, Lyapunov checks, summaries, hold stability
+``identification``       identifiability measures of an estimate (notebook 08)
+``figures``, ``diagrams``, ``animations``  the figures, setup drawings, animations
 ``config``, ``experiments``  typed experiment files; systems built from them
+``multirate``            timing: the hybrid loop, noise and latency (notebook 06)
+``baselines``            the peer controllers and their studies (notebook 06)
+``outputs``              run outputs written atomically (``vslib run``)
+``sweeps``               Monte-Carlo sweeps on Dask (notebook 07, ``vslib sweep``)
 ``runner``, ``cli``      the notebook runner and the ``vslib`` command
 """
 

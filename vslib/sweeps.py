@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.util
 import logging
 import math
 import os
@@ -982,6 +983,8 @@ def run_sweep(
         workers = resolve_processes(workers, "workers")
     if out is not None:
         check_output_folder(out, "out", SWEEP_FILES, keep=output_keeps(spec))
+        if importlib.util.find_spec("pyarrow") is None:  # its table, before the sweep runs
+            raise _missing(ModuleNotFoundError(name="pyarrow"))
     if overrides:
         raw = {**spec.model_dump(), **dict(overrides)}
         spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
@@ -1224,7 +1227,10 @@ def write_table(table, path):
 def read_table(path):
     """A sweep table from ``results.parquet`` (a file or the output folder): column ->
     numpy array (strings as object arrays)."""
-    import pyarrow.parquet as pq
+    try:
+        import pyarrow.parquet as pq
+    except ImportError as error:
+        raise _missing(error) from None
 
     path = Path(path)
     if path.is_dir():

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from .errors import VslibError
+from .errors import MissingExtraError, VslibError
 from .imagelines import image_line_segment
 
 __all__ = [
@@ -248,7 +248,13 @@ def _hough_peak(edges, angles, colour):
     num_peaks=1)`` returns first, without its peak-suppression filter over the whole
     accumulator (9-23 ms at 640 x 480 with 360 angles, against 0.3 ms).
     """
-    from skimage.transform import hough_line
+    try:
+        from skimage.transform import hough_line
+    except ImportError as error:
+        raise MissingExtraError(
+            "scikit-image is not installed (the line tracker's Hough transform):"
+            " pip install -e '.[pybullet]' (make installs it)"
+        ) from error
 
     accumulator, theta, distance = hough_line(edges, theta=angles)
     index = int(np.argmax(accumulator))
