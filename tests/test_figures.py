@@ -671,6 +671,7 @@ def test_singular_values():
     # each set's threshold (dotted, its colour) is named for its set in the legend
     labels = [text.get_text() for text in ax.get_legend().get_texts()]
     assert "rank threshold, stored" in labels and "rank threshold, random" in labels
+    assert "stored (1 of 4 exactly 0, not drawn)" in labels and "random" in labels
     thresholds = [line for line in ax.lines if line.get_linestyle() == ":"]
     assert [line.get_ydata()[0] for line in thresholds] == [1e-9, 1e-9]
     assert [line.get_color() for line in thresholds] == [line.get_color() for line in ax.lines[::2]]
@@ -826,6 +827,17 @@ def test_reprojection_change_draws_the_ratio_and_counts_the_runs_it_leaves_out()
     wide = {"A": {"adaptive": (np.array([1.0, 10.0, 1e5]), np.array([2.0, 5.0, 1e4]))}}
     fig = figures.plot_reprojection_change(wide)
     assert not isinstance(fig.axes[0].xaxis.get_major_formatter(), FuncFormatter)
+    plt.close(fig)
+    # ratios within one decade (the line's sweep): a label on every digit, not two; a
+    # second controller's markers hollow, so that coinciding runs show both
+    narrow = (np.array([100.0, 200.0, 400.0]), np.array([55.0, 220.0, 600.0]))
+    fig = figures.plot_reprojection_change({"C": {"adaptive": narrow, "adaptive_small": narrow}})
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    shown = {label.get_text() for label in ax.get_yticklabels() if label.get_text()}
+    assert {"0.6", "0.8", "1"} <= shown, shown
+    first, second = ax.collections
+    assert first.get_facecolors()[0][3] > 0 and second.get_facecolors().size == 0
     plt.close(fig)
 
 

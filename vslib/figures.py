@@ -1381,7 +1381,8 @@ def plot_singular_values(values, rtol=None, *, regressor="W_p"):
     ----------
     values : dict of str to array_like
         Label to the singular values of one stacked regressor (largest first), as
-        returned by `vslib.checks.identifiability_rank`. Exact zeros are not drawn.
+        returned by `vslib.checks.identifiability_rank`. Exact zeros are not drawn (a log
+        axis has no place for them); the legend gives their count.
     rtol : float, optional
         Draw the rank threshold ``rtol * max`` of each set (dotted, same colour).
     regressor : str, optional
@@ -1398,7 +1399,10 @@ def plot_singular_values(values, rtol=None, *, regressor="W_p"):
         sv = np.asarray(sv, dtype=float)
         index = np.arange(1, sv.size + 1)
         positive = sv > 0
-        ax.semilogy(index[positive], sv[positive], "o-", color=_colour(i), ms=4, lw=1, label=label)
+        zeros = int(sv.size - np.count_nonzero(positive))
+        # a log axis cannot show the zeros: the legend says how many there are
+        shown = f"{label} ({zeros} of {sv.size} exactly 0, not drawn)" if zeros else label
+        ax.semilogy(index[positive], sv[positive], "o-", color=_colour(i), ms=4, lw=1, label=shown)
         if rtol is not None and sv.size:
             # one threshold per set (rtol times its largest value), each named
             ax.axhline(
@@ -1957,11 +1961,13 @@ def plot_status_counts(panels, *, title="How the runs ended"):
     return fig
 
 
-def _plain_log_ticks(axis):
+def _plain_log_ticks(axis, fine=False):
     """1-2-5 ticks in plain numbers on a log axis that spans less than two decades, where
     matplotlib labels every minor tick and the labels overlap on a narrow panel (over
-    more decades its own labels of the powers of ten are the better ones)."""
-    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    more decades its own labels of the powers of ten are the better ones); ``fine``: every
+    digit, 1-9, for an axis within one decade, where 1-2-5 leaves one or two labels."""
+    subs = tuple(float(digit) for digit in range(1, 10)) if fine else (1.0, 2.0, 5.0)
+    axis.set_major_locator(LogLocator(subs=subs))
     axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
     axis.set_minor_formatter(NullFormatter())
 
@@ -1971,7 +1977,8 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
     error at the end to the error at the start (median over held-out poses, log scale)
     against the error at the start (px, log scale), one colour per controller; below the
     line at 1 the model improved. Runs whose error is not finite (a model that puts the
-    feature behind its camera) are counted in the legend, not drawn.
+    feature behind its camera) are counted in the legend, not drawn. The first controller's
+    markers are filled, the others' hollow, so that runs that coincide show both.
 
     Parameters
     ----------
@@ -1995,8 +2002,10 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
             text = f"{label}: {better} of {int(keep.sum())} improved{extra}"
             marker = _VARIANT_STYLES[i % len(_VARIANT_STYLES)]["marker"]
             ratio = end[keep] / start[keep]
-            ax.scatter(start[keep], ratio, s=9, alpha=0.5, color=_colour(i), marker=marker,
-                       label=text)  # fmt: skip
+            # the first variant filled, the others hollow: where two runs coincide, both show
+            face = _colour(i) if i == 0 else "none"
+            ax.scatter(start[keep], ratio, s=9, alpha=0.5, facecolors=face,
+                       edgecolors=_colour(i), marker=marker, label=text)  # fmt: skip
             ratios += list(ratio)
             starts += list(start[keep])
         ax.axhline(1.0, ls="--", color="0.4", lw=1, label="no change (below: improved)")
@@ -2005,7 +2014,7 @@ def plot_reprojection_change(panels, *, title="Does the estimated model improve?
         if starts and max(starts) < 100.0 * min(starts):
             _plain_log_ticks(ax.xaxis)
         if ratios and max(ratios) < 100.0 * min(ratios):
-            _plain_log_ticks(ax.yaxis)
+            _plain_log_ticks(ax.yaxis, fine=max(ratios) < 10.0 * min(ratios))
         ax.set_xlabel("reprojection error at the start (px)")
         ax.set_ylabel("error at the end / error at the start")
         ax.grid(alpha=0.3, which="both")
