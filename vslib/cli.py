@@ -36,7 +36,7 @@ from . import runner, sweeps
 from .config import load_config
 from .errors import ConfigError, VslibError
 from .experiments import build_system
-from .outputs import RUN_MODES, check_output_folder, describe_run, run_experiment
+from .outputs import RUN_MODES, describe_run, run_experiment
 
 __all__ = ["main", "build_parser"]
 
@@ -120,11 +120,11 @@ def _still_running(label):
 
 def run(args) -> int:
     """Run ``vslib run``; see `add_run`."""
-    if args.out is not None:  # before the run, naming the option
-        check_output_folder(args.out, "--out", keep=(args.config,))
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
-        outcome = run_experiment(args.config, args.mode, args.duration, args.out, args.seed)
+        outcome = run_experiment(
+            args.config, args.mode, args.duration, args.out, args.seed, out_key="--out"
+        )
     finally:
         done.set()
     summary = outcome.summary
@@ -187,9 +187,6 @@ def sweep(args) -> int:
             "--workers: only for the embedded cluster, not with --scheduler (a scheduler's"
             " own workers run the chunks)"
         )
-    if args.out is not None:
-        spec = sweeps.load_sweep(args.spec)
-        check_output_folder(args.out, "--out", sweeps.SWEEP_FILES, sweeps.output_keeps(spec))
     result = sweeps.run_sweep(
         args.spec,
         runs=args.runs,
@@ -199,6 +196,7 @@ def sweep(args) -> int:
         out=args.out,
         progress=args.progress,
         controllers=None if args.controllers is None else args.controllers.split(","),
+        out_key="--out",
     )
     summary = result.summary
     print(

@@ -224,7 +224,9 @@ def describe_run(config, system):
     ]
 
 
-def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=0):
+def run_experiment(
+    config, mode="continuous", duration=None, out_dir=None, seed=0, *, out_key="out_dir"
+):
     """Load, build, simulate and summarize one experiment; write its outputs atomically.
 
     Parameters
@@ -243,6 +245,8 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
         when None.
     seed : int
         Seed of the pybullet plant's pixel noise.
+    out_key : str
+        The name an error about ``out_dir`` gives it (``vslib run``: ``"--out"``).
 
     Returns
     -------
@@ -269,7 +273,7 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     source = getattr(config, "source", None)
     keep = () if source is None else (source,)
     if out_dir is not None:
-        check_output_folder(out_dir, "out_dir", keep=keep)
+        check_output_folder(out_dir, out_key, keep=keep)
     if mode == "pybullet":
         result = simulate_pybullet(
             system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
@@ -279,7 +283,7 @@ def run_experiment(config, mode="continuous", duration=None, out_dir=None, seed=
     summary = summarize(system, result)
     summary["config"] = str(getattr(config, "source", "")) or None
     if out_dir is not None:
-        with atomic_directory(out_dir, "out_dir", keep=keep) as partial:
+        with atomic_directory(out_dir, out_key, keep=keep) as partial:
             result.save(partial, summary=summary)
             _figures(system, result, partial)
     return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)

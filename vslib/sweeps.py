@@ -139,7 +139,6 @@ __all__ = [
     "write_table",
     "TABLE_FILE",
     "SWEEP_FILES",
-    "output_keeps",
     "write_spec",
     "sweep_client",
     "run_system",
@@ -915,6 +914,8 @@ def run_sweep(
     client=None,
     controllers=None,
     overrides=None,
+    *,
+    out_key="out",
 ):
     """Run a sweep and return its `SweepResult` (and write it into ``out``).
 
@@ -951,6 +952,8 @@ def run_sweep(
     overrides : mapping, optional
         Top-level keys of the spec replaced (``{"seed": 1, "duration": 1.0}``; a section
         is replaced whole), validated again.
+    out_key : str
+        The name an error about ``out`` gives it (``vslib sweep``: ``"--out"``).
 
     Returns
     -------
@@ -982,7 +985,7 @@ def run_sweep(
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
     if out is not None:
-        check_output_folder(out, "out", SWEEP_FILES, keep=output_keeps(spec))
+        check_output_folder(out, out_key, SWEEP_FILES, keep=_output_keeps(spec))
         if importlib.util.find_spec("pyarrow") is None:  # its table, before the sweep runs
             raise _missing(ModuleNotFoundError(name="pyarrow"))
     if overrides:
@@ -1051,7 +1054,7 @@ def run_sweep(
     out_dir = None
     if out is not None:
         out_dir = Path(out).resolve()
-        with atomic_directory(out_dir, "out", SWEEP_FILES, output_keeps(spec)) as folder:
+        with atomic_directory(out_dir, out_key, SWEEP_FILES, _output_keeps(spec)) as folder:
             write_table(table, folder / TABLE_FILE)
             write_spec(spec, folder / SPEC_FILE, experiment=EXPERIMENT_FILE, runs=runs)
             shutil.copyfile(job.experiment_source, folder / EXPERIMENT_FILE)
@@ -1097,7 +1100,7 @@ def sweep_client(scheduler=None, workers=None):
             item.close()
 
 
-def output_keeps(spec):
+def _output_keeps(spec):
     """The files a sweep's output must not replace: its spec and its experiment file."""
     return tuple(
         path for path in (spec.source, spec.experiment_path) if not str(path).startswith("<")
