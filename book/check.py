@@ -114,7 +114,8 @@ class _Ids(HTMLParser):
 
 @functools.cache
 def _element_ids(path: Path) -> frozenset[str]:
-    """The ``id`` attributes of the HTML file ``path`` (and ``name`` of its ``<a>``)."""
+    """The ``id`` attributes of the HTML file ``path`` (and ``name`` of its ``<a>``), read
+    once per file (`check_site` forgets them when it starts)."""
     parser = _Ids()
     parser.feed(path.read_text(encoding="utf-8", errors="replace"))
     return frozenset(parser.ids)
@@ -191,6 +192,7 @@ def check_site(site_dir, screenshots_dir=None, chromium=None) -> list[PageReport
     from playwright.sync_api import sync_playwright
 
     site_dir = Path(site_dir)
+    _element_ids.cache_clear()  # pages of an earlier build in this process may have changed
     chromium = chromium or find_chromium()
     if chromium is None:
         raise RuntimeError("no Chromium: apt-get install chromium")
