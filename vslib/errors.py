@@ -60,3 +60,16 @@ class SimulationInputError(VslibError, ValueError):
 class MissingExtraError(VslibError, ImportError):
     """An optional package is not installed; the message names the extra that has it
     and how to install it (``vslib run`` and ``vslib sweep`` exit 2 with it)."""
+
+    @classmethod
+    def of(cls, package, extra, purpose=None):
+        """The error for ``package`` of the extra ``extra``, what it is needed for in
+        ``purpose``.
+
+        >>> print(MissingExtraError.of("pybullet", "pybullet"))
+        pybullet is not installed: pip install -e '.[pybullet]' (make installs it)
+        """
+        needed = f" ({purpose})" if purpose else ""
+        return cls(
+            f"{package} is not installed{needed}: pip install -e '.[{extra}]' (make installs it)"
+        )

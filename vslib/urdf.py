@@ -284,9 +284,7 @@ def import_pybullet():
         try:
             import pybullet
         except ImportError as error:
-            raise MissingExtraError(
-                "pybullet is not installed: pip install -e '.[pybullet]' (make installs it)"
-            ) from error
+            raise MissingExtraError.of("pybullet", "pybullet") from error
     finally:
         if saved is not None:
             os.dup2(saved, 2)

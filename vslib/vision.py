@@ -251,9 +251,8 @@ def _hough_peak(edges, angles, colour):
     try:
         from skimage.transform import hough_line
     except ImportError as error:
-        raise MissingExtraError(
-            "scikit-image is not installed (the line tracker's Hough transform):"
-            " pip install -e '.[pybullet]' (make installs it)"
+        raise MissingExtraError.of(
+            "scikit-image", "pybullet", "the line tracker's Hough transform"
         ) from error
 
     accumulator, theta, distance = hough_line(edges, theta=angles)
