@@ -797,8 +797,13 @@ def line_ranks_along(system, result, rtol=1e-8):
     return sv, rank_l, rank_77
 
 
-#: The line's errors a summary gives at the start and at the end (``initial_``/``final_``).
-LINE_ERROR_KEYS = ("normal_error", "offset_error_px", "angle_error_deg")
+#: The line's errors a summary gives at the start and at the end (``initial_``/``final_``
+#: before each name), and the `vslib.imagelines.line_errors` array each is the magnitude of.
+LINE_ERROR_KEYS = {
+    "normal_error": "normal",
+    "offset_error_px": "offset_px",
+    "angle_error_deg": "angle_deg",
+}
 
 
 def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None):
@@ -828,14 +833,11 @@ def _line_record(system, result, tolerance_px, rtol):
     errors = line_errors(result.y, result.yd, camera.width, camera.height)
     _, rank_l, rank_77 = line_ranks_along(system, result)
     record = _run_record(system, result, errors["max_px"], tolerance_px, rtol)
+    for when, sample in (("final", -1), ("initial", 0)):
+        for name, source in LINE_ERROR_KEYS.items():
+            record[f"{when}_{name}"] = float(abs(errors[source][sample]))
     record.update(
         {
-            "final_normal_error": float(errors["normal"][-1]),
-            "final_offset_error_px": float(abs(errors["offset_px"][-1])),
-            "final_angle_error_deg": float(abs(errors["angle_deg"][-1])),
-            "initial_normal_error": float(errors["normal"][0]),
-            "initial_offset_error_px": float(abs(errors["offset_px"][0])),
-            "initial_angle_error_deg": float(abs(errors["angle_deg"][0])),
             "min_rank_L": int(rank_l.min()),
             "min_rank_invariant_matrix": int(rank_77[rank_77 >= 0].min())
             if np.any(rank_77 >= 0)
