@@ -95,14 +95,21 @@ def test_check_names_the_key_of_a_wrong_type(tmp_path, capsys):
 
 def test_run_writes_a_finished_folder(tmp_path, capsys):
     out_dir = tmp_path / "out"
+    (tmp_path / "sub").mkdir()
+    given = tmp_path / "sub" / ".." / "out"  # printed resolved
+    # 0.31 s is 20.7 periods of 0.015 s: the sampled loop stops at 0.3 s, and says why
     code = cli.main(
-        ["run", str(ONE_POINT), "--mode", "sampled", "--duration", "0.3", "--out", str(out_dir)]
+        ["run", str(ONE_POINT), "--mode", "sampled", "--duration", "0.31", "--out", str(given)]
     )
     out, err = capsys.readouterr()
     assert code == cli.EXIT_OK, err
     summary = strict_json(out_dir / "summary.json")
     assert summary["status"] not in STOP_STATUSES
     assert f"status: {summary['status']}" in out
+    assert summary["time_to_1px_s"] is None and "time_to_1px_s: null\n" in out  # as the JSON
+    assert f"duration_s: {summary['duration_s']:.6g}\n" in out
+    assert "steps whole sampling periods: 20 of 0.015 s, the last within the 0.31 s asked" in out
+    assert out.endswith(f"written: {out_dir.resolve()}\n")
     assert summary["mode"] == "sampled"
     assert summary["experiment"] == "one_point"
     assert summary["duration_s"] == pytest.approx(0.3)
@@ -127,6 +134,7 @@ def test_run_that_stops_exits_3_with_its_status(tmp_path, capsys):
     assert summary["status"] == "non_finite"
     assert "status: non_finite" in out
     assert summary["duration_s"] < 0.3
+    assert "note:" not in out  # a stop is no rounding to whole periods
     assert (out_dir / "arrays.npz").exists()
     assert leftovers(tmp_path) == []
 
@@ -147,6 +155,11 @@ def test_run_that_stops_exits_3_with_its_status(tmp_path, capsys):
         ),
         pytest.param(
             lambda tmp: ["run", str(tmp / "missing.yaml")], "missing.yaml", id="missing-file"
+        ),
+        pytest.param(  # the exact and sampled plants draw no noise: a seed did nothing
+            lambda tmp: ["run", str(ONE_POINT), "--mode", "sampled", "--seed", "3"],
+            "--seed: only the pybullet plant",
+            id="seed-without-noise",
         ),
         pytest.param(
             lambda tmp: ["run", str(_write(tmp / "binary.yaml", b"\x89PNG\r\n\x1a\n\x00\x01"))],

@@ -4,9 +4,9 @@ Each subcommand is one ``add_<name>(subparsers)`` function that declares its arg
 and sets ``func``, the function that runs it and returns the exit code:
 
 * ``vslib check CONFIG...``: validate experiment files and print what each would run;
-* ``vslib run CONFIG [--mode continuous|sampled|pybullet] [--duration S] [--out DIR]``:
-  run one experiment and write ``summary.json``, ``arrays.npz`` and its figures into
-  ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
+* ``vslib run CONFIG [--mode continuous|sampled|pybullet] [--duration S] [--out DIR]
+  [--seed N]``: run one experiment and write ``summary.json``, ``arrays.npz`` and its
+  figures into ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
 * ``vslib sweep SPEC [--runs N] [--scheduler ADDRESS] [--out DIR] [--workers N]
   [--chunk-size N] [--controllers A,B]``: a Monte-Carlo sweep (`vslib.sweeps`) on Dask,
   its table written as Parquet with ``summary.json`` into ``DIR`` (atomically);
@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
+import json
+import math
 import sys
 import threading
 import time
@@ -97,10 +99,19 @@ def add_run(subparsers) -> None:
         "--mode", choices=RUN_MODES, default="continuous", help="the plant (default continuous)"
     )
     parser.add_argument(
-        "--duration", type=float, metavar="S", help="simulated seconds (default the file's)"
+        "--duration",
+        type=float,
+        metavar="S",
+        help="simulated seconds (default the file's for the mode); the sampled and pybullet "
+        "plants stop at the last whole sampling period within it",
     )
     parser.add_argument("--out", metavar="DIR", help=OUT_HELP)
-    parser.add_argument("--seed", type=int, default=0, help="seed of the pybullet pixel noise")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        help="seed of the pixel noise of the pybullet plant (default 0; the other plants "
+        "draw nothing)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -118,24 +129,51 @@ def _still_running(label):
     return done
 
 
+def _value_text(value) -> str:
+    """A summary value as ``summary.json`` writes it (``null``, ``true``), floats to six
+    digits."""
+    if isinstance(value, float) and math.isfinite(value):
+        return f"{value:.6g}"
+    return value if isinstance(value, str) else json.dumps(value)
+
+
 def run(args) -> int:
     """Run ``vslib run``; see `add_run`."""
+    if args.seed is not None and args.mode != "pybullet":
+        raise ConfigError(
+            f"--seed: only the pybullet plant draws pixel noise; a {args.mode} run is deterministic"
+        )
+    seed = 0 if args.seed is None else args.seed
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
         outcome = run_experiment(
-            args.config, args.mode, args.duration, args.out, args.seed, out_key="--out"
+            args.config, args.mode, args.duration, args.out, seed, out_key="--out"
         )
     finally:
         done.set()
     summary = outcome.summary
     keys = ("experiment", "mode", "status", "final_error_px", "time_to_1px_s", "duration_s")
     for key in keys:
-        value = summary.get(key)
-        print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+        print(f"{key}: {_value_text(summary.get(key))}")
     print(f"message: {summary['message']}")
+    short = _whole_periods_note(outcome)
+    if short:
+        print(short)
     if outcome.out_dir is not None:
         print(f"written: {outcome.out_dir}")
     return EXIT_STOPPED if outcome.stopped else EXIT_OK
+
+
+def _whole_periods_note(outcome) -> str | None:
+    """Why a completed sampled run ends before the duration asked, or None."""
+    period, asked = outcome.period_s, outcome.requested_s
+    ran = outcome.summary.get("duration_s")
+    if outcome.stopped or None in (period, asked, ran) or ran >= asked - 1e-9 * period:
+        return None
+    return (
+        f"note: the {outcome.summary['mode']} plant steps whole sampling periods:"
+        f" {round(ran / period)} of {period:g} s, the last within the {asked:g} s asked"
+    )
 
 
 def add_sweep(subparsers) -> None:
@@ -211,7 +249,7 @@ def sweep(args) -> int:
         print(
             f"  {label}: success rate {rate_text}, median time to"
             f" {summary['tolerance_px']:g} px {median_text},"
-            f" statuses {summary['status_counts'][label]}"
+            f" statuses {_counts_text(summary['status_counts'][label])}"
         )
     print(
         f"wall time {summary['wall_time_s']:.2f} s, {summary['runs_per_s']:.1f} runs/s"
@@ -220,6 +258,11 @@ def sweep(args) -> int:
     if result.out_dir is not None:
         print(f"written: {result.out_dir}")
     return EXIT_OK
+
+
+def _counts_text(counts) -> str:
+    """``{"completed": 8, "left_image": 2}`` as ``completed 8, left_image 2``."""
+    return ", ".join(f"{status} {count}" for status, count in counts.items())
 
 
 def add_notebooks(subparsers) -> None:

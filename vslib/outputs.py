@@ -36,7 +36,7 @@ from .figures import (
 from .imagelines import line_errors
 from .lyapunov import lyapunov_terms
 from .plant_pybullet import SensingOptions, simulate_pybullet
-from .simulate import MODES, STOP_STATUSES, simulate, strict_json
+from .simulate import MODES, STOP_STATUSES, resolve_duration, simulate, strict_json
 from .systems import LineServoSystem
 
 __all__ = [
@@ -170,12 +170,18 @@ def atomic_directory(target, key="out", names=(), keep=()):
 
 @dataclass
 class RunOutcome:
-    """What `run_experiment` did: the summary, the output folder and whether the run
-    stopped before its duration (a status of `vslib.simulate.STOP_STATUSES`)."""
+    """What `run_experiment` did: the summary, the output folder (resolved; None when
+    nothing was written), whether the run stopped before its duration (a status of
+    `vslib.simulate.STOP_STATUSES`), the duration asked (s: given, or the configuration's
+    for the mode) and the sampling period of the sampled and pybullet plants (None for a
+    continuous run). Those plants step whole periods: a run that completed ends at the
+    last one within the duration asked (``summary["duration_s"]``)."""
 
     summary: dict
-    out_dir: Path
+    out_dir: Path | None
     stopped: bool
+    requested_s: float | None = None
+    period_s: float | None = None
 
 
 def _figures(system, result, directory):
@@ -274,6 +280,7 @@ def run_experiment(
     keep = () if source is None else (source,)
     if out_dir is not None:
         check_output_folder(out_dir, out_key, keep=keep)
+    requested = resolve_duration(system, mode, duration)
     if mode == "pybullet":
         result = simulate_pybullet(
             system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
@@ -286,7 +293,13 @@ def run_experiment(
         with atomic_directory(out_dir, out_key, keep=keep) as partial:
             result.save(partial, summary=summary)
             _figures(system, result, partial)
-    return RunOutcome(summary, Path(out_dir) if out_dir else None, result.status in STOP_STATUSES)
+    return RunOutcome(
+        summary,
+        Path(out_dir).resolve() if out_dir is not None else None,
+        result.status in STOP_STATUSES,
+        requested_s=requested,
+        period_s=None if mode == "continuous" else config.sampling_period,
+    )
 
 
 class RunStoppedError(VslibError, RuntimeError):

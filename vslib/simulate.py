@@ -82,6 +82,7 @@ __all__ = [
     "check_start",
     "assemble_result",
     "strict_json",
+    "resolve_duration",
     "MODES",
     "STOP_STATUSES",
     "STATUSES",
@@ -263,6 +264,14 @@ def check_start(system):
 
 
 def resolve_duration(system, mode, duration):
+    """The simulated time (s) of a run: ``duration``, or by default the system's
+    (``sampled_duration`` for the sampled and pybullet plants, where it is set).
+
+    Raises
+    ------
+    SimulationInputError
+        If the duration is not a positive, finite number.
+    """
     if duration is None:
         duration = system.duration
         if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
