@@ -316,7 +316,18 @@ def test_a_bad_vslib_processes_only_matters_to_the_embedded_cluster(
     assert not sweeps._in_this_process("tcp://127.0.0.1:8786", None, None)
     assert not sweeps._in_this_process(None, object(), None)
     with pytest.raises(ConfigError, match="workers: must be a positive integer"):
-        sweeps.run_sweep(tiny_spec, scheduler="synchronous", workers=0, progress=False)
+        sweeps.run_sweep(tiny_spec, workers=0, progress=False)
+
+
+@pytest.mark.parametrize("scheduler", ["synchronous", "tcp://127.0.0.1:1"])
+def test_workers_beside_a_scheduler_are_refused(tiny_spec, scheduler, monkeypatch):
+    """``workers`` sizes the embedded cluster only; beside a scheduler it was ignored."""
+    monkeypatch.setattr(sweeps, "_open_client", lambda *a: pytest.fail("a client was opened"))
+    with pytest.raises(ConfigError, match="workers: only for the embedded cluster"):
+        sweeps.run_sweep(tiny_spec, runs=2, scheduler=scheduler, workers=2, progress=False)
+    with pytest.raises(ConfigError, match=f"not with scheduler={scheduler!r}"):
+        with sweeps.sweep_client(scheduler, 1):
+            pass
 
 
 def test_one_worker_runs_the_chunks_in_this_process(tiny_spec, synchronous, monkeypatch):
@@ -499,11 +510,15 @@ def stop_processes(processes, scheduler_file):
                 process.wait()
 
 
-def test_cli_against_a_scheduler_process(tiny_spec, synchronous, scheduler_address, tmp_path):
+def test_cli_against_a_scheduler_process(
+    tiny_spec, synchronous, scheduler_address, tmp_path, capsys
+):
     out = tmp_path / "cli"
     argv = ["sweep", str(tiny_spec), "--runs", "20", "--scheduler", scheduler_address]
     code = cli.main([*argv, "--out", str(out), "--chunk-size", "6", "--no-progress"])
     assert code == cli.EXIT_OK
+    printed = capsys.readouterr().out
+    assert f"written: {out.resolve()}" in printed
     assert sweeps.load_sweep(out / sweeps.SPEC_FILE).runs == 20
     table = sweeps.read_table(out / sweeps.TABLE_FILE)
     assert sorted(set(table["run"].tolist())) == list(range(20))
@@ -511,6 +526,10 @@ def test_cli_against_a_scheduler_process(tiny_spec, synchronous, scheduler_addre
     assert summary["scheduler"] == scheduler_address and summary["n_runs"] == 20
     assert summary["workers"] == 1 and summary["n_chunks"] == 4
     assert all(key in summary for key in CONTRACT_KEYS)
+    # the statuses as words, not a Python dict
+    counts = summary["status_counts"]["adaptive"]
+    assert counts and "{" not in printed
+    assert f"statuses {', '.join(f'{k} {n}' for k, n in counts.items())}\n" in printed
     # the first 12 runs are the synchronous sweep's, whatever the runs around them
     first = table["run"] < 12
     assert_same_tables({name: values[first] for name, values in table.items()}, synchronous.table)
@@ -524,11 +543,13 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     argv = ["sweep", str(good), "--runs", "0", "--scheduler", "synchronous"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT
     assert "runs: must be an integer" in capsys.readouterr().err
-    # a misspelled scheduler is no address (Dask's own ValueError, before: a traceback)
-    argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronus", "--no-progress"]
+    # a misspelled scheduler is no address (Dask's own ValueError, before: a traceback),
+    # refused before the progress bar starts (it printed 0 % before the error)
+    argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronus"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "scheduler: 'synchronus' is not an address" in err and "'synchronous'" in err
+    assert "0/2" not in err and "%" not in err
     # --workers is for the embedded cluster only
     argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronous", "--workers", "2"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT

@@ -341,8 +341,9 @@ class SweepSpec(Section):
 
     @property
     def experiment_path(self):
-        """The base experiment file, resolved against the sweep file's folder."""
-        return Path(self._base_dir, self.experiment)
+        """The base experiment file, resolved against the sweep file's folder (an
+        absolute path, without ``..``)."""
+        return Path(self._base_dir, self.experiment).resolve()
 
     @property
     def variants(self):
@@ -863,6 +864,16 @@ def _in_this_process(scheduler, client, workers):
     return scheduler is None and resolve_processes(workers, "workers") == 1
 
 
+def _check_workers(scheduler, workers):
+    """``workers`` sizes the embedded cluster only: refuse it beside a ``scheduler``, whose
+    own workers run the chunks (it would be ignored)."""
+    if scheduler is not None and workers is not None:
+        raise ConfigError(
+            f"workers: only for the embedded cluster (scheduler=None), not with"
+            f" scheduler={scheduler!r}: that scheduler's own workers run the chunks"
+        )
+
+
 def _open_client(scheduler, workers):
     """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
     try:
@@ -934,6 +945,7 @@ def run_sweep(
     workers : int, optional
         Worker processes of the embedded cluster; default
         `vslib.processes.default_processes` (``VSLIB_PROCESSES``, else the cores).
+        Refused beside a ``scheduler``, whose own workers run the chunks.
     chunk_size : int, optional
         Runs per task (default the spec's ``chunk_size``, or `auto_chunk_size` for the
         workers of the cluster).
@@ -967,7 +979,8 @@ def run_sweep(
     ------
     ConfigError
         For a bad spec, experiment, run count, chunk size, worker count (or
-        ``VSLIB_PROCESSES``, for the embedded cluster's default) or scheduler address.
+        ``VSLIB_PROCESSES``, for the embedded cluster's default; or any ``workers`` beside a
+        ``scheduler``) or scheduler address.
     """
     started = time.perf_counter()
     if isinstance(client, str):
@@ -982,6 +995,7 @@ def run_sweep(
             continue
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
+    _check_workers(scheduler, workers)
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
     if out is not None:
@@ -997,19 +1011,20 @@ def run_sweep(
     n_params = len(_prepare(job).base.theta)
     closing = []
     timing = {"startup": 0.0}
-    with _progress(runs, progress) as bar:
-        try:
-            if _in_this_process(scheduler, client, workers):
+    here = _in_this_process(scheduler, client, workers)
+    if not here and client is None:  # a bad address is refused before the progress bar
+        clock = time.perf_counter()
+        client, closing = _open_client(scheduler, workers)
+        timing["startup"] = time.perf_counter() - clock
+    try:
+        with _progress(runs, progress) as bar:
+            if here:
                 chunk_size = chunk_size or auto_chunk_size(runs, 1, n_params)
                 chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
                 parts = _run_synchronous(job, chunks, bar)
                 where = {"scheduler": SYNCHRONOUS, "workers": 1}
             else:
-                clock = time.perf_counter()
-                if client is None:
-                    client, closing = _open_client(scheduler, workers)
-                timing["startup"] = time.perf_counter() - clock
                 info = client.scheduler_info()
                 count = max(1, len(info.get("workers", {})))
                 chunk_size = chunk_size or auto_chunk_size(runs, count, n_params)
@@ -1022,9 +1037,9 @@ def run_sweep(
                     else ("local" if closing else info.get("address")),
                     "workers": len(info.get("workers", {})),
                 }
-        finally:
-            for item in closing:
-                item.close()
+    finally:
+        for item in closing:
+            item.close()
     timing["tasks"] = time.perf_counter() - engine_started
     parts.sort(key=lambda part: int(part["columns"]["run"][0]))
     table = {name: np.concatenate([part["columns"][name] for part in parts]) for name in COLUMNS}
@@ -1087,8 +1102,10 @@ def sweep_client(scheduler=None, workers=None):
     ------
     ConfigError
         If the scheduler cannot be reached, or for a bad ``workers`` (or
-        ``VSLIB_PROCESSES``, for the embedded cluster's default).
+        ``VSLIB_PROCESSES``, for the embedded cluster's default), or ``workers`` beside a
+        ``scheduler``.
     """
+    _check_workers(scheduler, workers)
     if _in_this_process(scheduler, None, workers):
         yield SYNCHRONOUS
         return
