@@ -261,8 +261,11 @@ def test_the_record_counts_the_cpu_of_the_kernel_and_its_workers(tmp_path, monke
     assert record.ok, record.error
     # the child's second, and the kernel's own start on top
     assert 1.0 < record.cpu_seconds < 1.0 + 30.0
-    total = f"({record.seconds:.1f} s, {record.cpu_seconds:.1f} CPU-s in the kernels)"
-    assert f"all 1 notebooks ran {total}" in stream.getvalue()
+    last = stream.getvalue().splitlines()[-1]
+    assert re.fullmatch(
+        rf"the notebook ran in [\d.]+ s \({record.cpu_seconds:.1f} CPU-s in the kernel\)", last
+    )
+    assert float(last.split()[4]) >= round(record.seconds, 1) - 0.1  # the whole run's wall time
     assert (tmp_path / "out" / "processes.txt").read_text() == "5"
     assert os.environ["VSLIB_PROCESSES"] == "5"
 
@@ -532,3 +535,18 @@ def test_missing_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "papermill", None)
     with pytest.raises(runner.RunnerError, match=r"'notebooks' extra"):
         runner._require_extra()
+
+
+def test_the_last_line_counts_the_notebooks_and_gives_the_wall_time():
+    """Two notebooks at a time: the wall time, not the sum of the notebooks' times (11 s
+    here); "the notebook" for one, not "all 1 notebooks"."""
+    a = runner.NotebookRun("a", seconds=5.0, cpu_seconds=4.0)
+    b = runner.NotebookRun("b", seconds=6.0, cpu_seconds=5.0)
+    line = runner._outcome_line([a, b], 7.04)
+    assert line == "all 2 notebooks ran in 7.0 s (9.0 CPU-s in the kernels)"
+    assert runner._outcome_line([a], 5.0) == "the notebook ran in 5.0 s (4.0 CPU-s in the kernel)"
+    unread = runner.NotebookRun("c", seconds=1.0)
+    assert runner._outcome_line([a, unread], 6.0) == "all 2 notebooks ran in 6.0 s"
+    failed = runner.NotebookRun("d", seconds=1.0, error="RuntimeError: x")
+    assert runner._outcome_line([failed], 1.0) == "1 of 1 notebook failed (1.0 s):"
+    assert runner._outcome_line([a, failed], 6.0) == "1 of 2 notebooks failed (6.0 s):"

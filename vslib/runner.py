@@ -649,7 +649,8 @@ def run_notebooks(
     jobs=1,
     stream=None,
 ) -> list[NotebookRun]:
-    """Run notebooks one after the other; go on past failures; return one record each.
+    """Run notebooks, ``jobs`` at a time (default one after the other); go on past
+    failures; return one record each.
 
     Where outputs go:
 
@@ -748,6 +749,7 @@ def run_notebooks(
     # The runner never changes the working directory (run_notebook gives each kernel its
     # own); restore it anyway, should a notebook engine change it.
     cwd = os.getcwd()
+    started = time.perf_counter()
     if at_once > 1:
         _print(
             f"{at_once} notebooks at a time; the worker pools of each:"
@@ -766,17 +768,25 @@ def run_notebooks(
                 records = [future.result() for future in futures]
     finally:
         os.chdir(cwd)
-    failed = [record for record in records if not record.ok]
-    total = sum(record.seconds for record in records)
-    cpu = [record.cpu_seconds for record in records]
-    cpu_words = f", {sum(cpu):.1f} CPU-s in the kernels" if None not in cpu else ""
-    if failed:
-        _print(f"{len(failed)} of {len(records)} notebooks failed ({total:.1f} s):", stream=stream)
-        for record in failed:
+    _print(_outcome_line(records, time.perf_counter() - started), stream=stream)
+    for record in records:
+        if not record.ok:
             _print(f"  {record.name}: {record.error}", stream=stream)
-    else:
-        _print(f"all {len(records)} notebooks ran ({total:.1f} s{cpu_words})", stream=stream)
     return records
+
+
+def _outcome_line(records, wall):
+    """The last line of `run_notebooks`: how many ran or failed, in how many wall
+    seconds, and the kernels' CPU seconds where they could be read."""
+    count = len(records)
+    failed = sum(not record.ok for record in records)
+    if failed:
+        return f"{failed} of {count} notebook{'s' * (count > 1)} failed ({wall:.1f} s):"
+    cpu = [record.cpu_seconds for record in records]
+    kernels = "the kernel" if count == 1 else "the kernels"
+    cpu_words = f" ({sum(cpu):.1f} CPU-s in {kernels})" if None not in cpu else ""
+    done = "the notebook ran" if count == 1 else f"all {count} notebooks ran"
+    return f"{done} in {wall:.1f} s{cpu_words}"
 
 
 def _cpu_words(record):
