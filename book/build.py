@@ -54,9 +54,11 @@ MATHJAX_PARTS = ("tex-svg.js", "input", "output/svg", "ui", "a11y", "sre", "adap
 #: Markdown documents of the repository that the notebooks and the README link to: each
 #: becomes ``<stem>.html`` in the site (paths from the repository's root).
 DOCUMENTS = ("docs/equations.md",)
-#: A markdown link target that names one of `DOCUMENTS`, from a notebook (``../docs/``)
-#: or from the README (``docs/``), with its fragment.
-_DOCUMENT_LINK = re.compile(r"\]\((?:\.\./)?(docs/[\w-]+)\.md(#[^)\s]*)?\)")
+#: An ``href`` of the rendered HTML that names one of `DOCUMENTS`, from a notebook
+#: (``../docs/``) or from the README (``docs/``), with its fragment. Links are rewritten in
+#: the HTML, once the markdown is rendered, so that inline, titled and reference-style
+#: links are all found and code spans (no ``href`` there) are never touched.
+_DOCUMENT_HREF = re.compile(r"""\bhref=(["'])(?:\.\./)?(docs/[\w-]+)\.md(#[^"'\s]*)?\1""")
 
 
 class BookError(Exception):
@@ -133,20 +135,20 @@ def join_inline_math(markdown: str) -> str:
     return "".join(parts)
 
 
-def site_links(markdown: str) -> str:
-    """Markdown whose links to `DOCUMENTS` point at their pages in the site.
+def site_links(page_html: str) -> str:
+    """Rendered HTML whose links to `DOCUMENTS` point at their pages in the site.
 
-    >>> site_links("see [38](../docs/equations.md#eq-38) and [notes](docs/equations.md)")
-    'see [38](equations.html#eq-38) and [notes](equations.html)'
+    >>> site_links('<a href="../docs/equations.md#eq-38">38</a> <a href="docs/equations.md">')
+    '<a href="equations.html#eq-38">38</a> <a href="equations.html">'
     """
 
     def page(match):
-        path, fragment = match.group(1), match.group(2) or ""
+        quote, path, fragment = match.group(1), match.group(2), match.group(3) or ""
         if f"{path}.md" not in DOCUMENTS:
             return match.group(0)
-        return f"]({Path(path).name}.html{fragment})"
+        return f"href={quote}{Path(path).name}.html{fragment}{quote}"
 
-    return _DOCUMENT_LINK.sub(page, markdown)
+    return _DOCUMENT_HREF.sub(page, page_html)
 
 
 def _plain(markdown: str) -> str:
@@ -202,12 +204,13 @@ def _page(title, body_class, main) -> str:
 def render_document(path) -> str:
     """One of `DOCUMENTS` as a page: its markdown (raw HTML anchors kept), with a link
     back to the contents."""
-    text = site_links(join_inline_math(Path(path).read_text(encoding="utf-8")))
+    text = join_inline_math(Path(path).read_text(encoding="utf-8"))
     title = next(
         (line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")), ""
     )
     nav = '<nav class="book-nav"><a href="index.html">contents</a></nav>\n'
-    return _page(f"vslib: {_plain(title) or Path(path).stem}", "book-index", nav + _markdown(text))
+    body = nav + site_links(_markdown(text))
+    return _page(f"vslib: {_plain(title) or Path(path).stem}", "book-index", body)
 
 
 def render_index(order, titles, summaries, readme) -> str:
@@ -217,14 +220,14 @@ def render_index(order, titles, summaries, readme) -> str:
         text = Path(readme).read_text(encoding="utf-8")
         intro = text.split("\n## ", 1)[0]
         intro = re.sub(r"^# .*\n", "", intro, count=1).strip()
-        lead = _markdown(site_links(intro))
+        lead = site_links(_markdown(intro))
     items = []
     for stem in order:
         items.append(
             "<li>"
             f'<a class="book-title" href="{stem}.html">{_inline_markdown(titles[stem])}</a> '
             f'<span class="book-file">{stem}.ipynb</span>'
-            f'<div class="book-summary">{_markdown(site_links(summaries[stem]))}</div>'
+            f'<div class="book-summary">{site_links(_markdown(summaries[stem]))}</div>'
             "</li>"
         )
     documents = "".join(
@@ -279,14 +282,14 @@ def build_site(executed_dir, site_dir, order, *, readme="README.md", root=None) 
         notebook = notebooks[stem]
         for cell in notebook.cells:
             if cell.cell_type == "markdown":
-                cell.source = site_links(join_inline_math(cell.source))
+                cell.source = join_inline_math(cell.source)
         notebook.metadata["title"] = _plain(titles[stem])
         body, _ = exporter.from_notebook_node(
             notebook,
             resources={"book_nav": _nav(order, titles, index), "book_mathjax": MATHJAX_HEAD},
         )
         page = site_dir / f"{stem}.html"
-        page.write_text(body, encoding="utf-8")
+        page.write_text(site_links(body), encoding="utf-8")
         pages.append(page)
     root = Path(readme).parent if root is None else Path(root)
     for document in DOCUMENTS:

@@ -17,8 +17,17 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO_ROOT / "notebooks").glob("*.ipynb"))
 
 
-#: A markdown link to a markdown file of the repository: ``](path.md#fragment)``.
-MD_LINK = re.compile(r"\]\(([^)\s#]+\.md)(#[^)\s]*)?\)")
+#: A link of the rendered markdown to a markdown file of the repository:
+#: ``href="path.md#fragment"`` (inline, titled and reference-style links alike).
+MD_HREF = re.compile(r"""\bhref=(["'])([^"'\s#:]+\.md)(#[^"'\s]*)?\1""")
+
+
+def document_links(markdown):
+    """``(target, fragment)`` of each link of ``markdown`` to a ``.md`` file, read from the
+    HTML the book renders it to (so no link syntax is missed, and code spans are skipped)."""
+    return [
+        (target, fragment) for _, target, fragment in MD_HREF.findall(build._markdown(markdown))
+    ]
 
 
 def anchors(path):
@@ -41,7 +50,7 @@ def test_every_link_to_a_document_is_rendered_and_its_anchor_exists():
     rendered = {(REPO_ROOT / document).resolve() for document in build.DOCUMENTS}
     seen = 0
     for label, folder, markdown in markdown_sources():
-        for target, fragment in MD_LINK.findall(markdown):
+        for target, fragment in document_links(markdown):
             path = (folder / target).resolve()
             if path == (REPO_ROOT / "README.md").resolve():
                 continue
@@ -50,7 +59,9 @@ def test_every_link_to_a_document_is_rendered_and_its_anchor_exists():
             if fragment:
                 assert fragment[1:] in anchors(path), f"{label}: no anchor {fragment} in {target}"
             # and the site's copy of the link leads to the document's page
-            assert build.site_links(f"]({target}{fragment})") == f"]({path.stem}.html{fragment})"
+            link = f'<a href="{target}{fragment}">'
+            assert build.site_links(link) == f'<a href="{path.stem}.html{fragment}">'
+
     assert seen > 50, seen  # the notebooks cite the equations throughout
 
 
@@ -65,9 +76,25 @@ def test_the_index_blurb_is_a_whole_paragraph(path):
 
 def test_site_links_leave_other_links_alone():
     text = "[a](../docs/equations.md#eq-9) [b](notes.md) [c](https://x.org/docs/y.md) [d](#x)"
-    assert build.site_links(text) == (
+    assert build.site_links(build._markdown(text)) == build._markdown(
         "[a](equations.html#eq-9) [b](notes.md) [c](https://x.org/docs/y.md) [d](#x)"
     )
+
+
+def test_site_links_find_every_link_syntax_and_skip_code():
+    """Titled and reference-style links are rewritten too; a link shown as code is not."""
+    text = (
+        '[t](../docs/equations.md#eq-9 "Eq. (9)") [r][ref] `[c](../docs/equations.md)`\n\n'
+        "[ref]: docs/equations.md#errata\n"
+    )
+    page = build.site_links(build._markdown(text))
+    assert 'href="equations.html#eq-9" title="Eq. (9)"' in page
+    assert 'href="equations.html#errata"' in page
+    assert "<code>[c](../docs/equations.md)</code>" in page
+    assert document_links(text) == [
+        ("../docs/equations.md", "#eq-9"),
+        ("docs/equations.md", "#errata"),
+    ]
 
 
 def test_broken_links_are_found_as_a_browser_resolves_them(tmp_path):
