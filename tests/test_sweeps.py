@@ -705,12 +705,11 @@ def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does
     """data/dask_workers.yaml, read through DASK_CONFIG by a fresh interpreter, gives the
     setting the embedded cluster uses (`MALLOC_TRIM_SETTING`: None)."""
     path = repo_root / "data" / "dask_workers.yaml"
-    code = (
-        "import dask, distributed; from vslib import sweeps; "
-        "print(repr(dask.config.get(sweeps.MALLOC_TRIM_SETTING, default='missing')))"
-    )
+    # the setting's name comes from here: the fresh interpreters import Dask only
+    code = "import sys, dask, distributed; print(repr(dask.config.get(sys.argv[1], 'missing')))"
+    command = [sys.executable, "-c", code, sweeps.MALLOC_TRIM_SETTING]
     done = subprocess.run(
-        [sys.executable, "-c", code],
+        command,
         env={**os.environ, "DASK_CONFIG": str(path)},
         capture_output=True,
         text=True,
@@ -719,7 +718,7 @@ def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does
     )
     assert done.stdout.strip() == "None"
     without = subprocess.run(
-        [sys.executable, "-c", code],
+        command,
         env={k: v for k, v in os.environ.items() if k != "DASK_CONFIG"},
         capture_output=True,
         text=True,
