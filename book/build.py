@@ -58,7 +58,11 @@ DOCUMENTS = ("docs/equations.md",)
 #: (``../docs/``) or from the README (``docs/``), with its fragment. Links are rewritten in
 #: the HTML, once the markdown is rendered, so that inline, titled and reference-style
 #: links are all found and code spans (no ``href`` there) are never touched.
-_DOCUMENT_HREF = re.compile(r"""\bhref=(["'])(?:\.\./)?(docs/[\w-]+)\.md(#[^"'\s]*)?\1""")
+#: (``href`` alone: not ``data-href`` nor an SVG's ``xlink:href``.)
+_DOCUMENT_HREF = re.compile(
+    r"""(?<![\w:-])href\s*=\s*(["'])(?:\.\./|\./)?(docs/[\w-]+)\.md(#[^"'\s]*)?\1""",
+    flags=re.IGNORECASE,
+)
 
 
 class BookError(Exception):

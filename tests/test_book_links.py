@@ -19,7 +19,9 @@ NOTEBOOKS = sorted((REPO_ROOT / "notebooks").glob("*.ipynb"))
 
 #: A link of the rendered markdown to a markdown file of the repository:
 #: ``href="path.md#fragment"`` (inline, titled and reference-style links alike).
-MD_HREF = re.compile(r"""\bhref=(["'])([^"'\s#:]+\.md)(#[^"'\s]*)?\1""")
+MD_HREF = re.compile(
+    r"""(?<![\w:-])href\s*=\s*(["'])([^"'\s#:]+\.md)(#[^"'\s]*)?\1""", flags=re.IGNORECASE
+)
 
 
 def document_links(markdown):
@@ -91,6 +93,13 @@ def test_site_links_find_every_link_syntax_and_skip_code():
     assert 'href="equations.html#eq-9" title="Eq. (9)"' in page
     assert 'href="equations.html#errata"' in page
     assert "<code>[c](../docs/equations.md)</code>" in page
+    # raw HTML links too, and only href itself
+    raw = '<a HREF = "./docs/equations.md#x">a</a> <p data-href="docs/equations.md">'
+    assert (
+        build.site_links(raw)
+        == '<a href="equations.html#x">a</a> <p data-href="docs/equations.md">'
+    )
+
     assert document_links(text) == [
         ("../docs/equations.md", "#eq-9"),
         ("docs/equations.md", "#errata"),

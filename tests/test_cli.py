@@ -108,7 +108,10 @@ def test_run_writes_a_finished_folder(tmp_path, capsys):
     assert f"status: {summary['status']}" in out
     assert summary["time_to_1px_s"] is None and "time_to_1px_s: null\n" in out  # as the JSON
     assert f"duration_s: {summary['duration_s']:.6g}\n" in out
-    assert "steps whole sampling periods: 20 of 0.015 s, the last within the 0.31 s asked" in out
+    assert (
+        "steps whole sampling periods: 20 of 0.015 s, the last within the 0.31 s of --duration"
+        in out
+    )
     assert out.endswith(f"written: {out_dir.resolve()}\n")
     assert summary["mode"] == "sampled"
     assert summary["experiment"] == "one_point"
@@ -155,6 +158,11 @@ def test_run_that_stops_exits_3_with_its_status(tmp_path, capsys):
         ),
         pytest.param(
             lambda tmp: ["run", str(tmp / "missing.yaml")], "missing.yaml", id="missing-file"
+        ),
+        pytest.param(  # no sampling period fits: the run would be its first sample only
+            lambda tmp: ["run", str(ONE_POINT), "--mode", "sampled", "--duration", "0.01"],
+            "--duration: 0.01 s is shorter than one sampling period (0.015 s)",
+            id="shorter-than-a-period",
         ),
         pytest.param(  # the exact and sampled plants draw no noise: a seed did nothing
             lambda tmp: ["run", str(ONE_POINT), "--mode", "sampled", "--seed", "3"],
@@ -341,3 +349,23 @@ def test_atomic_directory_creates_a_missing_target(tmp_path):
         (partial / "x").write_text("1", encoding="utf-8")
     assert snapshot(target) == {"x": b"1"}
     assert leftovers(target.parent) == []
+
+
+def test_the_note_on_whole_periods_names_where_the_duration_came_from():
+    from vslib.outputs import RunOutcome
+
+    summary = {"mode": "sampled", "duration_s": 7.995}
+    ran = RunOutcome(summary, None, False, requested_s=8.0, period_s=0.015)
+    note = cli._whole_periods_note(ran, given=False)
+    assert note.endswith("533 of 0.015 s, the last within the 8 s of the file's sampled.duration")
+    # the duration asked is printed in full: 0.29999999 s is not 0.3 s (20 periods)
+    close = RunOutcome({**summary, "duration_s": 0.285}, None, False, 0.29999999, 0.015)
+    assert "19 of 0.015 s, the last within the 0.29999999 s of --duration" in (
+        cli._whole_periods_note(close, given=True)
+    )
+    whole = RunOutcome({**summary, "duration_s": 0.3}, None, False, 0.3, 0.015)
+    stopped = RunOutcome({**summary, "duration_s": 0.1}, None, True, 0.3, 0.015)
+    continuous = RunOutcome({**summary, "duration_s": 0.1}, None, False, 0.3, None)
+    assert [cli._whole_periods_note(o, given=True) for o in (whole, stopped, continuous)] == [
+        None
+    ] * 3

@@ -323,11 +323,26 @@ def test_a_bad_vslib_processes_only_matters_to_the_embedded_cluster(
 def test_workers_beside_a_scheduler_are_refused(tiny_spec, scheduler, monkeypatch):
     """``workers`` sizes the embedded cluster only; beside a scheduler it was ignored."""
     monkeypatch.setattr(sweeps, "_open_client", lambda *a: pytest.fail("a client was opened"))
-    with pytest.raises(ConfigError, match="workers: only for the embedded cluster"):
+    reason = "in this process" if scheduler == "synchronous" else "own workers run the chunks"
+    with pytest.raises(ConfigError, match="workers: only for the embedded cluster") as error:
         sweeps.run_sweep(tiny_spec, runs=2, scheduler=scheduler, workers=2, progress=False)
+    assert reason in str(error.value)
     with pytest.raises(ConfigError, match=f"not with scheduler={scheduler!r}"):
         with sweeps.sweep_client(scheduler, 1):
             pass
+
+
+def test_notebook_07s_pattern_with_one_worker_runs_here(tiny_spec, synchronous):
+    """``sweep_client(None, 1)`` gives ``"synchronous"``, and `run_sweep` with the same
+    ``scheduler`` and ``workers`` (as notebook 07 passes them) takes it: ``workers`` was
+    the caller's, beside no scheduler."""
+    with sweeps.sweep_client(None, 1) as client:
+        assert client == sweeps.SYNCHRONOUS
+        result = sweeps.run_sweep(
+            tiny_spec, scheduler=None, workers=1, client=client, chunk_size=5, progress=False
+        )
+    assert result.summary["scheduler"] == "synchronous"
+    assert_same_tables(result.table, synchronous.table)
 
 
 def test_one_worker_runs_the_chunks_in_this_process(tiny_spec, synchronous, monkeypatch):

@@ -131,7 +131,7 @@ from .linalg import cross_rows
 from .lines import LineFeature, lift_line_pose_batch
 from .points import PointFeature, lift_pose_batch
 from .robots import kinematics_batch
-from .simulate import MAX_SAMPLES, resolve_duration
+from .simulate import MAX_SAMPLES, resolve_duration, sampled_steps
 from .systems import LineServoSystem, PointServoSystem
 
 __all__ = ["CONTROLLERS", "MIN_BATCH", "BatchedSystems", "BatchResult", "simulate_batch"]
@@ -1140,7 +1140,7 @@ def simulate_batch(systems, duration=None, controller="adaptive", trace_dt=0.1, 
     batch = _as_batch(systems)
     duration = resolve_duration(batch, "sampled", duration)
     period = batch.sampling_period
-    steps = int(math.floor(duration / period + 1e-9))
+    steps = sampled_steps(duration, period)
     if steps + 1 > MAX_SAMPLES:
         raise SimulationInputError(
             f"duration: the runs would take {steps + 1:.3g} samples, more than MAX_SAMPLES"

@@ -143,11 +143,10 @@ def run(args) -> int:
         raise ConfigError(
             f"--seed: only the pybullet plant draws pixel noise; a {args.mode} run is deterministic"
         )
-    seed = 0 if args.seed is None else args.seed
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
         outcome = run_experiment(
-            args.config, args.mode, args.duration, args.out, seed, out_key="--out"
+            args.config, args.mode, args.duration, args.out, args.seed, out_key="--out"
         )
     finally:
         done.set()
@@ -156,7 +155,7 @@ def run(args) -> int:
     for key in keys:
         print(f"{key}: {_value_text(summary.get(key))}")
     print(f"message: {summary['message']}")
-    short = _whole_periods_note(outcome)
+    short = _whole_periods_note(outcome, given=args.duration is not None)
     if short:
         print(short)
     if outcome.out_dir is not None:
@@ -164,15 +163,18 @@ def run(args) -> int:
     return EXIT_STOPPED if outcome.stopped else EXIT_OK
 
 
-def _whole_periods_note(outcome) -> str | None:
-    """Why a completed sampled run ends before the duration asked, or None."""
+def _whole_periods_note(outcome, given) -> str | None:
+    """Why a completed sampled run ends before its duration (``given``: whether it came
+    from ``--duration``, else from the file's ``sampled.duration``), or None."""
     period, asked = outcome.period_s, outcome.requested_s
     ran = outcome.summary.get("duration_s")
     if outcome.stopped or None in (period, asked, ran) or ran >= asked - 1e-9 * period:
         return None
+    source = "--duration" if given else "the file's sampled.duration"
     return (
         f"note: the {outcome.summary['mode']} plant steps whole sampling periods:"
-        f" {round(ran / period)} of {period:g} s, the last within the {asked:g} s asked"
+        f" {round(ran / period)} of {period:g} s, the last within the {asked:.12g} s"
+        f" of {source}"
     )
 
 
@@ -221,9 +223,14 @@ def add_sweep(subparsers) -> None:
 def sweep(args) -> int:
     """Run ``vslib sweep``; see `add_sweep`."""
     if args.workers is not None and args.scheduler is not None:
+        reason = (
+            "it runs the chunks in this process"
+            if args.scheduler == sweeps.SYNCHRONOUS
+            else "a scheduler's own workers run the chunks"
+        )
         raise ConfigError(
-            "--workers: only for the embedded cluster, not with --scheduler (a scheduler's"
-            " own workers run the chunks)"
+            f"--workers: only for the embedded cluster, not with --scheduler {args.scheduler}"
+            f" ({reason})"
         )
     result = sweeps.run_sweep(
         args.spec,

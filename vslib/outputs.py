@@ -36,7 +36,14 @@ from .figures import (
 from .imagelines import line_errors
 from .lyapunov import lyapunov_terms
 from .plant_pybullet import SensingOptions, simulate_pybullet
-from .simulate import MODES, STOP_STATUSES, resolve_duration, simulate, strict_json
+from .simulate import (
+    MODES,
+    STOP_STATUSES,
+    resolve_duration,
+    sampled_steps,
+    simulate,
+    strict_json,
+)
 from .systems import LineServoSystem
 
 __all__ = [
@@ -231,7 +238,7 @@ def describe_run(config, system):
 
 
 def run_experiment(
-    config, mode="continuous", duration=None, out_dir=None, seed=0, *, out_key="out_dir"
+    config, mode="continuous", duration=None, out_dir=None, seed=None, *, out_key="out_dir"
 ):
     """Load, build, simulate and summarize one experiment; write its outputs atomically.
 
@@ -249,8 +256,9 @@ def run_experiment(
         Where ``summary.json``, ``arrays.npz`` and the figures go, replacing the folder
         (new, empty, or an earlier output: `check_output_folder`); nothing is written
         when None.
-    seed : int
-        Seed of the pybullet plant's pixel noise.
+    seed : int, optional
+        Seed of the pybullet plant's pixel noise (default 0); refused for the other
+        plants, which draw none.
     out_key : str
         The name an error about ``out_dir`` gives it (``vslib run``: ``"--out"``).
 
@@ -269,6 +277,10 @@ def run_experiment(
     """
     if mode not in RUN_MODES:
         raise SimulationInputError(f"mode: must be one of {', '.join(RUN_MODES)}; got {mode!r}")
+    if seed is not None and mode != "pybullet":
+        raise SimulationInputError(
+            f"seed: only the pybullet plant draws pixel noise; a {mode} run is deterministic"
+        )
     if not hasattr(config, "gains"):
         config = load_config(config)
     system = build_system(config)
@@ -276,6 +288,11 @@ def run_experiment(
         system = system.with_gains(config.sampled.gain_scale)
     if duration is not None:
         check_run_length(duration, config.sampling_period, key="--duration")
+        if mode != "continuous" and sampled_steps(duration, config.sampling_period) < 1:
+            raise SimulationInputError(
+                f"--duration: {duration:g} s is shorter than one sampling period "
+                f"({config.sampling_period:g} s): the {mode} plant would take no step"
+            )
     source = getattr(config, "source", None)
     keep = () if source is None else (source,)
     if out_dir is not None:
@@ -283,7 +300,10 @@ def run_experiment(
     requested = resolve_duration(system, mode, duration)
     if mode == "pybullet":
         result = simulate_pybullet(
-            system, duration, sensing=SensingOptions.from_config(config.sensing), seed=seed
+            system,
+            duration,
+            sensing=SensingOptions.from_config(config.sensing),
+            seed=0 if seed is None else seed,
         )
     else:
         result = simulate(system, mode=mode, duration=duration)

@@ -83,6 +83,7 @@ __all__ = [
     "assemble_result",
     "strict_json",
     "resolve_duration",
+    "sampled_steps",
     "MODES",
     "STOP_STATUSES",
     "STATUSES",
@@ -285,6 +286,17 @@ def resolve_duration(system, mode, duration):
     if not (math.isfinite(duration) and duration > 0):
         raise SimulationInputError(f"duration: must be positive and finite, got {duration}")
     return duration
+
+
+def sampled_steps(duration, period):
+    """The number of whole sampling periods a sampled run of ``duration`` takes: the last
+    sample is at ``sampled_steps(duration, period) * period <= duration`` (to 1e-9 of a
+    period, so that 0.3 s at 0.015 s is 20 periods despite rounding).
+
+    >>> sampled_steps(0.3, 0.015), sampled_steps(2.0, 0.015), sampled_steps(0.01, 0.015)
+    (20, 133, 0)
+    """
+    return int(math.floor(duration / period + 1e-9))
 
 
 def _check_samples(count, what):
@@ -712,7 +724,7 @@ def run_sampled(system, plant, duration, hold=hold_torque):
     """
     ctrl, policy = system.controller, system.policy
     period = system.sampling_period
-    steps = int(math.floor(duration / period + 1e-9))
+    steps = sampled_steps(duration, period)
     frames = FrameSet(system.feature, ctrl.K3, policy.k)
     theta_hat = np.array(system.theta_hat0, dtype=float)
     times, states, applied = [], [], []

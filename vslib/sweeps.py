@@ -111,7 +111,7 @@ from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
 from .outputs import SUMMARY_FILE, atomic_directory, check_output_folder, write_summary
 from .processes import resolve_processes
-from .simulate import STATUSES, check_start
+from .simulate import STATUSES, check_start, sampled_steps
 from .systems import LineServoSystem
 
 __all__ = [
@@ -278,7 +278,7 @@ def settled_by(duration, period, window=CONVERGED_WINDOW_S):
     >>> round(settled_by(8.0, 0.015), 6), round(settled_by(5.0, 0.027), 6)
     (7.5, 4.509)
     """
-    last = math.floor(duration / period + 1e-9)
+    last = sampled_steps(duration, period)
     first = max(math.ceil((last * period - window) / period - 1e-9), 0)
     return first * period
 
@@ -868,9 +868,14 @@ def _check_workers(scheduler, workers):
     """``workers`` sizes the embedded cluster only: refuse it beside a ``scheduler``, whose
     own workers run the chunks (it would be ignored)."""
     if scheduler is not None and workers is not None:
+        reason = (
+            "it runs the chunks in this process"
+            if scheduler == SYNCHRONOUS
+            else "that scheduler's own workers run the chunks"
+        )
         raise ConfigError(
             f"workers: only for the embedded cluster (scheduler=None), not with"
-            f" scheduler={scheduler!r}: that scheduler's own workers run the chunks"
+            f" scheduler={scheduler!r}: {reason}"
         )
 
 
@@ -983,6 +988,7 @@ def run_sweep(
         ``scheduler``) or scheduler address.
     """
     started = time.perf_counter()
+    _check_workers(scheduler, workers)  # the caller's scheduler, not "synchronous" below
     if isinstance(client, str):
         if client != SYNCHRONOUS:
             raise ConfigError(f"client: a Dask client or {SYNCHRONOUS!r}, got {client!r}")
@@ -995,7 +1001,6 @@ def run_sweep(
             continue
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
-    _check_workers(scheduler, workers)
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
     if out is not None:
