@@ -160,11 +160,41 @@ def test_plot_timing_readings_draws_every_reading():
         "pybullet_rescaled": None,
     }
     fig = figures.plot_timing_readings(study)
-    ax = fig.axes[0]
+    (ax,) = fig.axes  # only literal gains (no gain_scale): one panel, its legend below
     assert ax.get_yscale() == "log"
-    labels = [text.get_text() for legend in fig.legends for text in legend.get_texts()]
-    assert len([label for label in labels if "1 px from" in label]) == 3
+    (legend,) = fig.legends
+    labels = [text.get_text() for text in legend.get_texts()]
+    assert len([label for label in labels if "< 1 px from 2.3 s" in label]) == 1
+    assert len([label for label in labels if "never below 1 px" in label]) == 2
     assert any("left the image" in label for label in labels)
+    assert "last sample of a run that stopped" in labels
+    plt.close(fig)
+
+
+def test_plot_timing_readings_puts_the_rescaled_gains_in_their_own_panel():
+    t = np.linspace(0.0, 4.0, 41)
+    study = {
+        "continuous": _record(t, 100 * np.exp(-2 * t), "converged", 2.3),
+        "full_hold_literal": _record(t[:2], [100.0, 1e3], "left_image", None),
+        "full_hold_rescaled": {
+            **_record(t, 100 * np.exp(-t), "converged", 4.0),
+            "gain_scale": 0.0005,
+            "label": "gains x 0.0005, whole law held 15 ms",
+        },
+    }
+    fig = figures.plot_timing_readings(study)
+    top, bottom = fig.axes
+    assert top.get_shared_y_axes().joined(top, bottom)  # the same error range
+    assert top.get_title(loc="left").startswith("(a) the paper's gains")
+    assert bottom.get_title(loc="left").startswith("(b) every gain rescaled")
+    above = [text.get_text() for text in top.get_legend().get_texts()]
+    (legend,) = fig.legends  # the bottom panel's, below the figure
+    below = [text.get_text() for text in legend.get_texts()]
+    assert len([label for label in above if "(" in label]) == 2  # the two literal readings
+    assert any(label.startswith("gains x 0.0005") for label in below)
+    assert not any(label.startswith("gains x") for label in above)
+    # a cross only where a run stopped: none below
+    assert "last sample of a run that stopped" in above and not any("stopped" in x for x in below)
     plt.close(fig)
 
 

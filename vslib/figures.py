@@ -2044,17 +2044,28 @@ def _seconds_text(value):
     return "never" if value is None else f"{value:.3g} s"
 
 
+def _reading_label(name, record):
+    """A reading's legend text: its label, its status in words, when it stays below 1 px."""
+    label = record.get("label") or record.get("description") or _words(str(name))
+    below = record.get("time_to_1px_s")
+    when = "never below 1 px" if below is None else f"< 1 px from {_seconds_text(below)}"
+    return f"{label} ({status_words(record.get('status'))}; {when})"
+
+
 def plot_timing_readings(study, threshold=1.0, *, title=None):
     """Image error (worst point, px, log scale) against time for the readings of the
-    paper's timing, on one axis (`vslib.multirate.timing_study`).
+    paper's timing (`vslib.multirate.timing_study`): the paper's gains as printed in the
+    top panel, the rescaled gains (``gain_scale`` other than 1) in the bottom one, on the
+    same axes' ranges.
 
     Parameters
     ----------
     study : dict
         Reading name to a record with arrays ``t``, ``image_error`` and ``status``,
         ``time_to_1px_s`` and optionally ``label`` (the legend text; default the
-        ``description``, then the name); None entries are skipped. Names starting with
-        ``pybullet_`` are dashed, in the colour of the same loop in the exact plant.
+        ``description``, then the name) and ``gain_scale`` (default 1: the literal
+        gains); None entries are skipped. Names starting with ``pybullet_`` are dashed,
+        in the colour of the same loop in the exact plant.
     threshold : float, optional
         The dashed reference line (px).
     title : str, optional
@@ -2062,40 +2073,66 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
     Returns
     -------
     matplotlib.figure.Figure
-        One axes, one line per reading, a cross at the last sample of a run that
-        stopped; each label carries the status in words and the time to 1 px.
+        One axes per kind of gains present (literal, rescaled), one line per reading, a
+        cross at the last sample of a run that stopped; each label carries the status in
+        words and the time to 1 px; each panel's legend is below it.
     """
-    fig, ax = _subplots(size=(7.5, 6.5))
-    ax.set_yscale("log")
-    drawn_any = False
-    for i, (name, record) in enumerate(study.items()):
-        if record is None:
-            continue
-        t = np.asarray(record["t"], dtype=float)
-        error = np.asarray(record["image_error"], dtype=float).reshape(t.size, -1).max(axis=1)
-        label = record.get("label") or record.get("description") or _words(str(name))
-        status = record.get("status")
-        below = _seconds_text(record.get("time_to_1px_s"))
-        label += f" ({status_words(status)}; < 1 px from {below})"
-        loop = str(name).removeprefix("pybullet_")
-        colour = _colour(_READING_COLOURS.get(loop, i))
-        style = {"ls": "--"} if str(name).startswith("pybullet") else {}
-        lines = _plot_positive(ax, t, error, label=label, color=colour, **style)
-        if not lines:
-            ax.plot([], [], color=colour, label=label, **style)
-        stopped = record.get("simulator_status", status) not in ("completed", None)
-        drawn_any = _mark_last_sample(ax, t, error, colour, mark=stopped) or drawn_any
-    _one_pixel(ax, threshold)
-    ax.plot([], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run that stopped")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("image error |Δy| (px, log scale)")
-    ax.grid(alpha=0.3, which="both")
-    fig.legend(loc="outside lower center", ncol=1, fontsize=8, frameon=False)
-    ax.set_title(
-        title
-        or "Image error under each reading of the paper's timing (literal gains unless stated)"
-    )
+    records = [(i, name, r) for i, (name, r) in enumerate(study.items()) if r is not None]
+    groups = [
+        ("(a) the paper's gains, as printed", [e for e in records if _literal(e[2])]),
+        (
+            "(b) every gain rescaled (the factor in each label)",
+            [e for e in records if not _literal(e[2])],
+        ),
+    ]
+    groups = [(heading, group) for heading, group in groups if group] or [("", [])]
+    rows = len(groups)
+    size = (7.5, 1.0 + 3.6 * rows, 1.0 + 4.6 * rows)  # a column: room for wrapped labels
+    fig, axes = _subplots(rows, 1, size=size, sharex=True, sharey=True, squeeze=False)
+    for ax, (heading, group) in zip(axes[:, 0], groups, strict=True):
+        ax.set_yscale("log")
+        any_stopped = False
+        for i, name, record in group:
+            t = np.asarray(record["t"], dtype=float)
+            error = np.asarray(record["image_error"], dtype=float).reshape(t.size, -1).max(axis=1)
+            label = _reading_label(name, record)
+            colour = _colour(_READING_COLOURS.get(str(name).removeprefix("pybullet_"), i))
+            style = {"ls": "--"} if str(name).startswith("pybullet") else {}
+            if not _plot_positive(ax, t, error, label=label, color=colour, **style):
+                ax.plot([], [], color=colour, label=label, **style)
+            stopped = record.get("simulator_status", record.get("status")) not in (
+                "completed",
+                None,
+            )
+            any_stopped = (
+                _mark_last_sample(ax, t, error, colour, mark=stopped) and stopped
+            ) or any_stopped
+        _one_pixel(ax, threshold)
+        if any_stopped:
+            ax.plot(
+                [], [], "x", color="0.3", ms=7, mew=2, label="last sample of a run that stopped"
+            )
+        ax.set_ylabel("image error |Δy| (px, log)")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(heading, loc="left", fontsize=10)
+        if ax is not axes[-1, 0]:  # no tick labels under it (shared x): its legend there
+            _legend_below(ax, ncol=1)
+        elif _narrow():
+            _figure_legend_below(ax)
+        else:
+            fig.legend(
+                handles=ax.get_legend_handles_labels()[0],
+                loc="outside lower center",
+                fontsize=8,
+                frameon=False,
+            )
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title or "Image error under each reading of the paper's timing")
     return fig
+
+
+def _literal(record):
+    return float(record.get("gain_scale", 1.0)) == 1.0
 
 
 def _joint_loop_words(joint_period):

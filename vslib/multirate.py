@@ -400,9 +400,10 @@ def simulate_hybrid(
 
 
 # -- the readings side by side -------------------------------------------------------------
-def reading_record(system, result, description="", label=None):
+def reading_record(system, result, description="", label=None, gain_scale=1.0):
     """What `timing_study` keeps of one run: strict-JSON-able numbers (None where a run
-    has none), the words ``description`` and a short ``label`` (for a legend), and the
+    has none), the words ``description`` and a short ``label`` (for a legend), the factor
+    ``gain_scale`` of the gains over the configuration's (1: the literal gains), and the
     arrays ``t`` (s) and ``image_error`` (the worst feature's, px).
 
     ``status`` is that of `vslib.checks.summarize` (``converged``, ``not_converged`` or
@@ -422,6 +423,7 @@ def reading_record(system, result, description="", label=None):
         "torque_saturated_samples": result.info.get("torque_saturated_samples"),
         "description": description,
         "label": description if label is None else label,
+        "gain_scale": float(gain_scale),
         "t": t,
         "image_error": np.asarray(error, dtype=float),
     }
@@ -519,6 +521,7 @@ def timing_study(
         simulate(rescaled, "sampled", duration),
         f"gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
         f"gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
+        gain_scale=scale,
     )
     out["pybullet_hybrid_15ms"] = out["pybullet_rescaled"] = None
     if pybullet:
@@ -540,6 +543,7 @@ def timing_study(
             f"pybullet ({features} features, config sensing): gains x {scale:g}, whole law"
             f" held {system.sampling_period * 1e3:g} ms",
             f"pybullet: gains x {scale:g}, whole law held {system.sampling_period * 1e3:g} ms",
+            gain_scale=scale,
         )
     if hybrid_gain_scale is None:
         hybrid_gain_scale = load_timing_grids().hybrid_gain_scale
@@ -574,7 +578,9 @@ def timing_study(
             " visual term and adaptive law held 15 ms"
         )
         label = f"{'pybullet: ' if pybullet_run else ''}gains x {hybrid_gain_scale:g}, {servo}"
-        out[name] = reading_record(scaled, run, words, label + ", visual held 15 ms")
+        out[name] = reading_record(
+            scaled, run, words, label + ", visual held 15 ms", gain_scale=hybrid_gain_scale
+        )
     return out
 
 
