@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from vslib import cli
+from vslib.errors import VslibError
 from vslib.outputs import RUN_FILES, atomic_directory, check_output_folder
 from vslib.simulate import STOP_STATUSES
 
@@ -204,6 +205,25 @@ def test_unknown_mode_is_refused_by_the_parser(capsys):
     assert "bogus" in err and "sampled" in err
 
 
+@pytest.mark.parametrize("seed", ["-1", "abc"])
+def test_a_seed_numpy_cannot_take_is_refused_by_the_parser(capsys, seed):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["run", str(ONE_POINT), "--mode", "pybullet", "--seed", seed])
+    assert stop.value.code == cli.EXIT_BAD_INPUT
+    assert f"--seed: must be a non-negative integer, got '{seed}'" in capsys.readouterr().err
+
+
+def test_the_pybullet_seed_is_recorded_in_the_summary():
+    pytest.importorskip("pybullet")
+    from vslib.outputs import run_experiment
+
+    outcome = run_experiment(ONE_POINT, "pybullet", duration=0.03, seed=5)
+    assert outcome.summary["seed"] == 5 and outcome.summary["mode"] == "pybullet"
+    assert run_experiment(ONE_POINT, "sampled", duration=0.03).summary["seed"] is None
+    with pytest.raises(VslibError, match="seed: must be a non-negative integer, got -2"):
+        run_experiment(ONE_POINT, "pybullet", duration=0.03, seed=-2)
+
+
 def test_python_m_vslib_help():
     done = subprocess.run(
         [sys.executable, "-m", "vslib", "--help"],
@@ -261,6 +281,7 @@ OUT_KINDS = {
     "file": ("thesis.tex",),
     "current folder": ("summary.json",),
     "folder of the config": ("summary.json",),
+    "under a file": ("thesis.tex",),
 }
 
 
@@ -284,7 +305,11 @@ def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypat
             .replace("../experiments/", str(REPO_ROOT / "data" / "experiments") + "/"),
             encoding="utf-8",
         )
-    target = {"file": mine / "thesis.tex", "current folder": "."}.get(kind, mine)
+    target = {
+        "file": mine / "thesis.tex",
+        "current folder": ".",
+        "under a file": mine / "thesis.tex" / "sub",
+    }.get(kind, mine)
     monkeypatch.chdir(mine if kind == "current folder" else tmp_path)
     before = snapshot(mine)
     argv = {
@@ -299,8 +324,9 @@ def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypat
         "file": "is a file",
         "current folder": "the working directory",
         "folder of the config": config.name,
-        "an output and a file of mine": "(notes.txt)",
+        "an output and a file of mine": "notes.txt)",  # a sweep names arrays.npz too
         "hidden file only": "(.gitkeep)",
+        "under a file": "thesis.tex is a file, so no folder can be made under it",
     }
     assert expected.get(kind, "(thesis.tex)") in err
     assert snapshot(mine) == before and out == ""

@@ -393,6 +393,15 @@ def test_bad_input_exits_2(tmp_path, capsys, monkeypatch):
     assert "no parameter 'mod'" in capsys.readouterr().err
     assert cli.main(["notebooks", "--ci"]) == cli.EXIT_BAD_INPUT
     assert "ci.yaml" in capsys.readouterr().err
+    # an output folder that cannot be made, refused before any kernel starts
+    (tmp_path / "a_file").write_text("mine", encoding="utf-8")
+    for folder in ("a_file", "a_file/sub"):
+        assert cli.main(["notebooks", "01", "--output-dir", folder]) == cli.EXIT_BAD_INPUT
+        out, err = capsys.readouterr()
+        assert "--output-dir:" in err and "a_file is a file, not a folder" in err
+        assert "[1/1]" not in out  # nothing started
+    assert cli.main(["notebooks", "--notebook-dir", "a_file"]) == cli.EXIT_BAD_INPUT
+    assert "'a_file' is a file, not a folder" in capsys.readouterr().err
     monkeypatch.setenv("VSLIB_PROCESSES", "0")  # refused before any kernel starts
     assert cli.main(["notebooks"]) == cli.EXIT_BAD_INPUT
     assert "VSLIB_PROCESSES: must be a positive integer" in capsys.readouterr().err

@@ -10,6 +10,8 @@ give the same table whatever the chunks and the workers.
 import json
 import math
 import os
+import re
+import shutil
 import subprocess
 import sys
 import time
@@ -332,6 +334,41 @@ def test_workers_beside_a_scheduler_are_refused(tiny_spec, scheduler, monkeypatc
             pass
 
 
+@pytest.mark.parametrize(
+    ("client", "scheduler", "workers", "message"),
+    [
+        ("synchronous", "tcp://127.0.0.1:1", None, "beside client='synchronous'"),
+        ("synchronous", None, 2, "workers: 2 beside client='synchronous'"),
+        (object(), "synchronous", None, "scheduler: 'synchronous' beside a Dask client"),
+        ("local", None, None, "client: a Dask client or 'synchronous'"),
+    ],
+)
+def test_a_client_against_its_scheduler_or_workers_is_refused(
+    tiny_spec, monkeypatch, client, scheduler, workers, message
+):
+    """Before: the sweep ran on the client and the summary named the scheduler given."""
+    monkeypatch.setattr(sweeps, "_run_synchronous", lambda *a: pytest.fail("the sweep ran"))
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        sweeps.run_sweep(
+            tiny_spec, scheduler=scheduler, workers=workers, client=client, progress=False
+        )
+
+
+def test_the_summary_names_an_embedded_cluster_local_however_it_was_opened():
+    """A client of a cluster made here (run_sweep's own, or sweep_client's) is "local",
+    not the throwaway address of its scheduler; an existing cluster keeps its address."""
+
+    class Client:
+        def __init__(self, cluster):
+            self.cluster = cluster
+
+    info = {"address": "tcp://127.0.0.1:45919", "workers": {"a": {}, "b": {}}}
+    assert sweeps._where(Client(object()), None, info) == {"scheduler": "local", "workers": 2}
+    given = sweeps._where(Client(None), "tcp://head:8786", info)
+    assert given == {"scheduler": "tcp://head:8786", "workers": 2}
+    assert sweeps._where(Client(None), None, info)["scheduler"] == "tcp://127.0.0.1:45919"
+
+
 def test_notebook_07s_pattern_with_one_worker_runs_here(tiny_spec, synchronous):
     """``sweep_client(None, 1)`` gives ``"synchronous"``, and `run_sweep` with the same
     ``scheduler`` and ``workers`` (as notebook 07 passes them) takes it: ``workers`` was
@@ -596,8 +633,16 @@ def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
     # what a sweep writes is an output the next may replace (and nothing else)
     assert set(before) == set(sweeps.SWEEP_FILES)
     assert check_output_folder(out, "out", sweeps.SWEEP_FILES) == out.resolve()
-    with pytest.raises(ConfigError, match=r"holds what vslib did not write \(experiment.yaml"):
-        check_output_folder(out, "out")  # a run's output may not replace a sweep's
+    # a run's output may not replace a sweep's, nor a sweep's a run's, and says why
+    with pytest.raises(ConfigError, match=r"is the output of vslib sweep \(experiment.yaml"):
+        check_output_folder(out, "out")
+    run_folder = tmp_path / "run"
+    run_folder.mkdir()
+    (run_folder / "arrays.npz").write_bytes(b"")
+    (run_folder / "summary.json").write_text("{}", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"is the output of vslib run \(arrays.npz"):
+        sweeps.run_sweep(tiny_spec, runs=2, scheduler="synchronous", out=run_folder)
+    shutil.rmtree(run_folder)
 
     def broken(table, path):
         Path(path).write_bytes(b"PAR1 half a table")

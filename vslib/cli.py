@@ -108,11 +108,22 @@ def add_run(subparsers) -> None:
     parser.add_argument("--out", metavar="DIR", help=OUT_HELP)
     parser.add_argument(
         "--seed",
-        type=int,
+        type=_seed,
         help="seed of the pixel noise of the pybullet plant (default 0; the other plants "
         "draw nothing)",
     )
     parser.set_defaults(func=run)
+
+
+def _seed(text):
+    """``--seed``: a non-negative integer (numpy's generators take no other)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
 
 
 def _still_running(label):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import numbers
 import os
 import shutil
 import tempfile
@@ -50,6 +51,7 @@ __all__ = [
     "RUN_FILES",
     "RUN_MODES",
     "SUMMARY_FILE",
+    "OUTPUT_KINDS",
     "RunOutcome",
     "RunStoppedError",
     "SummaryError",
@@ -82,13 +84,20 @@ RUN_FILES = (
 )
 
 
-def check_output_folder(target, key="out", names=(), keep=()):
+#: The files of each kind of output folder (`check_output_folder`); `vslib.sweeps` adds
+#: its own kind when it is imported.
+OUTPUT_KINDS = {"vslib run": RUN_FILES}
+
+
+def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
     """Refuse an output folder whose replacement would lose what vslib did not write.
 
     An output folder is replaced whole (`atomic_directory`), so ``target`` must be new,
-    an empty folder, or an earlier output: a folder whose every entry is a file that
-    vslib writes there (`RUN_FILES`, or ``names``). It must not be or hold the working
-    directory, nor any of the paths ``keep`` (the configuration being run).
+    an empty folder, or an earlier output of the same kind: a folder whose every entry is
+    a file of ``names`` (default `RUN_FILES`, a ``vslib run`` folder). It must not be or
+    hold the working directory, nor any of the paths ``keep`` (the configuration being
+    run), and it must be possible to make: no file may stand where a folder of its path
+    would go.
 
     Parameters
     ----------
@@ -96,9 +105,12 @@ def check_output_folder(target, key="out", names=(), keep=()):
     key : str
         The name the error gives the value (``"--out"`` for the command line).
     names : iterable of str
-        Further file names of an output of the caller's (`vslib.sweeps` adds its own).
+        The file names of this kind of output (`vslib.sweeps.SWEEP_FILES` for a sweep).
     keep : iterable of str or Path
         Paths that the replacement must not remove.
+    kind : str, optional
+        What this output is called in an error (default: the entry of `OUTPUT_KINDS`
+        with ``names``, else "this output").
 
     Returns
     -------
@@ -108,8 +120,9 @@ def check_output_folder(target, key="out", names=(), keep=()):
     Raises
     ------
     ConfigError
-        Naming ``key``: for a file; a folder with other entries (named); a folder that
-        is or holds the working directory or a path of ``keep``.
+        Naming ``key``: for a file, or a file where a folder of the path would go; a
+        folder with other entries (named; an output of another kind is called so); a
+        folder that is or holds the working directory or a path of ``keep``.
 
     >>> import tempfile
     >>> with tempfile.TemporaryDirectory() as folder:
@@ -119,9 +132,15 @@ def check_output_folder(target, key="out", names=(), keep=()):
     ...
     vslib.errors.ConfigError: out: ... holds what vslib did not write (thesis.tex): ...
     """
+    names = tuple(names)
+    if kind is None:
+        kind = next((k for k, v in OUTPUT_KINDS.items() if set(v) == set(names)), None)
     target = Path(target).resolve()
     if target.exists() and not target.is_dir():
         raise ConfigError(f"{key}: {target} is a file, not a folder")
+    blocked = next((p for p in target.parents if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        raise ConfigError(f"{key}: {blocked} is a file, so no folder can be made under it")
     for path, what in [(Path.cwd(), "the working directory"), *((p, None) for p in keep)]:
         path = Path(path).resolve()
         if path == target or target in path.parents:
@@ -130,24 +149,38 @@ def check_output_folder(target, key="out", names=(), keep=()):
                 " remove; give another folder"
             )
     if target.is_dir():
-        allowed = {*RUN_FILES, *names}
+        entries = list(target.iterdir())
         others = sorted(
             entry.name
-            for entry in target.iterdir()
-            if entry.name not in allowed or not entry.is_file() or entry.is_symlink()
+            for entry in entries
+            if entry.name not in names or not entry.is_file() or entry.is_symlink()
         )
         if others:
             shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
+            this = f"a {kind} folder" if kind else "this output"
+            other = next(
+                (
+                    k
+                    for k, files in OUTPUT_KINDS.items()
+                    if k != kind and all(e.is_file() and e.name in files for e in entries)
+                ),
+                None,
+            )
+            if other is not None:
+                raise ConfigError(
+                    f"{key}: {target} is the output of {other} ({shown}), not {this}: the "
+                    "output replaces its folder whole; give a new or an empty folder"
+                )
             raise ConfigError(
                 f"{key}: {target} holds what vslib did not write ({shown}): the output"
                 " replaces its folder whole; give a new or an empty folder, or an earlier"
-                " output"
+                f" output of {this}"
             )
     return target
 
 
 @contextlib.contextmanager
-def atomic_directory(target, key="out", names=(), keep=()):
+def atomic_directory(target, key="out", names=RUN_FILES, keep=()):
     """A temporary folder beside ``target`` that replaces ``target`` on a clean exit.
 
     On an exception the temporary folder is removed and ``target`` is left as it was.
@@ -266,7 +299,8 @@ def run_experiment(
     -------
     RunOutcome
         Its ``summary`` is `vslib.checks.summarize`'s record (every key explained there)
-        with ``config``, the file; ``summary.json`` adds the simulator's ``info``, and
+        with ``config``, the file, and ``seed``, that of the pybullet plant's pixel noise
+        (None for the other plants); ``summary.json`` adds the simulator's ``info``, and
         ``arrays.npz`` holds the arrays of `vslib.simulate.SimulationResult`.
 
     Raises
@@ -281,6 +315,12 @@ def run_experiment(
         raise SimulationInputError(
             f"seed: only the pybullet plant draws pixel noise; a {mode} run is deterministic"
         )
+    if seed is not None and (
+        isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0
+    ):
+        raise SimulationInputError(f"seed: must be a non-negative integer, got {seed!r}")
+    if mode == "pybullet" and seed is None:
+        seed = 0
     if not hasattr(config, "gains"):
         config = load_config(config)
     system = build_system(config)
@@ -303,12 +343,13 @@ def run_experiment(
             system,
             duration,
             sensing=SensingOptions.from_config(config.sensing),
-            seed=0 if seed is None else seed,
+            seed=int(seed),
         )
     else:
         result = simulate(system, mode=mode, duration=duration)
     summary = summarize(system, result)
     summary["config"] = str(getattr(config, "source", "")) or None
+    summary["seed"] = None if seed is None else int(seed)
     if out_dir is not None:
         with atomic_directory(out_dir, out_key, keep=keep) as partial:
             result.save(partial, summary=summary)

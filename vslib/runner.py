@@ -137,6 +137,18 @@ def _require_extra():
     return papermill
 
 
+def _check_folder(key, folder):
+    """Refuse, before any kernel starts, a folder that cannot be made: a file, or a
+    path under a file."""
+    if folder is None:
+        return
+    path = Path(folder).resolve()
+    blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        where = "" if blocked == path else f", so {path} cannot be made"
+        raise RunnerError(f"{key}: {blocked} is a file, not a folder{where}")
+
+
 def find_notebooks(notebook_dir, names=None) -> list[Path]:
     """The notebooks ``notebook_dir/*.ipynb``, sorted, or those named by ``names``.
 
@@ -145,8 +157,9 @@ def find_notebooks(notebook_dir, names=None) -> list[Path]:
     """
     directory = Path(notebook_dir)
     if not directory.is_dir():
+        problem = "is a file, not a folder" if directory.exists() else "does not exist"
         raise RunnerError(
-            f"notebook folder {str(directory)!r} does not exist: run from the root of a "
+            f"notebook folder {str(directory)!r} {problem}: run from the root of a "
             "checkout or pass --notebook-dir"
         )
     paths = sorted(directory.glob("*.ipynb"))
@@ -695,6 +708,8 @@ def run_notebooks(
             raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
     if int(jobs) < 1:
         raise RunnerError(f"--jobs must be at least 1, not {jobs}")
+    for key, folder in (("--output-dir", output_dir), ("executed_dir", executed_dir)):
+        _check_folder(key, folder)
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
     progress = bool(progress) and jobs == 1

@@ -109,7 +109,13 @@ from .config import (
 from .errors import ConfigError, MissingExtraError, SingularEstimateError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
-from .outputs import SUMMARY_FILE, atomic_directory, check_output_folder, write_summary
+from .outputs import (
+    OUTPUT_KINDS,
+    SUMMARY_FILE,
+    atomic_directory,
+    check_output_folder,
+    write_summary,
+)
 from .processes import resolve_processes
 from .simulate import STATUSES, check_start, sampled_steps
 from .systems import LineServoSystem
@@ -769,6 +775,7 @@ EXPERIMENT_FILE = "experiment.yaml"
 #: Every file a sweep's output folder holds (`run_sweep`), which a new output may replace
 #: (`vslib.outputs.check_output_folder`).
 SWEEP_FILES = (TABLE_FILE, SPEC_FILE, EXPERIMENT_FILE, SUMMARY_FILE)
+OUTPUT_KINDS["vslib sweep"] = SWEEP_FILES
 
 
 @dataclass
@@ -879,6 +886,43 @@ def _check_workers(scheduler, workers):
         )
 
 
+def _where(client, scheduler, info):
+    """The summary's ``scheduler`` and ``workers`` for a sweep run on ``client``:
+    ``"local"`` for a client of a cluster made in this process (an embedded
+    LocalCluster, `sweep_client`'s too), else the address given, else the scheduler's."""
+    if getattr(client, "cluster", None) is not None:
+        name = "local"
+    else:
+        name = str(scheduler) if scheduler else info.get("address")
+    return {"scheduler": name, "workers": len(info.get("workers", {}))}
+
+
+def _check_client(client, scheduler, workers):
+    """A ``client`` given beside ``scheduler`` and ``workers`` must agree with them (as
+    `sweep_client` makes it from the same two): ``"synchronous"`` with no address and at
+    most one worker, a Dask client with no ``scheduler="synchronous"``."""
+    if client is None:
+        return
+    if isinstance(client, str):
+        if client != SYNCHRONOUS:
+            raise ConfigError(f"client: a Dask client or {SYNCHRONOUS!r}, got {client!r}")
+        if scheduler not in (None, SYNCHRONOUS):
+            raise ConfigError(
+                f"scheduler: {scheduler!r} beside client={SYNCHRONOUS!r}, which runs the"
+                " chunks in this process"
+            )
+        if workers not in (None, 1):
+            raise ConfigError(
+                f"workers: {workers!r} beside client={SYNCHRONOUS!r}, which runs the chunks"
+                " in this process (one worker)"
+            )
+    elif scheduler == SYNCHRONOUS:
+        raise ConfigError(
+            f"scheduler: {SYNCHRONOUS!r} beside a Dask client, which runs the chunks on its"
+            " cluster; give one of them"
+        )
+
+
 def _open_client(scheduler, workers):
     """A Dask client and what to close after: an embedded LocalCluster, or ``scheduler``."""
     try:
@@ -962,8 +1006,11 @@ def run_sweep(
     progress : bool
         A progress bar of the runs done (tqdm, on stderr).
     client : distributed.Client or "synchronous", optional
-        Use this client (not closed here) instead of ``scheduler``; ``"synchronous"``
+        Use this client (not closed here) instead of opening one; ``"synchronous"``
         (what `sweep_client` gives where there is no cluster) runs the chunks here.
+        ``scheduler`` and ``workers`` may be given beside it, as `sweep_client` got
+        them, but not against it: ``"synchronous"`` with an address or more than one
+        worker, or a Dask client with ``scheduler="synchronous"``, is refused.
     controllers : sequence of str, optional
         Run only these of the spec's variants (labels of `SweepSpec.variants`).
     overrides : mapping, optional
@@ -989,9 +1036,8 @@ def run_sweep(
     """
     started = time.perf_counter()
     _check_workers(scheduler, workers)  # the caller's scheduler, not "synchronous" below
+    _check_client(client, scheduler, workers)
     if isinstance(client, str):
-        if client != SYNCHRONOUS:
-            raise ConfigError(f"client: a Dask client or {SYNCHRONOUS!r}, got {client!r}")
         client, scheduler = None, SYNCHRONOUS
     spec = load_sweep(spec)
     runs = spec.runs if runs is None else runs
@@ -1036,12 +1082,7 @@ def run_sweep(
                 chunks = _chunks(runs, chunk_size)
                 engine_started = time.perf_counter()
                 parts = _run_dask(job, chunks, bar, client)
-                where = {
-                    "scheduler": str(scheduler)
-                    if scheduler
-                    else ("local" if closing else info.get("address")),
-                    "workers": len(info.get("workers", {})),
-                }
+                where = _where(client, scheduler, info)
     finally:
         for item in closing:
             item.close()
