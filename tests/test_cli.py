@@ -88,6 +88,32 @@ def test_check_names_the_dotted_key_of_a_bad_file(tmp_path, capsys):
     assert "gains.K9" in err and err.count(str(bad)) == 1  # the file named once
 
 
+@pytest.mark.parametrize(
+    ("command", "path", "expected"),
+    [
+        ("run", "sweeps/one_point.yaml", "this is a sweep spec (it has sweep, uncertainty)"),
+        ("sweep", "experiments/one_point.yaml", "this is an experiment file (it has robot,"),
+        ("check", "baselines.yaml", "this is a baselines file (it has roa, p3p, gamma_sweep)"),
+        ("sweep", "timing.yaml", "this is a timing-grids file"),
+    ],
+)
+def test_a_file_of_another_kind_is_named_with_what_reads_it(capsys, command, path, expected):
+    """Before: "unknown key 'sweep'" (or 'robot'), the first key of the wrong kind."""
+    code = cli.main([command, str(REPO_ROOT / "data" / path)])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_BAD_INPUT and expected in err and "read it with" in err
+    assert "unknown key" not in err
+
+
+def test_the_other_loaders_name_a_file_of_another_kind():
+    from vslib import baselines, multirate
+
+    with pytest.raises(VslibError, match="this is a timing-grids file .* not a baselines file"):
+        baselines.load_baselines(REPO_ROOT / "data" / "timing.yaml")
+    with pytest.raises(VslibError, match="this is an experiment file .* read it with vslib run"):
+        multirate.load_timing_grids(ONE_POINT)
+
+
 def test_check_names_the_key_of_a_wrong_type(tmp_path, capsys):
     bad = mutated(tmp_path, "  K1: ", "  K1: forty")
     assert cli.main(["check", str(bad)]) == cli.EXIT_BAD_INPUT

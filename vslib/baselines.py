@@ -29,12 +29,11 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import multirate
 from .checks import held_out_poses, identifiable_subspace, reprojection_errors, summarize
-from .config import load_config, validate_config
+from .config import check_file_kind, load_config, read_yaml, validate_config
 from .control import (
     CalibratedController,
     ClassicalIBVSController,
@@ -177,13 +176,10 @@ def load_baselines(path):
     ConfigError
         ``"<file>: <dotted.key>: <what is wrong>"``.
     """
-    source = str(path)
-    try:
-        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as error:
-        raise ConfigError(f"{source}: cannot read the grid file: {error}") from None
+    raw, source = read_yaml(path, what="a baselines file")
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a mapping of sections")
+    check_file_kind(raw, source, "a baselines file")
     try:
         settings = BaselinesConfig.model_validate({**raw, "source": source})
     except ValidationError as error:

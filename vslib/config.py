@@ -143,6 +143,8 @@ __all__ = [
     "ExperimentConfig",
     "load_config",
     "validate_config",
+    "check_file_kind",
+    "FILE_KINDS",
     "read_yaml",
     "config_error",
     "Section",
@@ -1053,6 +1055,43 @@ def check_rotation(R, name, tol):
 
 
 # -- reading ----------------------------------------------------------------------------
+#: The top-level keys that mark each kind of YAML file of the project (every one of them
+#: present) and what reads that kind: for the message when a file of one kind is given
+#: where another is wanted (`check_file_kind`).
+FILE_KINDS = {
+    "an experiment file": (("robot", "camera", "gains"), "vslib run or vslib.load_config"),
+    "a sweep spec": (("sweep", "uncertainty"), "vslib sweep or vslib.sweeps.load_sweep"),
+    "a baselines file": (
+        ("roa", "p3p", "gamma_sweep"),
+        "vslib.baselines.load_baselines (notebook 06)",
+    ),
+    "a timing-grids file": (
+        ("hybrid_gain_scale", "noise_latency"),
+        "vslib.multirate.load_timing_grids (notebook 06)",
+    ),
+}
+
+
+def check_file_kind(raw, source, wanted):
+    """Refuse a file of another kind of `FILE_KINDS` than ``wanted``, saying which kind
+    it is and what reads it (instead of an "unknown key" about its first key).
+
+    >>> spec = {"sweep": "A", "uncertainty": {}}
+    >>> check_file_kind(spec, "A.yaml", "an experiment file")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    vslib.errors.ConfigError: A.yaml: this is a sweep spec (it has sweep, uncertainty), ...
+    """
+    if not isinstance(raw, dict) or all(key in raw for key in FILE_KINDS[wanted][0]):
+        return
+    for kind, (keys, reader) in FILE_KINDS.items():
+        if kind != wanted and all(key in raw for key in keys):
+            raise ConfigError(
+                f"{source}: this is {kind} (it has {', '.join(keys)}), not {wanted}:"
+                f" read it with {reader}"
+            )
+
+
 def validate_config(raw, source="<dict>"):
     """Validate an already-parsed configuration (a mapping, e.g. from ``yaml.safe_load``,
     or the `ExperimentConfig.to_dict` of a config) and return an `ExperimentConfig`.
@@ -1062,6 +1101,7 @@ def validate_config(raw, source="<dict>"):
     ConfigError
         ``"<source>: <dotted.key>: <what is wrong>"``.
     """
+    check_file_kind(raw, source, "an experiment file")
     try:
         config = ExperimentConfig.model_validate(raw)
     except ValidationError as error:

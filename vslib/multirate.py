@@ -61,12 +61,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy.integrate import solve_ivp
 
 from .checks import final_window_max, final_window_median, summarize
-from .config import ExperimentConfig, load_config
+from .config import ExperimentConfig, check_file_kind, load_config, read_yaml
 from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_point_system
 from .kernels import compiled
@@ -955,10 +954,8 @@ def load_timing_grids(path=TIMING_GRIDS):
         ``file: dotted.key: message`` for a missing or unknown key or a bad value.
     """
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ConfigError(f"{path}: cannot read the grids: {error}") from None
+    raw, _ = read_yaml(path, what="a timing-grids file")
+    check_file_kind(raw, path, "a timing-grids file")
     try:
         grids = TimingGrids.model_validate(raw)
     except ValidationError as error:

@@ -98,6 +98,7 @@ from .checks import CONVERGED_WINDOW_S, held_out_poses, reprojection_errors_batc
 from .config import (
     ExperimentConfig,
     Section,
+    check_file_kind,
     check_run_length,
     config_error,
     integer,
@@ -370,6 +371,7 @@ def validate_sweep(raw, source="<dict>", base_dir="."):
     ConfigError
         ``"<source>: <dotted.key>: <what is wrong>"``.
     """
+    check_file_kind(raw, source, "a sweep spec")
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as error:
