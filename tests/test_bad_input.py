@@ -377,7 +377,7 @@ MUTATIONS = [
         put("image_margin", 300.0),
     ),
     M("line margin of half the image", "L", "image_margin:", put("image_margin", 240.0)),
-    M("a million seconds", "O", "duration: 1e+06 s is", put("duration", 1.0e6)),
+    M("a million seconds", "O", "duration: 1000000 s is more than", put("duration", 1.0e6)),
     M("sampled duration too long", "O", "sampled.duration:", put("sampled.duration", 1.0e5)),
     M(
         "a million substeps",

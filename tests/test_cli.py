@@ -250,6 +250,34 @@ def test_the_pybullet_seed_is_recorded_in_the_summary():
         run_experiment(ONE_POINT, "pybullet", duration=0.03, seed=-2)
 
 
+@pytest.mark.parametrize(
+    ("error", "code", "words"),
+    [(KeyboardInterrupt, 130, "vslib check: interrupted\n"), (BrokenPipeError, 141, "")],
+)
+def test_an_interrupt_or_a_closed_pipe_ends_without_a_traceback(
+    monkeypatch, capsys, error, code, words
+):
+    def interrupted(args):
+        raise error
+
+    monkeypatch.setattr(cli, "check", interrupted)
+    assert cli.main(["check", str(ONE_POINT)]) == code
+    assert capsys.readouterr().err == words
+
+
+def test_a_reader_that_closes_the_pipe_gets_no_traceback():
+    """``vslib check ... | head -1``: the pipe closes before the command writes."""
+    command = [sys.executable, "-m", "vslib", "check", *map(str, EXPERIMENTS)]
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO_ROOT
+    )
+    with process:
+        process.stdout.close()  # before it has imported vslib, long before it prints
+        err = process.stderr.read().decode()
+        assert process.wait(timeout=60) == cli.EXIT_BROKEN_PIPE
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
 def test_python_m_vslib_help():
     done = subprocess.run(
         [sys.executable, "-m", "vslib", "--help"],

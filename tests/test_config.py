@@ -336,13 +336,18 @@ def test_yaml_number_hints(tmp_path, text, hint):
 
 def test_run_length_is_bounded(config):
     too_long = (MAX_STEPS + 1) * config.sampling_period
-    with pytest.raises(ConfigError, match=r"^.*one_point\.yaml: duration: .* at most 100000"):
+    with pytest.raises(ConfigError, match=r"^.*one_point\.yaml: duration: .* at most 100,000"):
         config.replace(duration=too_long, sampled={"duration": 1.0})
     check_run_length(10.0, 0.015)
-    with pytest.raises(ConfigError, match=r"--duration: must be a positive number, got 0"):
+    with pytest.raises(ConfigError, match=r"--duration: must be a positive, finite number, got 0"):
         check_run_length(0, 0.015, key="--duration")
-    with pytest.raises(ConfigError, match=r"--duration: .* at most 100000"):
+    with pytest.raises(ConfigError, match=r"--duration: .* at most 100,000"):
         check_run_length(1.0e5, 0.015, key="--duration")
+    # just past the bound: the count is not rounded onto it, nor the duration
+    with pytest.raises(ConfigError, match=r"1500.01 s is more than 100,000 .* \(100,000.67\)"):
+        check_run_length(1500.01, 0.015, key="--duration")
+    with pytest.raises(ConfigError, match=r"positive, finite number, got inf"):
+        check_run_length(float("inf"), 0.015)
 
 
 def test_absurd_torque_limits_are_refused(config):

@@ -155,7 +155,7 @@ def test_bad_experiment_and_duration_are_named(tmp_path):
     with pytest.raises(ConfigError, match="missing.yaml: cannot read the file"):
         sweeps.make_job(spec)
     spec = sweeps.load_sweep(write_spec(tmp_path, duration=1.0e6))
-    with pytest.raises(ConfigError, match="tiny.yaml: duration: .* at most 100000"):
+    with pytest.raises(ConfigError, match="tiny.yaml: duration: .* at most 100,000"):
         sweeps.make_job(spec)
     with pytest.raises(ConfigError, match="runs: must be an integer in 1..1000000, got 0"):
         sweeps.run_sweep(spec, runs=0, scheduler="synchronous")
@@ -786,3 +786,23 @@ def test_the_workers_config_file_turns_the_trim_off_as_the_embedded_cluster_does
         check=True,
     )
     assert without.stdout.strip() == "65536"  # Dask's own default, which the file removes
+
+
+def test_numpy_counts_and_spaced_controller_names_are_taken(tiny_spec, synchronous, capsys):
+    """``runs=np.int64(3)`` (a count computed with numpy) is an integer; the command line
+    drops the spaces and empty names of ``--controllers`` ("adaptive, frozen,")."""
+    result = sweeps.run_sweep(
+        tiny_spec,
+        runs=np.int64(3),
+        chunk_size=np.int64(5),
+        scheduler="synchronous",
+        progress=False,
+    )
+    assert result.summary["n_runs"] == 3 and result.summary["chunk_size"] == 5
+    assert_same_tables(
+        result.table, {k: v[synchronous.table["run"] < 3] for k, v in synchronous.table.items()}
+    )
+    argv = ["sweep", str(tiny_spec), "--runs", "2", "--scheduler", "synchronous"]
+    assert cli.main([*argv, "--controllers", " adaptive, frozen,", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "2 runs x 2 controllers" in printed and "calibrated" not in printed

@@ -19,7 +19,9 @@ duration or output folder, or a missing extra, `MissingExtraError`); 3 ``run``: 
 stopped before its duration with a status of `vslib.simulate.STOP_STATUSES` (left the
 image, non-finite state, ...). ``sweep``: 0 when every task finished (whatever the runs'
 statuses: see the table), 2 for a bad spec, experiment, count, output folder or scheduler
-address. ``--out`` must be a new or empty folder, or an earlier output of the same kind
+address. Any command: 130 when interrupted (Ctrl-C; an output folder is left as it
+was), 141 when the reader of its output closed the pipe (``| head``), without a
+traceback. ``--out`` must be a new or empty folder, or an earlier output of the same kind
 (only files that vslib writes there), and must not hold the working directory or the
 file being run: the output replaces it whole (`vslib.outputs.check_output_folder`).
 """
@@ -30,6 +32,7 @@ import argparse
 import importlib.metadata
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -46,6 +49,10 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_STOPPED = 3
+#: Ctrl-C (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+#: The output's reader closed the pipe (128 + SIGPIPE).
+EXIT_BROKEN_PIPE = 141
 #: The help of ``--out`` (``run`` and ``sweep``).
 OUT_HELP = (
     "output folder, replaced whole when the run finished: a new or empty folder, or one "
@@ -251,7 +258,7 @@ def sweep(args) -> int:
         chunk_size=args.chunk_size,
         out=args.out,
         progress=args.progress,
-        controllers=None if args.controllers is None else args.controllers.split(","),
+        controllers=None if args.controllers is None else _names(args.controllers),
         out_key="--out",
     )
     summary = result.summary
@@ -278,6 +285,12 @@ def sweep(args) -> int:
     return EXIT_OK
 
 
+def _names(text):
+    """``"adaptive, frozen,"`` as ``["adaptive", "frozen"]``: spaces and empty names
+    dropped."""
+    return [name.strip() for name in text.split(",") if name.strip()]
+
+
 def _counts_text(counts) -> str:
     """``{"completed": 8, "left_image": 2}`` as ``completed 8, left_image 2``."""
     return ", ".join(f"{status} {count}" for status, count in counts.items())
@@ -289,7 +302,8 @@ def add_notebooks(subparsers) -> None:
         "notebooks",
         help="run the notebooks of a checkout through papermill",
         description=(
-            "Run the notebooks through papermill, one after the other: each is named as it "
+            "Run the notebooks through papermill, one after the other (or -j N at once): "
+            "each is named as it "
             "starts and as it ends (with its wall time and the CPU time of its kernel and "
             "the workers it started), a failing one does not stop the others, and every "
             "failure is named at the end (exit 1). Figures go to figures/ (summaries to "
@@ -313,7 +327,8 @@ def add_notebooks(subparsers) -> None:
         default=[],
         metavar="KEY=VALUE",
         dest="parameters",
-        help="a notebook parameter, VALUE read as a YAML scalar (e.g. -p mode=sampled); repeatable",
+        help="a notebook parameter, VALUE read as a YAML scalar (e.g. -p mode=sampled; "
+        "None or null for None); repeatable",
     )
     parser.add_argument("--output-dir", metavar="DIR", help="where figures and summaries go")
     parser.add_argument(
@@ -372,7 +387,9 @@ EPILOG = """examples:
 
 exit codes: 0 done (run: completed, converged or not); 1 a notebook failed;
 2 bad input (file, key, value, output folder) or a missing extra, named;
-3 run: the run stopped early (left_image, non_finite, ...: see its status)."""
+3 run: the run stopped early (left_image, non_finite, ...: see its status);
+130 interrupted (Ctrl-C; the outputs are left as they were); 141 the output's reader
+closed the pipe (| head)."""
 
 
 def _version():
@@ -409,6 +426,15 @@ def main(argv=None) -> int:
     except VslibError as error:
         print(f"vslib {args.command}: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # Ctrl-C: the outputs are as they were (atomic_directory)
+        print(f"vslib {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of the output left (| head): stop quietly
+        try:  # nothing more reaches the closed pipe, at exit either
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (AttributeError, OSError, ValueError):
+            pass
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -1002,14 +1002,15 @@ def _run_length_problem(duration, sampling_period):
     steps = duration / sampling_period
     if steps > MAX_STEPS:
         return (
-            f"{duration:g} s is {steps:.3g} sampling periods of {sampling_period:g} s: a run"
-            f" may take at most {MAX_STEPS} (MAX_STEPS)"
+            f"{duration:.12g} s is more than {MAX_STEPS:,} sampling periods of"
+            f" {sampling_period:g} s ({steps:,.2f}): a run may take at most {MAX_STEPS:,}"
+            " (MAX_STEPS)"
         )
     points = LOG_POINTS_PER_PERIOD * steps
     if points > MAX_LOG_POINTS:
         return (
-            f"{duration:g} s needs {points:.3g} logging points in continuous mode: at most"
-            f" {MAX_LOG_POINTS} (MAX_LOG_POINTS)"
+            f"{duration:.12g} s needs {points:,.0f} logging points in continuous mode: at"
+            f" most {MAX_LOG_POINTS:,} (MAX_LOG_POINTS)"
         )
     return None
 
@@ -1025,7 +1026,7 @@ def check_run_length(duration, sampling_period, key="duration"):
         ``"<key>: ..."`` if ``duration`` is not a positive finite number or too long.
     """
     if not _is_number(duration) or not math.isfinite(duration) or not duration > 0:
-        raise ConfigError(f"{key}: must be a positive number, got {_show(duration)}")
+        raise ConfigError(f"{key}: must be a positive, finite number, got {_show(duration)}")
     problem = _run_length_problem(float(duration), float(sampling_period))
     if problem:
         raise ConfigError(f"{key}: {problem}")

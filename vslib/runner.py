@@ -201,19 +201,22 @@ def load_ci_parameters(path) -> dict[str, dict]:
 
 
 def parse_parameter(text: str) -> tuple[str, object]:
-    """``"KEY=VALUE"`` -> ``(KEY, value)``, the value read as a YAML scalar.
+    """``"KEY=VALUE"`` -> ``(KEY, value)``, the value read as a YAML scalar; ``None``,
+    as a notebook's parameters cell writes it, is YAML's ``null`` too.
 
     >>> parse_parameter("mode=sampled")
     ('mode', 'sampled')
     >>> parse_parameter("duration=2.5")
     ('duration', 2.5)
-    >>> parse_parameter("duration=null")
-    ('duration', None)
+    >>> parse_parameter("duration=null"), parse_parameter("duration=None")
+    (('duration', None), ('duration', None))
     """
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key.isidentifier():
         raise RunnerError(f"-p {text!r}: expected KEY=VALUE with KEY a Python name")
+    if raw.strip() == "None":
+        return key, None
     try:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError as error:

@@ -75,6 +75,7 @@ import hashlib
 import importlib.util
 import logging
 import math
+import numbers
 import os
 import re
 import shutil
@@ -1047,8 +1048,12 @@ def run_sweep(
     for key, value, high in (("runs", runs, MAX_RUNS), ("chunk_size", chunk_size, MAX_CHUNK)):
         if value is None and key == "chunk_size":
             continue
-        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise ConfigError(f"{key}: must be an integer in 1..{high}, got {value!r}")
+        if not 1 <= value <= high:
+            raise ConfigError(f"{key}: must be an integer in 1..{high}, got {int(value)}")
+    runs = int(runs)
+    chunk_size = None if chunk_size is None else int(chunk_size)
     if workers is not None:  # None: resolved where the embedded cluster is made
         workers = resolve_processes(workers, "workers")
     if out is not None:
