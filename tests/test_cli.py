@@ -250,19 +250,25 @@ def test_the_pybullet_seed_is_recorded_in_the_summary():
         run_experiment(ONE_POINT, "pybullet", duration=0.03, seed=-2)
 
 
-@pytest.mark.parametrize(
-    ("error", "code", "words"),
-    [(KeyboardInterrupt, 130, "vslib check: interrupted\n"), (BrokenPipeError, 141, "")],
-)
-def test_an_interrupt_or_a_closed_pipe_ends_without_a_traceback(
-    monkeypatch, capsys, error, code, words
-):
+def test_an_interrupt_ends_without_a_traceback(monkeypatch, capsys):
     def interrupted(args):
-        raise error
+        raise KeyboardInterrupt
 
     monkeypatch.setattr(cli, "check", interrupted)
-    assert cli.main(["check", str(ONE_POINT)]) == code
-    assert capsys.readouterr().err == words
+    assert cli.main(["check", str(ONE_POINT)]) == cli.EXIT_INTERRUPTED == 130
+    assert capsys.readouterr().err == "vslib check: interrupted\n"
+
+
+def test_a_broken_pipe_that_is_not_the_output_is_an_error(monkeypatch):
+    """Only a closed standard output is quiet: another pipe's failure is a bug to see."""
+
+    def other_pipe(args):
+        raise BrokenPipeError("a worker's pipe")
+
+    monkeypatch.setattr(cli, "check", other_pipe)
+    monkeypatch.setattr(sys, "argv", ["vslib", "check", str(ONE_POINT)])
+    with pytest.raises(BrokenPipeError, match="a worker's pipe"):
+        cli.entry_point()
 
 
 def test_a_reader_that_closes_the_pipe_gets_no_traceback():
@@ -378,7 +384,7 @@ def test_out_never_replaces_what_vslib_did_not_write(tmp_path, capsys, monkeypat
         "file": "is a file",
         "current folder": "the working directory",
         "folder of the config": config.name,
-        "an output and a file of mine": "notes.txt)",  # a sweep names arrays.npz too
+        "an output and a file of mine": "did not write (notes.txt)",  # only what is not ours
         "hidden file only": "(.gitkeep)",
         "under a file": "thesis.tex is a file, so no folder can be made under it",
     }

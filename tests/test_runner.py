@@ -559,3 +559,28 @@ def test_the_last_line_counts_the_notebooks_and_gives_the_wall_time():
     failed = runner.NotebookRun("d", seconds=1.0, error="RuntimeError: x")
     assert runner._outcome_line([failed], 1.0) == "1 of 1 notebook failed (1.0 s):"
     assert runner._outcome_line([a, failed], 6.0) == "1 of 2 notebooks failed (6.0 s):"
+
+
+def test_an_interrupt_with_two_slots_starts_no_queued_notebook(tmp_path, monkeypatch):
+    """Ctrl-C during ``-j 2``: the notebooks still queued never start (before, every one
+    of them ran, each in a fresh kernel, before the command stopped)."""
+    (tmp_path / "notebooks").mkdir()
+    stems = [f"n{i}" for i in range(6)]
+    for stem in stems:
+        write_notebook(tmp_path / "notebooks" / f"{stem}.ipynb", [], stem=stem)
+    started = []
+
+    def fake_run(path, target, executed, parameters, progress=False, environment=None):
+        started.append(path.stem)
+        if path.stem == "n0":
+            raise KeyboardInterrupt
+        time.sleep(0.2)
+        return runner.NotebookRun(name=path.name, target=target, seconds=0.2)
+
+    monkeypatch.setattr(runner, "run_notebook", fake_run)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_notebooks(
+            tmp_path / "notebooks", jobs=2, output_dir=tmp_path, stream=io.StringIO()
+        )
+    time.sleep(0.5)  # a queued notebook would have started by now
+    assert "n0" in started and len(started) <= 3, started  # two slots, one refilled at most

@@ -362,11 +362,17 @@ def test_the_summary_names_an_embedded_cluster_local_however_it_was_opened():
         def __init__(self, cluster):
             self.cluster = cluster
 
+    from distributed import LocalCluster
+
+    local = LocalCluster.__new__(LocalCluster)  # the type is what counts: none is started
     info = {"address": "tcp://127.0.0.1:45919", "workers": {"a": {}, "b": {}}}
-    assert sweeps._where(Client(object()), None, info) == {"scheduler": "local", "workers": 2}
+    assert sweeps._where(Client(local), None, info) == {"scheduler": "local", "workers": 2}
     given = sweeps._where(Client(None), "tcp://head:8786", info)
     assert given == {"scheduler": "tcp://head:8786", "workers": 2}
     assert sweeps._where(Client(None), None, info)["scheduler"] == "tcp://127.0.0.1:45919"
+    # a client of a cluster on other machines (SLURM, Kubernetes, ...) is not "local"
+    remote = sweeps._where(Client(object()), None, info)
+    assert remote["scheduler"] == "tcp://127.0.0.1:45919"
 
 
 def test_notebook_07s_pattern_with_one_worker_runs_here(tiny_spec, synchronous):
@@ -634,13 +640,18 @@ def test_output_is_atomic(tiny_spec, tmp_path, monkeypatch):
     assert set(before) == set(sweeps.SWEEP_FILES)
     assert check_output_folder(out, "out", sweeps.SWEEP_FILES) == out.resolve()
     # a run's output may not replace a sweep's, nor a sweep's a run's, and says why
-    with pytest.raises(ConfigError, match=r"is the output of vslib sweep \(experiment.yaml"):
+    with pytest.raises(
+        ConfigError,
+        match=r"is what vslib sweep wrote \(experiment.yaml, results.parquet, sweep.yaml",
+    ):
         check_output_folder(out, "out")
     run_folder = tmp_path / "run"
     run_folder.mkdir()
     (run_folder / "arrays.npz").write_bytes(b"")
     (run_folder / "summary.json").write_text("{}", encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"is the output of vslib run \(arrays.npz"):
+    with pytest.raises(
+        ConfigError, match=r"is what vslib run wrote \(arrays.npz\), not an output of vslib sweep"
+    ):
         sweeps.run_sweep(tiny_spec, runs=2, scheduler="synchronous", out=run_folder)
     shutil.rmtree(run_folder)
 

@@ -1,7 +1,5 @@
 """``python -m vslib``: the same as the ``vslib`` command."""
 
-import sys
+from vslib.cli import entry_point
 
-from vslib.cli import main
-
-sys.exit(main())
+entry_point()

@@ -19,11 +19,12 @@ duration or output folder, or a missing extra, `MissingExtraError`); 3 ``run``: 
 stopped before its duration with a status of `vslib.simulate.STOP_STATUSES` (left the
 image, non-finite state, ...). ``sweep``: 0 when every task finished (whatever the runs'
 statuses: see the table), 2 for a bad spec, experiment, count, output folder or scheduler
-address. Any command: 130 when interrupted (Ctrl-C; an output folder is left as it
-was), 141 when the reader of its output closed the pipe (``| head``), without a
-traceback. ``--out`` must be a new or empty folder, or an earlier output of the same kind
-(only files that vslib writes there), and must not hold the working directory or the
-file being run: the output replaces it whole (`vslib.outputs.check_output_folder`).
+address. Any command, once it has started (after the imports): 130 when interrupted
+(Ctrl-C; an output folder is left as it was), 141 when the reader of its output closed
+the pipe (``| head``), without a traceback (`entry_point`). ``--out`` must be a new or
+empty folder, or an earlier output of the same kind (only files that that command writes
+there), and must not hold the working directory or the file being run: the output
+replaces it whole (`vslib.outputs.check_output_folder`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import importlib.metadata
 import json
 import math
 import os
+import select
 import sys
 import threading
 import time
@@ -43,7 +45,7 @@ from .errors import ConfigError, VslibError
 from .experiments import build_system
 from .outputs import RUN_MODES, describe_run, run_experiment
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "entry_point", "build_parser"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -388,8 +390,8 @@ EPILOG = """examples:
 exit codes: 0 done (run: completed, converged or not); 1 a notebook failed;
 2 bad input (file, key, value, output folder) or a missing extra, named;
 3 run: the run stopped early (left_image, non_finite, ...: see its status);
-130 interrupted (Ctrl-C; the outputs are left as they were); 141 the output's reader
-closed the pipe (| head)."""
+130 interrupted once started (Ctrl-C; the outputs are left as they were); 141 the
+output's reader closed the pipe (| head)."""
 
 
 def _version():
@@ -429,13 +431,40 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:  # Ctrl-C: the outputs are as they were (atomic_directory)
         print(f"vslib {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # the reader of the output left (| head): stop quietly
-        try:  # nothing more reaches the closed pipe, at exit either
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        except (AttributeError, OSError, ValueError):
-            pass
-        return EXIT_BROKEN_PIPE
+
+
+def _stdout_is_broken() -> bool:
+    """True if this process's standard output is a pipe whose reader has left (``poll``
+    reports an error on it; where there is no ``poll``, any broken pipe counts)."""
+    if not hasattr(select, "poll"):
+        return True
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no file behind sys.stdout
+        return False
+
+
+def entry_point() -> None:
+    """The ``vslib`` command and ``python -m vslib``: `main`, then exit with its code.
+
+    When the reader of the output leaves (``vslib check ... | head -1``) the command
+    stops quietly with `EXIT_BROKEN_PIPE`, and its standard output is pointed at the null
+    device so that nothing more is written at exit; a broken pipe elsewhere is an error.
+    """
+    try:
+        code = main()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        if not _stdout_is_broken():
+            raise
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        code = EXIT_BROKEN_PIPE
+    sys.exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry_point()

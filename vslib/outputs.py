@@ -52,6 +52,7 @@ __all__ = [
     "RUN_MODES",
     "SUMMARY_FILE",
     "OUTPUT_KINDS",
+    "SWEEP_FILES",
     "RunOutcome",
     "RunStoppedError",
     "SummaryError",
@@ -84,9 +85,18 @@ RUN_FILES = (
 )
 
 
-#: The files of each kind of output folder (`check_output_folder`); `vslib.sweeps` adds
-#: its own kind when it is imported.
-OUTPUT_KINDS = {"vslib run": RUN_FILES}
+#: The table, the spec as run and the experiment file of a ``vslib sweep`` folder
+#: (`vslib.sweeps`).
+SWEEP_TABLE_FILE, SWEEP_SPEC_FILE, SWEEP_EXPERIMENT_FILE = (
+    "results.parquet",
+    "sweep.yaml",
+    "experiment.yaml",
+)
+#: Every file a ``vslib sweep`` folder holds.
+SWEEP_FILES = (SWEEP_TABLE_FILE, SWEEP_SPEC_FILE, SWEEP_EXPERIMENT_FILE, SUMMARY_FILE)
+#: The files of each kind of output folder, by the command that writes it
+#: (`check_output_folder`).
+OUTPUT_KINDS = {"vslib run": RUN_FILES, "vslib sweep": SWEEP_FILES}
 
 
 def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
@@ -150,31 +160,38 @@ def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
             )
     if target.is_dir():
         entries = list(target.iterdir())
-        others = sorted(
+
+        def listed(names_):
+            names_ = sorted(names_)
+            return ", ".join(names_[:3]) + (", ..." if len(names_) > 3 else "")
+
+        others = [
             entry.name
             for entry in entries
             if entry.name not in names or not entry.is_file() or entry.is_symlink()
-        )
+        ]
         if others:
-            shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
-            this = f"a {kind} folder" if kind else "this output"
-            other = next(
-                (
-                    k
-                    for k, files in OUTPUT_KINDS.items()
-                    if k != kind and all(e.is_file() and e.name in files for e in entries)
-                ),
-                None,
-            )
-            if other is not None:
+            ours = {name for files in OUTPUT_KINDS.values() for name in files}
+            foreign = [
+                entry.name
+                for entry in entries
+                if entry.name not in ours or not entry.is_file() or entry.is_symlink()
+            ]
+            earlier = f"a folder that {kind} wrote" if kind else "an earlier output"
+            if foreign:
                 raise ConfigError(
-                    f"{key}: {target} is the output of {other} ({shown}), not {this}: the "
-                    "output replaces its folder whole; give a new or an empty folder"
+                    f"{key}: {target} holds what vslib did not write ({listed(foreign)}): the"
+                    f" output replaces its folder whole; give a new or an empty folder, or"
+                    f" {earlier}"
                 )
+            other = next(
+                (k for k, files in OUTPUT_KINDS.items() if k != kind and set(others) <= set(files)),
+                "another vslib command",
+            )
             raise ConfigError(
-                f"{key}: {target} holds what vslib did not write ({shown}): the output"
-                " replaces its folder whole; give a new or an empty folder, or an earlier"
-                f" output of {this}"
+                f"{key}: {target} is what {other} wrote ({listed(others)}), not an output of"
+                f" {kind or 'this kind'}: the output replaces its folder whole; give a new or"
+                f" an empty folder, or {earlier}"
             )
     return target
 

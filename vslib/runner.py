@@ -64,6 +64,7 @@ from pathlib import Path
 
 import yaml
 
+from vslib.config import read_yaml
 from vslib.errors import VslibError
 from vslib.processes import PROCESSES_VARIABLE, available_cores, default_processes
 
@@ -189,7 +190,7 @@ def load_ci_parameters(path) -> dict[str, dict]:
     path = Path(path)
     if not path.is_file():
         raise RunnerError(f"--ci needs {str(path)!r}, which does not exist")
-    entries = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    entries = read_yaml(path, what="the CI parameters")[0] or {}  # the bounded reader
     if not isinstance(entries, dict) or not all(
         isinstance(value or {}, dict) for value in entries.values()
     ):
@@ -711,7 +712,7 @@ def run_notebooks(
             raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
     if int(jobs) < 1:
         raise RunnerError(f"--jobs must be at least 1, not {jobs}")
-    for key, folder in (("--output-dir", output_dir), ("executed_dir", executed_dir)):
+    for key, folder in (("--output-dir", output_dir), ("--executed-dir", executed_dir)):
         _check_folder(key, folder)
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
@@ -783,7 +784,11 @@ def run_notebooks(
                     pool.submit(_in_worker_thread, one, i, path)
                     for i, path in enumerate(notebooks, 1)
                 ]
-                records = [future.result() for future in futures]
+                try:
+                    records = [future.result() for future in futures]
+                except BaseException:  # Ctrl-C: no queued notebook starts after it
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     finally:
         os.chdir(cwd)
     _print(_outcome_line(records, time.perf_counter() - started), stream=stream)

@@ -112,8 +112,10 @@ from .errors import ConfigError, MissingExtraError, SingularEstimateError, Vslib
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
 from .outputs import (
-    OUTPUT_KINDS,
-    SUMMARY_FILE,
+    SWEEP_EXPERIMENT_FILE,
+    SWEEP_FILES,
+    SWEEP_SPEC_FILE,
+    SWEEP_TABLE_FILE,
     atomic_directory,
     check_output_folder,
     write_summary,
@@ -771,14 +773,11 @@ def _empty_part(problems):
 
 
 # -- the sweep --------------------------------------------------------------------------
-#: Files of a sweep's output folder.
-TABLE_FILE = "results.parquet"
-SPEC_FILE = "sweep.yaml"
-EXPERIMENT_FILE = "experiment.yaml"
-#: Every file a sweep's output folder holds (`run_sweep`), which a new output may replace
-#: (`vslib.outputs.check_output_folder`).
-SWEEP_FILES = (TABLE_FILE, SPEC_FILE, EXPERIMENT_FILE, SUMMARY_FILE)
-OUTPUT_KINDS["vslib sweep"] = SWEEP_FILES
+#: Files of a sweep's output folder (named in `vslib.outputs`, whose check of an output
+#: folder knows every kind; ``SWEEP_FILES``, imported from there, is all of them).
+TABLE_FILE = SWEEP_TABLE_FILE
+SPEC_FILE = SWEEP_SPEC_FILE
+EXPERIMENT_FILE = SWEEP_EXPERIMENT_FILE
 
 
 @dataclass
@@ -891,9 +890,11 @@ def _check_workers(scheduler, workers):
 
 def _where(client, scheduler, info):
     """The summary's ``scheduler`` and ``workers`` for a sweep run on ``client``:
-    ``"local"`` for a client of a cluster made in this process (an embedded
-    LocalCluster, `sweep_client`'s too), else the address given, else the scheduler's."""
-    if getattr(client, "cluster", None) is not None:
+    ``"local"`` for a client of a LocalCluster (an embedded one, `sweep_client`'s too),
+    else the address given, else the scheduler's (a remote cluster's client)."""
+    from distributed import LocalCluster  # the sweeps extra, there when a client is
+
+    if isinstance(getattr(client, "cluster", None), LocalCluster):
         name = "local"
     else:
         name = str(scheduler) if scheduler else info.get("address")
