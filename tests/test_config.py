@@ -346,6 +346,8 @@ def test_run_length_is_bounded(config):
     # just past the bound: the count is not rounded onto it, nor the duration
     with pytest.raises(ConfigError, match=r"1500.01 s is more than 100,000 .* \(100,000.67\)"):
         check_run_length(1500.01, 0.015, key="--duration")
+    with pytest.raises(ConfigError, match=r"\(100,000.000007\)"):  # not "(100,000.00)"
+        check_run_length(1500.0000001, 0.015)
     with pytest.raises(ConfigError, match=r"positive, finite number, got inf"):
         check_run_length(float("inf"), 0.015)
 

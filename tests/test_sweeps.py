@@ -600,13 +600,16 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     good = write_spec(tmp_path, name="good.yaml")
     argv = ["sweep", str(good), "--runs", "0", "--scheduler", "synchronous"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT
-    assert "runs: must be an integer" in capsys.readouterr().err
+    assert "vslib sweep: error: --runs: must be an integer" in capsys.readouterr().err
+    argv = ["sweep", str(good), "--runs", "2", "--chunk-size", "0", "--scheduler", "synchronous"]
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT  # the flag, not run_sweep's chunk_size
+    assert "error: --chunk-size: must be an integer in 1.." in capsys.readouterr().err
     # a misspelled scheduler is no address (Dask's own ValueError, before: a traceback),
     # refused before the progress bar starts (it printed 0 % before the error)
     argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronus"]
     assert cli.main(argv) == cli.EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert "scheduler: 'synchronus' is not an address" in err and "'synchronous'" in err
+    assert "--scheduler: 'synchronus' is not an address" in err and "'synchronous'" in err
     assert "0/2" not in err and "%" not in err
     # --workers is for the embedded cluster only
     argv = ["sweep", str(good), "--runs", "2", "--scheduler", "synchronous", "--workers", "2"]

@@ -252,17 +252,14 @@ def sweep(args) -> int:
             f"--workers: only for the embedded cluster, not with --scheduler {args.scheduler}"
             f" ({reason})"
         )
-    result = sweeps.run_sweep(
-        args.spec,
-        runs=args.runs,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        chunk_size=args.chunk_size,
-        out=args.out,
-        progress=args.progress,
-        controllers=None if args.controllers is None else _names(args.controllers),
-        out_key="--out",
-    )
+    try:
+        result = _sweep(args)
+    except ConfigError as error:  # the command's flags, not run_sweep's argument names
+        text = str(error)
+        key = text.split(":", 1)[0]
+        if key in SWEEP_FLAGS:
+            raise ConfigError(SWEEP_FLAGS[key] + text[len(key) :]) from None
+        raise
     summary = result.summary
     print(
         f"sweep: {summary['sweep']}, {summary['n_runs']} runs x {len(summary['variants'])}"
@@ -296,6 +293,32 @@ def _names(text):
 def _counts_text(counts) -> str:
     """``{"completed": 8, "left_image": 2}`` as ``completed 8, left_image 2``."""
     return ", ".join(f"{status} {count}" for status, count in counts.items())
+
+
+#: The flags of ``vslib sweep`` by the `vslib.sweeps.run_sweep` argument they set: an
+#: error about an argument names the flag.
+SWEEP_FLAGS = {
+    "runs": "--runs",
+    "chunk_size": "--chunk-size",
+    "workers": "--workers",
+    "scheduler": "--scheduler",
+    "controllers": "--controllers",
+}
+
+
+def _sweep(args):
+    """`vslib.sweeps.run_sweep` with the arguments of ``vslib sweep``."""
+    return sweeps.run_sweep(
+        args.spec,
+        runs=args.runs,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        chunk_size=args.chunk_size,
+        out=args.out,
+        progress=args.progress,
+        controllers=None if args.controllers is None else _names(args.controllers),
+        out_key="--out",
+    )
 
 
 def add_notebooks(subparsers) -> None:

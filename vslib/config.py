@@ -1001,9 +1001,12 @@ def _sized_gain(value, size, key, why):
 def _run_length_problem(duration, sampling_period):
     steps = duration / sampling_period
     if steps > MAX_STEPS:
+        shown = f"{steps:,.2f}"
+        if float(shown.replace(",", "")) <= MAX_STEPS:  # just past the bound: every digit
+            shown = f"{steps:,.12g}"
         return (
             f"{duration:.12g} s is more than {MAX_STEPS:,} sampling periods of"
-            f" {sampling_period:g} s ({steps:,.2f}): a run may take at most {MAX_STEPS:,}"
+            f" {sampling_period:g} s ({shown}): a run may take at most {MAX_STEPS:,}"
             " (MAX_STEPS)"
         )
     points = LOG_POINTS_PER_PERIOD * steps

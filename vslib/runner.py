@@ -161,7 +161,7 @@ def find_notebooks(notebook_dir, names=None) -> list[Path]:
         problem = "is a file, not a folder" if directory.exists() else "does not exist"
         raise RunnerError(
             f"notebook folder {str(directory)!r} {problem}: run from the root of a "
-            "checkout or pass --notebook-dir"
+            "checkout, or give --notebook-dir the folder of the notebooks"
         )
     paths = sorted(directory.glob("*.ipynb"))
     if not paths:
