@@ -239,6 +239,15 @@ def test_a_seed_numpy_cannot_take_is_refused_by_the_parser(capsys, seed):
     assert f"--seed: must be a non-negative integer, got '{seed}'" in capsys.readouterr().err
 
 
+def test_a_seed_without_pixel_noise_is_said_to_change_nothing(capsys):
+    pytest.importorskip("pybullet")
+    argv = ["run", str(ONE_POINT), "--mode", "pybullet", "--duration", "0.03", "--seed", "4"]
+    assert cli.main(argv) == cli.EXIT_OK
+    assert "note: --seed changes nothing here: the file's sensing.pixel_noise_std is 0" in (
+        capsys.readouterr().out
+    )
+
+
 def test_the_pybullet_seed_is_recorded_in_the_summary():
     pytest.importorskip("pybullet")
     from vslib.outputs import run_experiment

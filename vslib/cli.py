@@ -178,6 +178,8 @@ def run(args) -> int:
     short = _whole_periods_note(outcome, given=args.duration is not None)
     if short:
         print(short)
+    if args.seed is not None and load_config(args.config).sensing.pixel_noise_std == 0:
+        print("note: --seed changes nothing here: the file's sensing.pixel_noise_std is 0")
     if outcome.out_dir is not None:
         print(f"written: {outcome.out_dir}")
     return EXIT_STOPPED if outcome.stopped else EXIT_OK
