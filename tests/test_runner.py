@@ -400,6 +400,12 @@ def test_bad_input_exits_2(tmp_path, capsys, monkeypatch):
         out, err = capsys.readouterr()
         assert "--output-dir:" in err and "a_file is a file, not a folder" in err
         assert "[1/1]" not in out  # nothing started
+    (tmp_path / "figures").write_text("mine", encoding="utf-8")  # where the default goes
+    assert cli.main(["notebooks", "01"]) == cli.EXIT_BAD_INPUT
+    out, err = capsys.readouterr()
+    assert "01_a's output folder:" in err and "figures is a file, not a folder" in err
+    assert "[1/1]" not in out
+    (tmp_path / "figures").unlink()
     assert cli.main(["notebooks", "--notebook-dir", "a_file"]) == cli.EXIT_BAD_INPUT
     assert "'a_file' is a file, not a folder" in capsys.readouterr().err
     monkeypatch.setenv("VSLIB_PROCESSES", "0")  # refused before any kernel starts

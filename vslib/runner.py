@@ -712,8 +712,18 @@ def run_notebooks(
             raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
     if int(jobs) < 1:
         raise RunnerError(f"--jobs must be at least 1, not {jobs}")
-    for key, folder in (("--output-dir", output_dir), ("--executed-dir", executed_dir)):
-        _check_folder(key, folder)
+    for path in notebooks:  # the default folders too (figures/, build/...)
+        target, executed = plan_outputs(
+            path,
+            ci=ci,
+            parameters=parameters,
+            output_dir=output_dir,
+            executed_dir=executed_dir,
+            runs_dir=runs_dir,
+        )
+        _check_folder("--output-dir" if output_dir else f"{path.stem}'s output folder", target)
+        where = "--executed-dir" if executed_dir else f"{path.stem}'s executed copy"
+        _check_folder(where, executed.parent)
     if progress is None:
         progress = sys.stderr.isatty() and jobs == 1
     progress = bool(progress) and jobs == 1
