@@ -60,6 +60,7 @@ __all__ = [
     "check_notebook_parameters",
     "check_output_folder",
     "describe_run",
+    "file_in_the_way",
     "require_completed",
     "run_experiment",
     "seconds",
@@ -97,6 +98,17 @@ SWEEP_FILES = (SWEEP_TABLE_FILE, SWEEP_SPEC_FILE, SWEEP_EXPERIMENT_FILE, SUMMARY
 #: The files of each kind of output folder, by the command that writes it
 #: (`check_output_folder`).
 OUTPUT_KINDS = {"vslib run": RUN_FILES, "vslib sweep": SWEEP_FILES}
+
+
+def file_in_the_way(path):
+    """The first of ``path`` and its parents that exists and is not a folder (a file
+    where a folder would have to be made), or None.
+
+    >>> file_in_the_way(Path(__file__) / "sub") == Path(__file__)
+    True
+    """
+    path = Path(path)
+    return next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
 
 
 def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
@@ -146,9 +158,9 @@ def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
     if kind is None:
         kind = next((k for k, v in OUTPUT_KINDS.items() if set(v) == set(names)), None)
     target = Path(target).resolve()
-    if target.exists() and not target.is_dir():
+    blocked = file_in_the_way(target)
+    if blocked == target:
         raise ConfigError(f"{key}: {target} is a file, not a folder")
-    blocked = next((p for p in target.parents if p.exists() and not p.is_dir()), None)
     if blocked is not None:
         raise ConfigError(f"{key}: {blocked} is a file, so no folder can be made under it")
     for path, what in [(Path.cwd(), "the working directory"), *((p, None) for p in keep)]:
@@ -161,22 +173,21 @@ def check_output_folder(target, key="out", names=RUN_FILES, keep=(), kind=None):
     if target.is_dir():
         entries = list(target.iterdir())
 
+        def outside(allowed):
+            """The entries that are not a plain file named in ``allowed``."""
+            return [
+                entry.name
+                for entry in entries
+                if entry.name not in allowed or not entry.is_file() or entry.is_symlink()
+            ]
+
         def listed(names_):
             names_ = sorted(names_)
             return ", ".join(names_[:3]) + (", ..." if len(names_) > 3 else "")
 
-        others = [
-            entry.name
-            for entry in entries
-            if entry.name not in names or not entry.is_file() or entry.is_symlink()
-        ]
+        others = outside(names)
         if others:
-            ours = {name for files in OUTPUT_KINDS.values() for name in files}
-            foreign = [
-                entry.name
-                for entry in entries
-                if entry.name not in ours or not entry.is_file() or entry.is_symlink()
-            ]
+            foreign = outside({name for files in OUTPUT_KINDS.values() for name in files})
             earlier = f"a folder that {kind} wrote" if kind else "an earlier output"
             if foreign:
                 raise ConfigError(

@@ -66,6 +66,7 @@ import yaml
 
 from vslib.config import read_yaml
 from vslib.errors import VslibError
+from vslib.outputs import file_in_the_way
 from vslib.processes import PROCESSES_VARIABLE, available_cores, default_processes
 
 __all__ = [
@@ -144,7 +145,7 @@ def _check_folder(key, folder):
     if folder is None:
         return
     path = Path(folder).resolve()
-    blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+    blocked = file_in_the_way(path)
     if blocked is not None:
         where = "" if blocked == path else f", so {path} cannot be made"
         raise RunnerError(f"{key}: {blocked} is a file, not a folder{where}")
@@ -712,8 +713,8 @@ def run_notebooks(
             raise RunnerError(f"-p {key}: no parameter {key!r} in {names_}")
     if int(jobs) < 1:
         raise RunnerError(f"--jobs must be at least 1, not {jobs}")
-    for path in notebooks:  # the default folders too (figures/, build/...)
-        target, executed = plan_outputs(
+    plans = {
+        path: plan_outputs(
             path,
             ci=ci,
             parameters=parameters,
@@ -721,6 +722,9 @@ def run_notebooks(
             executed_dir=executed_dir,
             runs_dir=runs_dir,
         )
+        for path in notebooks
+    }
+    for path, (target, executed) in plans.items():  # the default folders too (figures/, ...)
         _check_folder("--output-dir" if output_dir else f"{path.stem}'s output folder", target)
         where = "--executed-dir" if executed_dir else f"{path.stem}'s executed copy"
         _check_folder(where, executed.parent)
@@ -744,14 +748,7 @@ def run_notebooks(
         params = dict(ci_parameters.get(path.stem, {}))
         params.update({k: v for k, v in parameters.items() if k in known})
         ignored = sorted(set(parameters) - set(known))
-        target, executed = plan_outputs(
-            path,
-            ci=ci,
-            parameters=parameters,
-            output_dir=output_dir,
-            executed_dir=executed_dir,
-            runs_dir=runs_dir,
-        )
+        target, executed = plans[path]
         shown = ", ".join(f"{k}={v!r}" for k, v in params.items()) or "defaults"
         _print(f"[{index}/{len(notebooks)}] {path.name} ({shown}) -> {target}/", stream=stream)
         if ignored:
