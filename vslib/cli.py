@@ -30,6 +30,7 @@ replaces it whole (`vslib.outputs.check_output_folder`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.metadata
 import json
 import math
@@ -41,7 +42,7 @@ import time
 
 from . import runner, sweeps
 from .config import load_config
-from .errors import ConfigError, VslibError
+from .errors import VslibError
 from .experiments import build_system
 from .outputs import RUN_MODES, describe_run, run_experiment
 
@@ -157,17 +158,41 @@ def _value_text(value) -> str:
     return value if isinstance(value, str) else json.dumps(value)
 
 
+#: The flags of each command by the argument of the function it calls that they set: an
+#: error about the argument names the flag (`_named_as_flags`).
+RUN_FLAGS = {"seed": "--seed", "duration": "--duration"}
+SWEEP_FLAGS = {
+    "runs": "--runs",
+    "chunk_size": "--chunk-size",
+    "workers": "--workers",
+    "scheduler": "--scheduler",
+    "controllers": "--controllers",
+}
+
+
+@contextlib.contextmanager
+def _named_as_flags(flags):
+    """Re-raise an error whose message starts with an argument of ``flags`` (``"seed:
+    ..."``) as the same error naming the command's flag (``"--seed: ..."``)."""
+    try:
+        yield
+    except VslibError as error:
+        text = str(error)
+        key = text.split(":", 1)[0]
+        if key not in flags:
+            raise
+        raise type(error)(flags[key] + text[len(key) :]) from None
+
+
 def run(args) -> int:
     """Run ``vslib run``; see `add_run`."""
-    if args.seed is not None and args.mode != "pybullet":
-        raise ConfigError(
-            f"--seed: only the pybullet plant draws pixel noise; a {args.mode} run is deterministic"
-        )
+    config = load_config(args.config)
     done = _still_running(f"vslib run {args.config} ({args.mode})")
     try:
-        outcome = run_experiment(
-            args.config, args.mode, args.duration, args.out, args.seed, out_key="--out"
-        )
+        with _named_as_flags(RUN_FLAGS):
+            outcome = run_experiment(
+                config, args.mode, args.duration, args.out, args.seed, out_key="--out"
+            )
     finally:
         done.set()
     summary = outcome.summary
@@ -178,7 +203,7 @@ def run(args) -> int:
     short = _whole_periods_note(outcome, given=args.duration is not None)
     if short:
         print(short)
-    if args.seed is not None and load_config(args.config).sensing.pixel_noise_std == 0:
+    if args.seed is not None and config.sensing.pixel_noise_std == 0:
         print("note: --seed changes nothing here: the file's sensing.pixel_noise_std is 0")
     if outcome.out_dir is not None:
         print(f"written: {outcome.out_dir}")
@@ -244,24 +269,18 @@ def add_sweep(subparsers) -> None:
 
 def sweep(args) -> int:
     """Run ``vslib sweep``; see `add_sweep`."""
-    if args.workers is not None and args.scheduler is not None:
-        reason = (
-            "it runs the chunks in this process"
-            if args.scheduler == sweeps.SYNCHRONOUS
-            else "a scheduler's own workers run the chunks"
+    with _named_as_flags(SWEEP_FLAGS):
+        result = sweeps.run_sweep(
+            args.spec,
+            runs=args.runs,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            chunk_size=args.chunk_size,
+            out=args.out,
+            progress=args.progress,
+            controllers=None if args.controllers is None else _names(args.controllers),
+            out_key="--out",
         )
-        raise ConfigError(
-            f"--workers: only for the embedded cluster, not with --scheduler {args.scheduler}"
-            f" ({reason})"
-        )
-    try:
-        result = _sweep(args)
-    except ConfigError as error:  # the command's flags, not run_sweep's argument names
-        text = str(error)
-        key = text.split(":", 1)[0]
-        if key in SWEEP_FLAGS:
-            raise ConfigError(SWEEP_FLAGS[key] + text[len(key) :]) from None
-        raise
     summary = result.summary
     print(
         f"sweep: {summary['sweep']}, {summary['n_runs']} runs x {len(summary['variants'])}"
@@ -295,32 +314,6 @@ def _names(text):
 def _counts_text(counts) -> str:
     """``{"completed": 8, "left_image": 2}`` as ``completed 8, left_image 2``."""
     return ", ".join(f"{status} {count}" for status, count in counts.items())
-
-
-#: The flags of ``vslib sweep`` by the `vslib.sweeps.run_sweep` argument they set: an
-#: error about an argument names the flag.
-SWEEP_FLAGS = {
-    "runs": "--runs",
-    "chunk_size": "--chunk-size",
-    "workers": "--workers",
-    "scheduler": "--scheduler",
-    "controllers": "--controllers",
-}
-
-
-def _sweep(args):
-    """`vslib.sweeps.run_sweep` with the arguments of ``vslib sweep``."""
-    return sweeps.run_sweep(
-        args.spec,
-        runs=args.runs,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        chunk_size=args.chunk_size,
-        out=args.out,
-        progress=args.progress,
-        controllers=None if args.controllers is None else _names(args.controllers),
-        out_key="--out",
-    )
 
 
 def add_notebooks(subparsers) -> None:
