@@ -2104,9 +2104,8 @@ def plot_timing_readings(study, threshold=1.0, *, title=None):
                 "completed",
                 None,
             )
-            any_stopped = (
-                _mark_last_sample(ax, t, error, colour, mark=stopped) and stopped
-            ) or any_stopped
+            marked = _mark_last_sample(ax, t, error, colour, mark=stopped)
+            any_stopped = any_stopped or (stopped and marked)
         _one_pixel(ax, threshold)
         if any_stopped:
             ax.plot(
