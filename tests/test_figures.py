@@ -61,10 +61,12 @@ def _legends(fig):
     return [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None] + list(fig.legends)
 
 
-def assert_legends_outside(fig):
+def assert_legends_outside(fig, draw=True):
     """Every legend lies outside every (2-D) axes' data area; a 3-D axes' legend is
-    anchored to the right of it."""
-    fig.canvas.draw()
+    anchored to the right of it. ``draw=False`` where the figure is drawn (laid out)
+    already: a draw costs about as much as the rest of a figure test."""
+    if draw:
+        fig.canvas.draw()
     legends = _legends(fig)
     assert legends, "the figure has no legend"
     for legend in legends:
@@ -88,8 +90,9 @@ def assert_nothing_non_finite(fig):
             assert np.all(np.isfinite(x)) and np.all(np.isfinite(y)), line.get_label()
 
 
-def assert_no_offset_labels(fig):
-    fig.canvas.draw()
+def assert_no_offset_labels(fig, draw=True):
+    if draw:
+        fig.canvas.draw()
     for ax in fig.axes:
         axes = [ax.xaxis, ax.yaxis] + ([ax.zaxis] if ax.name == "3d" else [])
         for axis in axes:
@@ -199,8 +202,9 @@ def test_every_figure_keeps_the_rules(run, line_run, terms, name):
     fig = _builders(run, line_run, terms)[name]()
     assert isinstance(fig, Figure)
     assert_nothing_non_finite(fig)
-    assert_legends_outside(fig)
-    assert_no_offset_labels(fig)
+    fig.canvas.draw()  # one draw lays the figure out (and sets the tick labels) for both
+    assert_legends_outside(fig, draw=False)
+    assert_no_offset_labels(fig, draw=False)
     for text in all_texts(fig):
         for code in ("left_image", "not_converged", "behind_camera", "non_finite"):
             assert code not in text
@@ -223,7 +227,7 @@ def test_paper_style_builds_at_the_column_width(
     # the file fits the column, its padding aside: no legend or title wider than it
     limit = figures.COLUMN_WIDTHS[columns] + 2 * plt.rcParams["savefig.pad_inches"] + 0.02
     assert saved_width <= limit
-    assert_legends_outside(fig)
+    assert_legends_outside(fig, draw=False)  # save_figure laid it out
     if columns == 1:  # one column: no legend beside an axes, they go below the figure
         for ax in fig.axes:
             legend = ax.get_legend()
