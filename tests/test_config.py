@@ -182,6 +182,26 @@ def test_replace_validates_again(config):
         config.replace(**{"joints.desired": [0.0, 0.5]})
 
 
+def test_a_sampled_duration_left_out_follows_duration_in_changed_copies(config):
+    """line.yaml leaves ``sampled.duration`` out: it is ``duration``, in a copy with
+    another ``duration`` too (it stayed at the file's 5 s); one_point.yaml writes it."""
+    line = load_config(LINE)
+    assert line.sampled.duration == line.duration == 5.0
+    assert "duration" not in line.to_dict()["sampled"]
+    shorter = line.replace(duration=1.0)
+    assert shorter.sampled.duration == 1.0
+    assert line.model_copy(update={"duration": 2.0}).sampled.duration == 2.0
+    assert shorter.replace(**{"gains.K1": 30.0}).sampled.duration == 1.0  # it still follows
+    assert build_system(shorter).sampled_duration == 1.0
+    assert pickle.loads(pickle.dumps(shorter)).replace(duration=3.0).sampled.duration == 3.0
+    # once given, it is the file's own value and stays
+    given = line.replace(**{"sampled.duration": 4.0})
+    assert given.replace(duration=1.0).sampled.duration == 4.0
+    assert given.to_dict()["sampled"]["duration"] == 4.0
+    # a file that writes it keeps it
+    assert config.sampled.duration == 8.0 and config.replace(duration=1.0).sampled.duration == 8.0
+
+
 def test_equal_copies_pickles_and_dicts(config):
     again = load_config(ONE_POINT)
     assert again == config and again is not config

@@ -47,7 +47,8 @@ Units are SI (m, rad, s) and pixels. "≤ X" is an upper bound of this module (b
     products of `vslib.lines.PARAMETERIZATIONS` less the fixed one, 107 or 53); the
     builders size all four from the built feature.
 ``sampled`` (optional, the zero-order-hold mode): ``gain_scale`` > 0 (default 1),
-    ``substeps`` int 1..MAX_SUBSTEPS (default 4), ``duration`` s (default ``duration``).
+    ``substeps`` int 1..MAX_SUBSTEPS (default 4), ``duration`` s (default ``duration``,
+    in a changed copy too).
 ``sampling_period`` (required) s, ≤ MAX_SAMPLING_PERIOD; ``duration`` (required) s.
 ``frames`` (required): ``k`` int 1..MAX_FRAMES, ``policy`` one of
     `vslib.estimation.FRAME_POLICIES`, ``spacing`` s (required for ``time``, default
@@ -793,6 +794,9 @@ class ExperimentConfig(_Section):
     excitation: ExcitationConfig | None = None
 
     _source: str = PrivateAttr(default="<config>")
+    #: True where the file left ``sampled.duration`` out: it then follows ``duration``,
+    #: in the changed copies of `replace` too.
+    _sampled_follows: bool = PrivateAttr(default=False)
 
     @classmethod
     def _prepare(cls, section):
@@ -920,6 +924,14 @@ class ExperimentConfig(_Section):
                 )
 
     # -- use ------------------------------------------------------------------------
+    def to_dict(self):
+        """The configuration as nested plain dicts, as a file would give it: a
+        ``sampled.duration`` that the file left out stays out (it follows ``duration``)."""
+        data = super().to_dict()
+        if self._sampled_follows:
+            data["sampled"] = {k: v for k, v in data["sampled"].items() if k != "duration"}
+        return data
+
     @property
     def source(self):
         """The file this configuration was read from (used in error messages)."""
@@ -957,6 +969,13 @@ class ExperimentConfig(_Section):
         Traceback (most recent call last):
         ...
         vslib.errors.ConfigError: ...one_point.yaml: gains.K1: must be positive, got -1.0
+
+        A ``sampled.duration`` that the file leaves out follows ``duration``:
+
+        >>> line = load_config(os.path.join(here, "..", "data", "experiments", "line.yaml"))
+        >>> shorter = line.replace(duration=1.0)
+        >>> line.sampled.duration, shorter.duration, shorter.sampled.duration
+        (5.0, 1.0, 1.0)
         """
         data = self.to_dict()
         for key, value in {**(changes or {}), **more}.items():
@@ -1111,6 +1130,8 @@ def validate_config(raw, source="<dict>"):
     except ValidationError as error:
         raise config_error(error, source) from None
     config._source = source
+    sampled = raw.get("sampled", {}) if isinstance(raw, Mapping) else None
+    config._sampled_follows = isinstance(sampled, Mapping) and "duration" not in sampled
     return config
 
 
