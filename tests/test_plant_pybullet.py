@@ -254,6 +254,14 @@ def test_result_round_trip(sampled_system, tmp_path):
 # --- lost features ---------------------------------------------------------------------
 
 
+def test_a_run_shorter_than_one_period_is_refused(sampled_system):
+    """It took no step and reported "completed" at t = 0."""
+    from vslib.errors import SimulationInputError
+
+    with pytest.raises(SimulationInputError, match="the pybullet plant would take no step"):
+        simulate_pybullet(sampled_system, duration=0.01)
+
+
 def test_a_lost_feature_stops_the_run_with_a_status(sampled_system):
     with Scene.for_system(sampled_system) as world:
         world.set_marker_position(0, [-1.0, 0.0, 0.1])  # behind the arm, out of view

@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from vslib.checks import lyapunov_checks, random_frames
-from vslib.errors import FeatureOutOfViewError, SingularEstimateError
+from vslib.errors import FeatureOutOfViewError, SimulationInputError, SingularEstimateError
 from vslib.estimation import FrameSet
 from vslib.experiments import build_point_system
 from vslib.simulate import STOP_STATUSES, SimulationResult, _rhs_factory, rk4_hold, simulate
@@ -188,6 +188,18 @@ def test_initial_estimate_with_nonpositive_depth_raises(system):
 def test_bad_arguments_raise(system, mode, duration):
     with pytest.raises(ValueError):
         simulate(system, mode=mode, duration=duration)
+
+
+def test_a_duration_that_is_no_number_or_no_step_is_refused(system):
+    """A string or a bool is no duration (float() took "0.1"), and a sampled run shorter
+    than one period took no step and reported "completed" at t = 0."""
+    for value in ("0.1", True):
+        with pytest.raises(SimulationInputError, match="duration: expected a number of seconds"):
+            simulate(system, duration=value)
+    with pytest.raises(SimulationInputError, match=r"duration: 0.01 s is shorter than one"):
+        simulate(system, mode="sampled", duration=0.01)
+    assert simulate(system, mode="continuous", duration=0.01).t[-1] == pytest.approx(0.01)
+    assert simulate(system, mode="sampled", duration=0.015).t.size == 2  # one whole step
 
 
 def test_non_finite_initial_state_is_refused(system):

@@ -159,6 +159,9 @@ def test_bad_experiment_and_duration_are_named(tmp_path):
         sweeps.make_job(spec)
     with pytest.raises(ConfigError, match="runs: must be an integer in 1..1000000, got 0"):
         sweeps.run_sweep(spec, runs=0, scheduler="synchronous")
+    # shorter than one sampling period: the rows said "completed" after no step
+    with pytest.raises(ConfigError, match=r"tiny.yaml: duration: 0.001 s is shorter than one"):
+        sweeps.run_sweep(spec, runs=1, scheduler="synchronous", overrides={"duration": 0.001})
 
 
 # -- the draws and the perturbed systems ------------------------------------------------

@@ -41,7 +41,6 @@ from .simulate import (
     MODES,
     STOP_STATUSES,
     resolve_duration,
-    sampled_steps,
     simulate,
     strict_json,
 )
@@ -355,17 +354,12 @@ def run_experiment(
     if mode != "continuous":
         system = system.with_gains(config.sampled.gain_scale)
     if duration is not None:
-        check_run_length(duration, config.sampling_period, key="--duration")
-        if mode != "continuous" and sampled_steps(duration, config.sampling_period) < 1:
-            raise SimulationInputError(
-                f"--duration: {duration:g} s is shorter than one sampling period "
-                f"({config.sampling_period:g} s): the {mode} plant would take no step"
-            )
+        check_run_length(duration, config.sampling_period, key="duration")
+    requested = resolve_duration(system, mode, duration)
     source = getattr(config, "source", None)
     keep = () if source is None else (source,)
     if out_dir is not None:
         check_output_folder(out_dir, out_key, keep=keep)
-    requested = resolve_duration(system, mode, duration)
     if mode == "pybullet":
         result = simulate_pybullet(
             system,

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,6 +85,7 @@ __all__ = [
     "strict_json",
     "resolve_duration",
     "sampled_steps",
+    "step_problem",
     "MODES",
     "STOP_STATUSES",
     "STATUSES",
@@ -271,21 +273,44 @@ def resolve_duration(system, mode, duration):
     Raises
     ------
     SimulationInputError
-        If the duration is not a positive, finite number.
+        If the duration is not a positive, finite number (a string is refused too), or,
+        for the sampled and pybullet plants (any ``mode`` but ``"continuous"``), shorter
+        than one sampling period: such a run would take no step (`step_problem`).
     """
     if duration is None:
         duration = system.duration
         if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
             duration = system.sampled_duration
-    try:
-        duration = float(duration)
-    except (TypeError, ValueError):
+    if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
         raise SimulationInputError(
             f"duration: expected a number of seconds, got {type(duration).__name__}"
-        ) from None
+        )
+    duration = float(duration)
     if not (math.isfinite(duration) and duration > 0):
         raise SimulationInputError(f"duration: must be positive and finite, got {duration}")
+    if mode != "continuous":
+        problem = step_problem(duration, system.sampling_period, mode)
+        if problem:
+            raise SimulationInputError(f"duration: {problem}")
     return duration
+
+
+def step_problem(duration, period, plant="sampled"):
+    """What is wrong with a run of ``duration`` s of the ``plant`` that steps whole
+    sampling periods of ``period`` s, or None: a duration shorter than one period takes
+    no step (`sampled_steps` is 0), and would report a run of no time as completed.
+
+    >>> step_problem(0.3, 0.015) is None
+    True
+    >>> step_problem(0.01, 0.015)
+    '0.01 s is shorter than one sampling period (0.015 s): the sampled plant would take no step'
+    """
+    if sampled_steps(duration, period) >= 1:
+        return None
+    return (
+        f"{duration:.12g} s is shorter than one sampling period ({period:g} s): the {plant}"
+        " plant would take no step"
+    )
 
 
 def sampled_steps(duration, period):

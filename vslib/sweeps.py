@@ -121,7 +121,7 @@ from .outputs import (
     write_summary,
 )
 from .processes import resolve_processes
-from .simulate import STATUSES, check_start, sampled_steps
+from .simulate import STATUSES, check_start, sampled_steps, step_problem
 from .systems import LineServoSystem
 
 __all__ = [
@@ -602,6 +602,9 @@ def make_job(spec):
     config = load_config(spec.experiment_path)
     duration = spec.duration if spec.duration is not None else config.sampled.duration
     check_run_length(duration, config.sampling_period, key=f"{spec.source}: duration")
+    problem = step_problem(duration, config.sampling_period)  # the sweeps' loop is sampled
+    if problem:
+        raise ConfigError(f"{spec.source}: duration: {problem}")
     base = build_system(config, gain_scale=config.sampled.gain_scale)
     try:
         check_start(base)
