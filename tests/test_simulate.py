@@ -169,6 +169,15 @@ def test_save_load_round_trip(continuous_run, tmp_path):
     assert loaded.info == continuous_run.info
 
 
+def test_a_summary_json_cannot_hold_writes_nothing(continuous_run, tmp_path):
+    """It wrote arrays.npz, then raised from the JSON encoder: a half-written folder."""
+    with pytest.raises(TypeError, match="summary: cannot be written as JSON"):
+        continuous_run.save(tmp_path / "run", summary={"x": object()})
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(FileNotFoundError, match="no summary.json or arrays.npz"):
+        SimulationResult.load(tmp_path / "run")
+
+
 def test_start_outside_image_raises(system):
     q0 = system.q0.copy()
     q0[0] += 1.0

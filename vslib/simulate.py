@@ -188,10 +188,17 @@ class SimulationResult:
         """Write ``arrays.npz`` and ``summary.json`` (``summary`` or the run's own info).
 
         The summary is strict JSON: a number that is not finite is written as ``null``.
+        It is made before anything is written (a value that JSON cannot hold is refused
+        with nothing written), and written last: a folder without ``summary.json`` is not
+        a finished save. `vslib.outputs.run_experiment` writes a whole output folder
+        atomically.
+
+        Raises
+        ------
+        TypeError
+            If ``summary`` holds a value that is not a number, string, bool, None, list or
+            mapping (numpy scalars and arrays are converted).
         """
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(directory / "arrays.npz", **{k: getattr(self, k) for k in self.ARRAYS})
         record = {
             "status": self.status,
             "message": self.message,
@@ -201,16 +208,35 @@ class SimulationResult:
         }
         if summary is not None:
             record.update(summary)
-        (directory / "summary.json").write_text(strict_json(record))
+        try:
+            text = strict_json(record)
+        except TypeError as error:
+            raise TypeError(f"summary: cannot be written as JSON: {error}") from None
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(directory / "arrays.npz", **{k: getattr(self, k) for k in self.ARRAYS})
+        (directory / "summary.json").write_text(text, encoding="utf-8")
         return directory
 
     @classmethod
     def load(cls, directory):
-        """Read a result written by `save`."""
+        """Read a result written by `save`.
+
+        Raises
+        ------
+        FileNotFoundError
+            If ``directory`` holds no ``summary.json`` and ``arrays.npz`` (the message
+            names the folder).
+        """
         directory = Path(directory)
+        missing = [n for n in ("summary.json", "arrays.npz") if not (directory / n).is_file()]
+        if missing:
+            raise FileNotFoundError(
+                f"{directory}: no {' or '.join(missing)}: not a folder written by save"
+            )
         with np.load(directory / "arrays.npz") as data:
             arrays = {k: data[k] for k in cls.ARRAYS}
-        record = json.loads((directory / "summary.json").read_text())
+        record = json.loads((directory / "summary.json").read_text(encoding="utf-8"))
         return cls(
             **arrays,
             status=record["status"],
