@@ -427,3 +427,50 @@ def test_final_window_median_takes_the_worst_feature_over_the_last_seconds():
     assert final_window_median(t, error, 2.0) == expected
     assert final_window_median(t, error[:, 0], 2.0) == np.median(error[last, 0])
     assert final_window_median(t[:10], error[:10], 2.0) == 100.0  # shorter: all of it
+
+
+def test_a_run_is_summarized_with_the_system_that_made_it():
+    """A run of one experiment passed with another's system (or a configuration, or the
+    wrong kind of system) raised from numpy's reshape or from pydantic; a tolerance that
+    is no positive number gave time_to_1px_s 0 beside a final error of 100 px."""
+    experiments = Path(__file__).resolve().parents[1] / "data" / "experiments"
+    one, three, line = (
+        build_system(experiments / f"{n}.yaml") for n in ("one_point", "three_points", "line")
+    )
+    run_one, run_line = simulate(one, duration=0.05), simulate(line, duration=0.05)
+    with pytest.raises(
+        ShapeError,
+        match=r"result: theta_hat has shape \(\d+, 38\), but this system \(three_points\) has 92",
+    ):
+        vslib.checks.summarize(three, run_one)
+    with pytest.raises(ShapeError, match="this system .one_point. has 38 parameters"):
+        vslib.checks.summarize(one, run_line)
+    with pytest.raises(
+        SimulationInputError, match="ranks_along: is for points.*use line_ranks_along"
+    ):
+        vslib.checks.ranks_along(line, run_line)
+    with pytest.raises(
+        SimulationInputError, match="line_ranks_along: is for a line.*use ranks_along"
+    ):
+        vslib.checks.line_ranks_along(one, run_one)
+    config = load_config(experiments / "one_point.yaml")
+    with pytest.raises(SimulationInputError, match="summarize: system: expected a servo system"):
+        vslib.checks.summarize(config, run_one)
+    with pytest.raises(SimulationInputError, match="this is a configuration; build its system"):
+        simulate(config, duration=0.05)
+    with pytest.raises(SimulationInputError, match="pybullet plant is vslib.simulate_pybullet"):
+        simulate(one, mode="pybullet", duration=0.05)
+    from vslib.lyapunov import lyapunov_terms
+
+    with pytest.raises(ShapeError, match="result: theta_hat has shape"):
+        lyapunov_terms(line, run_one)
+    for bad, words in (
+        (float("nan"), "positive and finite"),
+        (0.0, "positive"),
+        ("1", "a number of pixels"),
+    ):
+        for summary in (vslib.checks.summarize, vslib.checks.summarize_line):
+            system, run = (one, run_one) if summary is vslib.checks.summarize else (line, run_line)
+            with pytest.raises(SimulationInputError, match=f"tolerance_px: .*{words}"):
+                summary(system, run, tolerance_px=bad)
+    assert vslib.checks.summarize(one, run_one, tolerance_px=2)["status"] == "not_converged"

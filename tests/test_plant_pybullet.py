@@ -262,6 +262,16 @@ def test_a_run_shorter_than_one_period_is_refused(sampled_system):
         simulate_pybullet(sampled_system, duration=0.01)
 
 
+def test_a_configuration_or_its_sensing_section_is_named(sampled_system, cfg):
+    """They raised AttributeErrors ('q0', 'velocity_filter_time_constant')."""
+    from vslib.errors import SimulationInputError
+
+    with pytest.raises(SimulationInputError, match="this is a configuration; build its system"):
+        simulate_pybullet(cfg, duration=0.03)
+    with pytest.raises(SimulationInputError, match=r"SensingOptions.from_config\(config.sensing\)"):
+        simulate_pybullet(sampled_system, duration=0.03, sensing=cfg.sensing)
+
+
 def test_a_lost_feature_stops_the_run_with_a_status(sampled_system):
     with Scene.for_system(sampled_system) as world:
         world.set_marker_position(0, [-1.0, 0.0, 0.1])  # behind the arm, out of view

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import statistics
 from dataclasses import dataclass
 
@@ -24,7 +25,7 @@ from .lyapunov import FrameTerms
 from .points import lift_pose_batch
 from .robots import inverse_pose_derivatives_batch
 from .simulate import STOP_STATUSES, simulate
-from .systems import LineServoSystem
+from .systems import LineServoSystem, ServoSystem
 
 __all__ = [
     "CONVERGED_WINDOW_S",
@@ -342,14 +343,45 @@ def identifiable_subspace(system, n_frames=None, seed=0, spread=0.5, rtol=RANK_R
     return IdentifiableSubspace(basis=vt[:rank].T.copy(), scale=scale)
 
 
+def _check_pair(system, result, function, lines):
+    """Refuse what is no servo system, a system of the other kind (``lines``: the
+    function is for a line), or a ``result`` that another system made."""
+    if not isinstance(system, ServoSystem):
+        raise SimulationInputError(
+            f"{function}: system: expected a servo system (vslib.build_system(config) builds"
+            f" one), got {type(system).__name__}"
+        )
+    if isinstance(system, LineServoSystem) != lines:
+        other = {"ranks_along": "line_ranks_along", "line_ranks_along": "ranks_along"}
+        hint = f"; use {other[function]}" if function in other else ""
+        wanted, given = ("a line", "points") if lines else ("points", "a line")
+        raise SimulationInputError(
+            f"{function}: is for {wanted}, and this system has {given}{hint}"
+        )
+    system.check_run(result)
+
+
+def _tolerance(value):
+    """``tolerance_px`` as a float: a positive, finite number of pixels."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SimulationInputError(
+            f"tolerance_px: expected a number of pixels, got {type(value).__name__}"
+        )
+    if not (math.isfinite(value) and value > 0):
+        raise SimulationInputError(f"tolerance_px: must be positive and finite, got {value}")
+    return float(value)
+
+
 def ranks_along(system, result):
     """Ranks of ``A`` (Property 3) and ``d(R x + xi)/dq`` (Prop. 1) at each logged sample.
 
     Returns ``(rank_A, rank_dXdq)``, arrays of shape ``(T,)`` (the smallest over points).
     Both matrices are built for every sample at once (`PointFeature.closed_loop_terms_batch`,
     `vslib.robots.inverse_pose_derivatives_batch`) and ranked as one stack, with
-    ``numpy.linalg.matrix_rank``'s tolerance for each matrix.
+    ``numpy.linalg.matrix_rank``'s tolerance for each matrix. For a line run:
+    `line_ranks_along`.
     """
+    _check_pair(system, result, "ranks_along", lines=False)
     feature = system.feature
     count, n_points = result.t.size, feature.n_points
     if count == 0:
@@ -653,6 +685,8 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
     """
     if isinstance(system, LineServoSystem):
         return summarize_line(system, result, tolerance_px, rtol)
+    _check_pair(system, result, "summarize", lines=False)
+    tolerance_px = _tolerance(tolerance_px)
     if result.t.size == 0:
         return _empty_record(system, result, ("min_rank_A", "min_rank_dXdq"))
     rank_a, rank_x = ranks_along(system, result)
@@ -774,8 +808,10 @@ def line_ranks_along(system, result, rtol=1e-8):
     the invariant-set matrix of Eq. (77) with the true parameters.
 
     Returns ``(sv_L (T, 3), rank_L (T,), rank_77 (T,))``; ``rank_77`` is computed with
-    ``rtol`` relative to the largest singular value (-1 where ``dn = 0`` exactly).
+    ``rtol`` relative to the largest singular value (-1 where ``dn = 0`` exactly). For
+    points: `ranks_along`.
     """
+    _check_pair(system, result, "line_ranks_along", lines=True)
     feature = system.feature
     count = result.t.size
     sv = np.empty((count, 3))
@@ -814,7 +850,8 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     completed with it below ``tolerance_px``. ``audit`` (from `line_rank_audit`) adds
     ``n_params_paper, rank_paper, n_params_minimal, rank_minimal``.
     """
-
+    _check_pair(system, result, "summarize_line", lines=True)
+    tolerance_px = _tolerance(tolerance_px)
     if result.t.size == 0:
         keys = [f"{when}_{name}" for when in ("final", "initial") for name in LINE_ERROR_KEYS]
         record = _empty_record(system, result, (*keys, "min_rank_L", "min_rank_invariant_matrix"))

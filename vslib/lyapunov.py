@@ -337,6 +337,7 @@ def lyapunov_terms(system, result):
     dict of str to ndarray, shape (T,)
         ``"kinetic"``, ``"image"`` and ``"parameter"``.
     """
+    system.check_run(result)
     feature, ctrl, arm = system.feature, system.controller, system.arm
     count = result.t.size
     if count == 0:

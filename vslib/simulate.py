@@ -71,6 +71,7 @@ from .errors import (
 from .estimation import FrameSet
 from .lyapunov import controller_gravity, lyapunov_along, sample_terms
 from .ode import Radau
+from .systems import ServoSystem
 
 __all__ = [
     "SimulationResult",
@@ -81,6 +82,7 @@ __all__ = [
     "SensorReading",
     "sampling_instant",
     "check_start",
+    "check_system",
     "assemble_result",
     "strict_json",
     "resolve_duration",
@@ -269,6 +271,24 @@ def strict_json(record):
     return json.dumps(_finite_or_none(record), indent=2, allow_nan=False) + "\n"
 
 
+def check_system(system):
+    """Refuse what is not a servo system (a configuration, say), before it is used as one.
+
+    Raises
+    ------
+    SimulationInputError
+        ``"system: expected a servo system ..."``, naming what was given.
+    """
+    if not isinstance(system, ServoSystem):
+        hint = ""
+        if hasattr(system, "gains") and hasattr(system, "features"):
+            hint = ": this is a configuration; build its system with vslib.build_system(config)"
+        raise SimulationInputError(
+            f"system: expected a servo system (vslib.build_system builds one from a"
+            f" configuration), got {type(system).__name__}{hint}"
+        )
+
+
 def check_start(system):
     """Refuse a system that cannot start: a non-finite initial state, a feature behind
     the camera or outside the image, or an initial estimate with a non-positive depth.
@@ -277,6 +297,7 @@ def check_start(system):
     ------
     SimulationInputError, FeatureBehindCameraError, FeatureOutOfViewError, SingularEstimateError
     """
+    check_system(system)
     for name in ("q0", "qd0", "theta_hat0"):
         value = np.asarray(getattr(system, name), dtype=float)
         if not np.all(np.isfinite(value)):
@@ -414,8 +435,10 @@ def simulate(
     VslibError
         When the system cannot start (`check_start`).
     """
+    check_system(system)
     if mode not in MODES:
-        raise SimulationInputError(f"mode: must be one of {', '.join(MODES)}; got {mode!r}")
+        hint = "; the pybullet plant is vslib.simulate_pybullet" if mode == "pybullet" else ""
+        raise SimulationInputError(f"mode: must be one of {', '.join(MODES)}; got {mode!r}{hint}")
     duration = resolve_duration(system, mode, duration)
     if pixel_noise_std and mode != "sampled":
         raise SimulationInputError("pixel_noise_std: pixel noise needs mode='sampled'")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .camera import Camera
+from .errors import ShapeError
 from .imagelines import chord_length
 from .linalg import cross_rows
 from .protocols import Arm, Controller, FramePolicy
@@ -62,6 +63,31 @@ class ServoSystem:
     def yd(self):
         """Desired feature values: image points ``(S, 2)`` or a normal ``(1, 3)``."""
         return self.controller.yd
+
+    def check_run(self, result, what="result"):
+        """Refuse a run whose arrays do not fit this system (a run of another experiment):
+        ``q`` and ``qd`` need one column per joint, ``theta_hat`` one per parameter and
+        ``y`` one per feature value (``2 S`` for ``S`` points, 3 for a line's normal).
+
+        Raises
+        ------
+        ShapeError
+            ``"<what>: ..."``, naming the first array that does not fit.
+        """
+        n, p, k = self.arm.n, int(np.size(self.theta_hat0)), int(np.size(self.yd))
+        kind = "a line's normal" if k == 3 and isinstance(self, LineServoSystem) else "points"
+        for name, size, of in (
+            ("q", n, "joints"),
+            ("qd", n, "joints"),
+            ("theta_hat", p, "parameters"),
+            ("y", k, f"feature values ({kind})"),
+        ):
+            shape = np.shape(getattr(result, name))
+            if len(shape) != 2 or shape[1] != size:
+                raise ShapeError(
+                    f"{what}: {name} has shape {shape}, but this system ({self.name}) has "
+                    f"{size} {of}: pass the system that made the run"
+                )
 
     def with_gains(self, scale):
         """A copy whose four gains ``K1, B, K3, Gamma`` are all multiplied by ``scale``.

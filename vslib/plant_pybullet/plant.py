@@ -21,6 +21,7 @@ from ..simulate import (
     SimulationResult,
     assemble_result,
     check_start,
+    check_system,
     resolve_duration,
     run_sampled,
 )
@@ -371,8 +372,14 @@ def simulate_pybullet(
     PybulletResult
         ``mode`` is ``"pybullet"``.
     """
+    check_system(system)
     duration = resolve_duration(system, "pybullet", duration)
     sensing = SensingOptions.ideal(features="rendered") if sensing is None else sensing
+    if not isinstance(sensing, SensingOptions):
+        raise SimulationInputError(
+            f"sensing: expected SensingOptions, got {type(sensing).__name__} (a configuration's"
+            " sensing section: SensingOptions.from_config(config.sensing))"
+        )
     own_scene = scene is None
     if own_scene:
         scene = Scene.for_system(system)
