@@ -443,6 +443,26 @@ def test_image_error_skips_exact_zeros_on_the_log_axis():
     assert norm.get_xdata().size == 5
 
 
+def test_image_error_refuses_a_line_run_a_mismatch_and_non_finite_samples(run, line_run):
+    """A line's normals (3 values) were drawn as Δu, Δv in px, "within 1 px from 0 s"; a
+    NaN gave the legend "ends at nan px"."""
+    from vslib.errors import ShapeError
+
+    t, y, yd = run
+    tl, n, nd, _, _ = line_run
+    with pytest.raises(ShapeError, match="yd has 3 values, not pairs .*plot_normal_error"):
+        figures.plot_image_error(tl, n, nd)
+    with pytest.raises(ShapeError, match=r"y has shape \(21, 4\): expected \(20, 4\)"):
+        figures.plot_image_error(t[:-1], y, yd)
+    broken = y.copy()
+    broken[-1, 2] = np.nan
+    with pytest.raises(ShapeError, match="y is not finite at t = 1 s"):
+        figures.plot_image_error(t, broken, yd)
+    # (T, S, 2) and (S, 2) are the same run
+    same = figures.plot_image_error(t, y.reshape(t.size, 2, 2), yd.reshape(2, 2))
+    assert len(same.axes[0].lines) == 5
+
+
 def test_image_trajectory(run):
     t, y, yd = run
     fig = figures.plot_image_trajectory(y, yd, 640, 480)

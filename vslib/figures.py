@@ -55,6 +55,7 @@ from matplotlib.ticker import (
 )
 
 from .checks import CONFIDENCE, wilson_interval
+from .errors import ShapeError
 from .imagelines import image_line_segment
 
 __all__ = [
@@ -653,8 +654,8 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
         the error ends below it, a dotted vertical line at the time from which every
         point stays within it. Legends lie outside the axes.
     """
-    t = np.asarray(t, dtype=float)
-    error = np.asarray(y, dtype=float).reshape(t.size, -1) - np.ravel(yd)[None, :]
+    t, y, yd = _image_point_run(t, y, yd, "plot_image_error")
+    error = y - yd[None, :]
     n_points = error.shape[1] // 2
     fig, axes = _subplots(
         2 if log else 1,
@@ -695,6 +696,32 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
         _legend_right(bottom)
     axes[-1, 0].set_xlabel("time (s)")
     return fig
+
+
+def _image_point_run(t, y, yd, function):
+    """``(t (T,), y (T, 2 S), yd (2 S,))`` as float arrays, or a `ShapeError` naming what
+    does not fit: image points come in pairs (a line's normal has 3 values: its figures
+    are `plot_normal_error` and `plot_line_trajectory`), and every value is finite."""
+    t, yd = np.asarray(t, dtype=float), np.ravel(np.asarray(yd, dtype=float))
+    y = np.asarray(y, dtype=float)
+    if yd.size == 0 or yd.size % 2:
+        raise ShapeError(
+            f"{function}: yd has {yd.size} value{'' if yd.size == 1 else 's'}, not pairs (u, v)"
+            " of image points (a line's"
+            " normal has 3: plot_normal_error draws a line run)"
+        )
+    if t.ndim != 1 or y.size != t.size * yd.size:
+        raise ShapeError(
+            f"{function}: y has shape {y.shape}: expected ({t.size}, {yd.size}), one row of"
+            f" {yd.size // 2} image point(s) per time of t"
+        )
+    y = y.reshape(t.size, yd.size)
+    for name, values in (("t", t), ("y", y), ("yd", yd)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            where = f" at t = {t[np.argmax(bad.any(axis=1))]:g} s" if name == "y" else ""
+            raise ShapeError(f"{function}: {name} is not finite{where}: nothing is drawn from it")
+    return t, y, yd
 
 
 def plot_error_climb(t, image_error, rise, *, t_max=None):
