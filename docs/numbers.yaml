@@ -163,6 +163,12 @@
   from: 07_robustness
   values: {n: "line/n_runs"}
 
+# -- the baselines (notebook 06) -----------------------------------------------------------
+- in: README.md
+  text: "it ends worse than it starts on A ({a0} -> {a1} px), C ({c0} -> {c1} px) and the PUMA ({p0} -> {p1} px), and better on B ({b0} -> {b1} px)"
+  from: 06_baselines
+  values: {a0: "adaptive_reprojection_px/A/start:.0f", a1: "adaptive_reprojection_px/A/end:.0f", c0: "adaptive_reprojection_px/C/start:.0f", c1: "adaptive_reprojection_px/C/end:.0f", p0: "adaptive_reprojection_px/six_dof/start:.0f", p1: "adaptive_reprojection_px/six_dof/end:.0f", b0: "adaptive_reprojection_px/B/start:.0f", b1: "adaptive_reprojection_px/B/end:.0f"}
+
 # -- settings the prose quotes, from the configuration files (checked by make test) --------
 - in: README.md
   text: "the paper's `K1 = {K1}` is unstable under its own {ms} ms hold"

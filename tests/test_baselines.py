@@ -417,9 +417,16 @@ def test_summary_record_has_the_contract_keys():
         "roa_rotation": [{"controller": "adaptive", "success": True}],
         "roa_x_hat": [{"controller": "adaptive", "success": False}],
         "p3p": {"wrong_pose_rate": 0.5, "starts": 4},
+        "B": ({"continuous": {"adaptive": {**record, "reprojection_error_px_end": 150.0}}}, {}),
     }
     summary = vb.summary_record(studies)
+    # per experiment run, the adaptive model on held-out poses at the start and the end
+    assert summary["adaptive_reprojection_px"] == {
+        "A": {"start": 201.0, "end": 230.0},
+        "B": {"start": 201.0, "end": 150.0},
+    }
     assert set(summary) == {
+        "adaptive_reprojection_px",
         "status",
         "controllers",
         "gamma_sweep",

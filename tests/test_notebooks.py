@@ -69,6 +69,33 @@ def test_notebook_has_ci_entry(notebook_path: Path) -> None:
     assert isinstance(entries[notebook_path.stem] or {}, dict)
 
 
+def _parameter_names(path: Path) -> list[str]:
+    """The names the ``parameters`` cell of the notebook at ``path`` assigns, in order."""
+    import ast
+
+    notebook = nbformat.read(path, as_version=4)
+    cells = [c for c in notebook.cells if "parameters" in c.metadata.get("tags", [])]
+    assert len(cells) == 1, f"{path.name}: {len(cells)} cells tagged parameters"
+    tree = ast.parse(cells[0].source)
+    return [node.targets[0].id for node in tree.body if isinstance(node, ast.Assign)]
+
+
+def test_the_readme_lists_each_notebooks_parameters() -> None:
+    """The README's table of parameters is the notebooks' (it had gone stale for 05-08)."""
+    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    listed = {}
+    for line in readme.splitlines():
+        parts = [part.strip() for part in line.strip().strip("|").split("|")]
+        if len(parts) == 2 and parts[0].strip("`") in NOTEBOOK_IDS:
+            listed[parts[0].strip("`")] = [name.strip(" `") for name in parts[1].split(",")]
+    assert set(listed) == set(NOTEBOOK_IDS), "the README's parameter table misses notebooks"
+    for path in NOTEBOOKS:
+        assert listed[path.stem] == _parameter_names(path), path.stem
+    stops = [path.stem for path in NOTEBOOKS if "expect_stop" in _parameter_names(path)]
+    assert "In notebooks 01-05 a run that stops early" in readme
+    assert stops == NOTEBOOK_IDS[:5]
+
+
 def test_ci_entries_name_existing_notebooks() -> None:
     if not CI_PARAMS_PATH.exists():
         pytest.skip("data/ci.yaml does not exist yet")

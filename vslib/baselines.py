@@ -968,12 +968,24 @@ def summary_record(studies):
     ``controllers`` (experiment A, continuous: `SUMMARY_CONTROLLER_KEYS` per controller),
     ``gamma_sweep`` (``{Gamma, time_to_1px_s, reprojection_error_px_end}`` per value),
     ``timing`` (`vslib.multirate.timing_summary`; empty without the timing study),
-    ``roa_success_rate`` per controller, ``p3p_wrong_pose_rate`` and ``p3p_starts``, and
-    ``status``: the adaptive controller's on experiment A in continuous time."""
+    ``roa_success_rate`` per controller, ``p3p_wrong_pose_rate`` and ``p3p_starts``,
+    ``adaptive_reprojection_px``: per experiment run (``A``, ``B``, ``C``, ``six_dof``),
+    the adaptive controller's median reprojection error on held-out poses at the start
+    and the end of its continuous run (``{"start": px, "end": px}``), and ``status``: the
+    adaptive controller's on experiment A in continuous time."""
     records = studies["A"][0]["continuous"]
     timing = multirate.timing_summary(studies.get("timing") or {})
+    reprojection = {}
+    for name in ("A", "B", "C", "six_dof"):
+        if name in studies:
+            adaptive = studies[name][0]["continuous"]["adaptive"]
+            reprojection[name] = {
+                "start": adaptive["reprojection_error_px_start"],
+                "end": adaptive["reprojection_error_px_end"],
+            }
     return {
         "status": records["adaptive"]["status"],
+        "adaptive_reprojection_px": reprojection,
         "controllers": {
             name: {key: record[key] for key in SUMMARY_CONTROLLER_KEYS}
             for name, record in records.items()
