@@ -113,6 +113,11 @@
   from: 03_line
   values: {pl: "fixed_parameter_magnitude:.1e"}
 - in: README.md
+  text: "gives the paper's torques only if its unstated `p_l` had magnitude {pl}"
+  from: 03_line
+  # B / |p_l| of the paper's B = 5 equals ours, 5e6 / |p_l|: |p_l|_paper = |p_l| x 1e-6
+  values: {pl: "fixed_parameter_magnitude*1e-6:.1f"}
+- in: README.md
   text: "with 1e5 it is still about {px} px away after 10 s, and 1e6 needs {t} s"
   from: 03_line
   values: {px: "gamma_study/1e+05/final_error_px:.0f", t: "gamma_study/1e+06/time_to_1px_s:.1f"}
