@@ -30,8 +30,8 @@ FILES = {"O": "one_point", "T": "three_points", "L": "line", "S": "six_dof"}
 NAN, INF = float("nan"), float("inf")
 #: Outcomes of the mutations run so far (name -> (outcome, detail)).
 OUTCOMES: dict[str, tuple[str, str]] = {}
-#: Mutations the simulator itself cannot finish yet (issue 8, section 4).
-SIMULATOR = "simulator section 4"
+#: The xfail reason of a mutation the simulator cannot yet end with a status (tallied).
+SIMULATOR = "the simulator cannot finish them"
 
 
 class Mutation:
@@ -667,7 +667,7 @@ MUTATIONS = [
             },
         ),
     ),
-    # -- runs that must end with a status (issue 8, section 4: the simulator's side)
+    # -- runs that must end with a status (the simulator's side)
     M("K1 of 1e12 on three points", "T", "status", put("gains.K1", 1.0e12)),
     M("B of 1e6 on one point", "O", "status", put("gains.B", 1.0e6)),
     M("Gamma of 1e-300", "O", "status", put("gains.Gamma", 1.0e-300)),

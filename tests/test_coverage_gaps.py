@@ -1,4 +1,4 @@
-"""Behaviours that no other test reached (issue 8, section 5): a bug planted in any of them
+"""Behaviours that no other test reached: a bug planted in any of them
 passed the whole suite. Each test below fails on such a bug.
 
 1. frame sets and the Lyapunov frame terms with ``sign(pz) = -1`` (points) and

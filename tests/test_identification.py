@@ -1,4 +1,4 @@
-"""Identifiability beyond the paper (issue 12): the information frame policy, the
+"""Identifiability beyond the paper (notebook 08): the information frame policy, the
 least-squares law, the problem-built Gamma, the null-space excitation, pixel noise and
 the rank certificate."""
 

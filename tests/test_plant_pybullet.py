@@ -83,7 +83,8 @@ def _render_errors(world, camera_pose, points_camera):
 
 def test_projection_convention_over_the_whole_image(system):
     """A sphere's centroid lies within 0.3 px of the pinhole projection everywhere,
-    and the row offset of NOTES.md is real: without it every centroid is one row off."""
+    and the row offset ``cv = 1`` of `vslib.plant_pybullet` is real: without it every
+    centroid is one row off."""
     camera = system.camera
     targets, points = _camera_grid(camera, depth=0.4)
     pose = system.arm.fkine(system.q0) @ camera.T_ec

@@ -1,4 +1,4 @@
-"""The simulator always returns a status (issue 8, section 4): every case found by trying
+"""The simulator always returns a status: every case found by trying
 vslib as a new user would, each reproduced from an edited experiment file.
 
 Each run must end in a documented status (`vslib.simulate.STATUSES`) with a message that

@@ -241,7 +241,7 @@ class LineServoSystem(ServoSystem):
 
     def measure_batch(self, Q):
         """`measure` at every row of ``Q`` (T, n): normals ``(T, 1, 3)`` and the depths of
-        ``line_point`` (m, ``(T, 1)``), Eqs. (20), (31) at each sample."""
+        ``line_point`` (m, ``(T, 1)``), Eqs. (20), (28) at each sample."""
         te, _ = kinematics_batch(self.arm, Q)
         rotation_t = te[:, :3, :3]  # R^T = Re
         omega, chi = self.camera.M[:, :3], self.camera.M[:, 3]

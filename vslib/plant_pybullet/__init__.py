@@ -47,9 +47,9 @@ Pixel ``(u, v)`` = (column, row) has its centre at integer coordinates, row 0 at
 as in `vslib.camera`. OpenGL's normalized device coordinates map the window so that
 ``x_ndc = 2 (u + cu) / W - 1`` and ``y_ndc = 1 - 2 (v + cv) / H``; TinyRenderer puts pixel
 centres at integer window coordinates and flips the rows, which gives ``cu = 0``,
-``cv = 1`` (`NOTES.md`: "one row higher"). `opengl_projection` takes both offsets, and
-``tests/test_plant_pybullet.py`` measures them against the pinhole model over the whole
-image.
+``cv = 1``: without ``cv`` its image comes out one row higher than the pinhole model
+predicts. `opengl_projection` takes both offsets, and ``tests/test_plant_pybullet.py``
+measures them against the pinhole model over the whole image.
 """
 
 from .plant import (

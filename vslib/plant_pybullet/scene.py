@@ -295,8 +295,8 @@ class Scene:
         as a bar): the system's arm and camera.
 
         ``backdrop="auto"`` puts a small plate 15 cm behind the features, facing the camera
-        at the initial joints (`auto_backdrop`; it fills part of the view: rendering cost
-        grows with the pixels geometry covers, see `NOTES.md`).
+        at the initial joints (`auto_backdrop`; it fills part of the view, and
+        TinyRenderer's cost grows with the pixels that geometry covers).
         """
         if isinstance(backdrop, str) and backdrop == "auto":
             backdrop = auto_backdrop(system)
