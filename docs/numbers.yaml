@@ -49,7 +49,7 @@
 - in: README.md
   text: "the final errors are {low}-{high} px after 5 s"
   from: 02_three_points
-  values: {low: "final_error_per_point_px[min]:.2f", high: "final_error_per_point_px[max]:.2f"}
+  values: {low: "final_error_per_point_px[min]:.3g", high: "final_error_per_point_px[max]:.3g"}
 - in: README.md
   text: "the arm stops {dq} rad from the desired joints along a direction the image barely sees (time constant {tau} s)"
   from: 02_three_points
@@ -176,6 +176,18 @@
 
 # -- settings the prose quotes, from the configuration files (checked by make test) --------
 - in: README.md
+  text: "the tolerance is {px} px, and"
+  from: data/sweeps/one_point.yaml
+  values: {px: "success/tolerance_px:g"}
+- in: README.md
+  text: "the tolerance is {px} px, and"
+  from: data/sweeps/line.yaml
+  values: {px: "success/tolerance_px:g"}
+- in: README.md
+  text: "and {px} px for B, whose own sampled run ends above 1 px"
+  from: data/sweeps/three_points.yaml
+  values: {px: "success/tolerance_px:g"}
+- in: README.md
   text: "the paper's `K1 = {K1}` is unstable under its own {ms} ms hold"
   from: data/experiments/one_point.yaml
   values: {K1: "gains/K1", ms: "sampling_period*1000:.0f"}
@@ -204,7 +216,7 @@
   from: 07_robustness
   values: {A: "paired_with_adaptive/frozen/only_first", B: "three_points/paired_with_adaptive/frozen/only_first", a: "paired_with_adaptive/frozen/only_second", b: "three_points/paired_with_adaptive/frozen/only_second"}
 - in: README.md
-  text: "on the line few runs of any controller settle within its 5 s ({adaptive} % and {frozen} %, the calibrated law {calibrated} %)"
+  text: "on the line few runs of any controller settle within its 5 s (adaptive {adaptive} % and frozen {frozen} %, the calibrated law {calibrated} %)"
   from: 07_robustness
   values: {adaptive: "line/success_rate/adaptive*100:.0f", frozen: "line/success_rate/frozen*100:.0f", calibrated: "line/success_rate/calibrated*100:.0f"}
 - in: README.md

@@ -1,5 +1,6 @@
-"""The Lyapunov function of the point controller and its derivative (Sec. III.D;
-Eqs. (48)-(54)).
+"""The Lyapunov function of the controllers and its derivative: for points (Sec. III.D;
+Eqs. (48)-(54), below) and for a line (Sec. IV; Eqs. (68)-(73): ``|b|`` in place of
+``cz``, the normal's error ``dn`` in place of ``dy``).
 
 ``V = (qd^T H qd + sum_s cz_s dy_s^T B dy_s + dtheta^T Gamma dtheta) / 2``          (48)
 

@@ -9,7 +9,8 @@ controller or plant can be plugged in without reading the simulator's code:
   Eqs. (16)-(35)) and its regressors; `vslib.points.PointFeature`,
   `vslib.lines.LineFeature`.
 * `FramePolicy`: when a frame is stored for the estimator (Sec. III.C);
-  `vslib.estimation.TimeSpacedPolicy`, `vslib.estimation.MotionThresholdPolicy`.
+  `vslib.estimation.TimeSpacedPolicy`, `vslib.estimation.MotionThresholdPolicy`,
+  `vslib.estimation.InformationPolicy`.
 * `Controller`: the control law (38)/(62) and the adaptive law (46)/(66);
   `vslib.control.PointController`, `vslib.control.LineController`.
 * `Plant`: what the one sampled loop of `vslib.simulate` drives at every sampling

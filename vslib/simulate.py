@@ -6,8 +6,9 @@ camera measures the true pinhole projection of `vslib.camera`. The state is
 
 ``"continuous"``
     The controller (38)/(62) and the adaptive law (46)/(66) run inside the ODE right-hand
-    side: the setting of the theory. With the paper's gains the loop is stiff (``K1 / H``
-    is about 10^4 1/s for this light arm), so scipy's implicit ``Radau`` solver is used
+    side: the setting of the theory. With the paper's gains the loop is stiff (the
+    largest rate of ``H^-1 K1`` is thousands of times the camera rate on this light arm:
+    notebook 01 prints ``T lambda_max``), so scipy's implicit ``Radau`` solver is used
     (`vslib.ode.Radau`: scipy's, with its LU calls handed to LAPACK directly) with a
     Jacobian whose ``qd`` and ``theta_hat`` blocks are exact
     (``d(C qd)/d qd = 2 C`` for the Christoffel ``C``, ``d tau/d theta_hat = Yp``) and
