@@ -202,6 +202,17 @@ def test_a_sampled_duration_left_out_follows_duration_in_changed_copies(config):
     assert config.sampled.duration == 8.0 and config.replace(duration=1.0).sampled.duration == 8.0
 
 
+def test_a_numpy_integer_is_an_integer(config):
+    """``np.int64(10)`` for ``frames.k`` was refused with "must be an integer, got int64
+    10"; a numpy float or bool still is (strict)."""
+    changed = config.replace(**{"frames.k": np.int64(10), "sampled.substeps": np.int32(2)})
+    assert changed.frames.k == 10 and type(changed.frames.k) is int
+    assert changed.sampled.substeps == 2
+    for value in (np.float64(10.0), np.bool_(True), True):
+        with pytest.raises(ConfigError, match="frames.k: must be an integer"):
+            config.replace(**{"frames.k": value})
+
+
 def test_equal_copies_pickles_and_dicts(config):
     again = load_config(ONE_POINT)
     assert again == config and again is not config

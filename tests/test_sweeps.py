@@ -164,6 +164,28 @@ def test_bad_experiment_and_duration_are_named(tmp_path):
         sweeps.run_sweep(spec, runs=1, scheduler="synchronous", overrides={"duration": 0.001})
 
 
+def test_a_changed_spec_is_validated_again(tiny_spec):
+    """``model_copy(update={"seed": -1})`` was not validated (numpy raised at the first
+    draw), and SweepSpec had no replace; overrides took top-level keys only."""
+    spec = sweeps.load_sweep(tiny_spec)
+    with pytest.raises(ConfigError, match=r"tiny.yaml: seed: must be >= 0, got -1"):
+        spec.model_copy(update={"seed": -1})
+    with pytest.raises(ConfigError, match=r"tiny.yaml: success.tolerance_px: must be positive"):
+        spec.replace(**{"success.tolerance_px": 0.0})
+    changed = spec.replace(runs=3, success={"tolerance_px": 2.5})
+    assert (changed.runs, changed.success.tolerance_px) == (3, 2.5)
+    assert changed.success.by_time_s == spec.success.by_time_s  # merged, not replaced
+    assert changed.experiment_path == spec.experiment_path and changed.source == spec.source
+    result = sweeps.run_sweep(
+        spec,
+        runs=2,
+        scheduler="synchronous",
+        progress=False,
+        overrides={"success.tolerance_px": 2.5},
+    )
+    assert result.spec.success.tolerance_px == 2.5
+
+
 # -- the draws and the perturbed systems ------------------------------------------------
 def test_a_draw_depends_on_seed_and_index_only(tiny_spec):
     spec = sweeps.load_sweep(tiny_spec)

@@ -8,8 +8,9 @@ and sets ``func``, the function that runs it and returns the exit code:
   [--seed N]``: run one experiment and write ``summary.json``, ``arrays.npz`` and its
   figures into ``DIR`` (atomically: `vslib.outputs.atomic_directory`);
 * ``vslib sweep SPEC [--runs N] [--scheduler ADDRESS] [--out DIR] [--workers N]
-  [--chunk-size N] [--controllers A,B] [--no-progress]``: a Monte-Carlo sweep (`vslib.sweeps`) on Dask,
-  its table written as Parquet with ``summary.json`` into ``DIR`` (atomically);
+  [--chunk-size N] [--controllers A,B] [--no-progress]``: a Monte-Carlo sweep
+  (`vslib.sweeps`) on Dask, its table written as Parquet with ``summary.json`` into
+  ``DIR`` (atomically);
 * ``vslib notebooks [NAMES...] [--ci] [-p KEY=VALUE ...] [--output-dir DIR] [-j N]
   [--notebook-dir DIR] [--executed-dir DIR] [--progress | --no-progress]``: run the
   notebooks of a checkout through papermill (``make figures``).

@@ -124,7 +124,15 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, PrivateAttr, ValidationError
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    PrivateAttr,
+    ValidationError,
+)
 from pydantic import model_validator as _model_validator
 from pydantic_core import PydanticCustomError
 
@@ -148,6 +156,7 @@ __all__ = [
     "FILE_KINDS",
     "read_yaml",
     "config_error",
+    "with_changes",
     "Section",
     "number",
     "integer",
@@ -356,8 +365,14 @@ def _number(low=None, high=None, low_open=False):
     return Annotated[float, Field(allow_inf_nan=False, le=high, **bound)]
 
 
+def _plain_integer(value):
+    """A numpy integer as the int it is (``np.int64(10)`` for ``k``, from an array or a
+    sweep); strict validation refuses everything else that is not an int."""
+    return int(value) if isinstance(value, np.integer) else value
+
+
 def _integer(low, high):
-    return Annotated[int, Field(ge=low, le=high)]
+    return Annotated[int, BeforeValidator(_plain_integer), Field(ge=low, le=high)]
 
 
 def _check_leaves(value, index="", depth=0):
@@ -977,14 +992,28 @@ class ExperimentConfig(_Section):
         >>> line.sampled.duration, shorter.duration, shorter.sampled.duration
         (5.0, 1.0, 1.0)
         """
-        data = self.to_dict()
-        for key, value in {**(changes or {}), **more}.items():
-            _merge(data, str(key).split("."), value, self._source)
+        data = with_changes(self.to_dict(), {**(changes or {}), **more}, self._source)
         return validate_config(data, source=self._source)
 
     def model_copy(self, *, update=None, deep=False):
         """Like `replace` (validated again); ``deep`` is accepted and has no effect."""
         return self.replace(update or {})
+
+
+def with_changes(data, changes, source="<config>"):
+    """``data`` (nested dicts, e.g. a section's `to_dict`) with ``changes`` merged in, the
+    way `ExperimentConfig.replace` merges them: a dotted key names a nested value, a mapping
+    merges into the section it names, any other value replaces it. ``data`` is changed in
+    place and returned; nothing is validated here.
+
+    Raises
+    ------
+    ConfigError
+        ``"<source>: <key>: not a section"`` where a dotted key runs through a value.
+    """
+    for key, value in dict(changes).items():
+        _merge(data, str(key).split("."), value, source)
+    return data
 
 
 def _merge(data, path, value, source):

@@ -107,6 +107,7 @@ from .config import (
     number,
     read_yaml,
     validate_config,
+    with_changes,
 )
 from .errors import ConfigError, MissingExtraError, SingularEstimateError, VslibError
 from .experiments import build_system, estimated_intrinsics
@@ -348,6 +349,29 @@ class SweepSpec(Section):
     def source(self):
         """The file this spec was read from (used in error messages)."""
         return self._source
+
+    def replace(self, changes=None, /, **more):
+        """A copy with some values changed, validated again like a file (dotted keys and
+        mappings as in `vslib.config.ExperimentConfig.replace`), its paths still read
+        against the sweep file's folder.
+
+        Examples
+        --------
+        >>> here = os.path.dirname(__file__)
+        >>> spec = load_sweep(os.path.join(here, "..", "data", "sweeps", "one_point.yaml"))
+        >>> spec.replace(runs=20, **{"success.tolerance_px": 2.0}).success.tolerance_px
+        2.0
+        >>> spec.replace(seed=-1)
+        Traceback (most recent call last):
+        ...
+        vslib.errors.ConfigError: ...one_point.yaml: seed: must be >= 0, got -1
+        """
+        data = with_changes(self.model_dump(), {**(changes or {}), **more}, self._source)
+        return validate_sweep(data, self._source, base_dir=self._base_dir)
+
+    def model_copy(self, *, update=None, deep=False):
+        """Like `replace` (validated again); ``deep`` is accepted and has no effect."""
+        return self.replace(update or {})
 
     @property
     def experiment_path(self):
@@ -1021,8 +1045,9 @@ def run_sweep(
     controllers : sequence of str, optional
         Run only these of the spec's variants (labels of `SweepSpec.variants`).
     overrides : mapping, optional
-        Top-level keys of the spec replaced (``{"seed": 1, "duration": 1.0}``; a section
-        is replaced whole), validated again.
+        Changes to the spec, as `SweepSpec.replace` takes them (``{"seed": 1,
+        "duration": 1.0}``, ``{"success.tolerance_px": 3.0}``; a mapping merges into its
+        section), validated again.
     out_key : str
         The name an error about ``out`` gives it (``vslib sweep``: ``"--out"``).
 
@@ -1065,8 +1090,7 @@ def run_sweep(
         if importlib.util.find_spec("pyarrow") is None:  # its table, before the sweep runs
             raise _missing(ModuleNotFoundError(name="pyarrow"))
     if overrides:
-        raw = {**spec.model_dump(), **dict(overrides)}
-        spec = validate_sweep(raw, spec.source, base_dir=spec._base_dir)
+        spec = spec.replace(dict(overrides))
     if controllers is not None:
         spec = _only(spec, controllers)
     job = make_job(spec)
