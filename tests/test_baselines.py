@@ -481,3 +481,39 @@ def test_ibvs_error_rate_is_one_for_the_true_model_and_agrees_with_finite_differ
     assert expected > 2.0  # the paper's wrong model makes the loop stiffer at the start
     with pytest.raises(TypeError, match="ClassicalIBVSController"):
         vb.ibvs_error_rate(vb.build_baseline(path, "adaptive"))
+
+
+def test_the_studies_name_a_string_a_single_number_a_misspelled_slice_and_a_line(small):
+    """A string was read as its letters ("got 's'"), a number as no list ("'float' object
+    is not iterable"), a misspelled slice gave no rows, and a line raised from deep
+    inside (NoneType has no initial_estimate)."""
+    from vslib.errors import SimulationInputError
+
+    cases = [
+        (
+            lambda: vb.run_controllers(A, small, modes="sampled"),
+            r"modes: a list of names, got the string 'sampled'",
+        ),
+        (
+            lambda: vb.run_controllers(A, small, modes=["bogus"]),
+            r"modes: 'bogus': not one of continuous, sampled",
+        ),
+        (
+            lambda: vb.run_controllers(A, small, durations=0.2),
+            "durations: a mapping of mode to seconds",
+        ),
+        (lambda: vb.gamma_sweep(A, small, Gammas=1e3), r"Gammas: a list of numbers, got 1000.0"),
+        (lambda: vb.policy_runs(A, small, Gammas=5.0), r"Gammas: a list of numbers"),
+        (
+            lambda: vb.region_of_attraction(A, small, slices=("rot",)),
+            r"slices: 'rot': not one of rotation",
+        ),
+        (lambda: vb.region_of_attraction(A, small, slices="rotation"), "slices: a list of names"),
+        (
+            lambda: vb.region_of_attraction(LINE, small),
+            "region_of_attraction: .*line.yaml is a line",
+        ),
+    ]
+    for call, message in cases:
+        with pytest.raises(SimulationInputError, match=message):
+            call()

@@ -186,6 +186,24 @@ def test_a_changed_spec_is_validated_again(tiny_spec):
     assert result.spec.success.tolerance_px == 2.5
 
 
+def test_a_misspelled_label_or_quantity_and_a_string_of_controllers_are_named(
+    tiny_spec, synchronous
+):
+    """They gave empty results, a bare KeyError, or the labels f, r, o, z, e, n."""
+    table = synchronous.table
+    with pytest.raises(ConfigError, match=r"'adaptiv': not a variant of this table .*adaptive"):
+        sweeps.times_to_tolerance(table, ["adaptiv"])
+    with pytest.raises(ConfigError, match="'adaptiv': not a variant"):
+        sweeps.reprojection_pairs(table, ["adaptiv"])
+    with pytest.raises(ConfigError, match=r"quantity: 'nope' is not one of intrinsics_pct"):
+        sweeps.success_by_size(table, "nope", "adaptive")
+    with pytest.raises(
+        ConfigError, match=r"controllers: .* got the string 'frozen' \(give \['frozen'\]\)"
+    ):
+        sweeps.run_sweep(tiny_spec, runs=1, scheduler="synchronous", controllers="frozen")
+    assert sweeps.times_to_tolerance(table, ["adaptive"])["adaptive"][1] > 0
+
+
 # -- the draws and the perturbed systems ------------------------------------------------
 def test_a_draw_depends_on_seed_and_index_only(tiny_spec):
     spec = sweeps.load_sweep(tiny_spec)

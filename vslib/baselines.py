@@ -23,6 +23,8 @@ grids and the IBVS gains are in ``data/baselines.yaml`` (`load_baselines`).
 from __future__ import annotations
 
 import math
+import numbers
+from collections.abc import Mapping
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -39,12 +41,12 @@ from .control import (
     ClassicalIBVSController,
     FrozenEstimateController,
 )
-from .errors import ConfigError, VslibError
+from .errors import ConfigError, SimulationInputError, VslibError
 from .experiments import build_system, estimated_intrinsics
 from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
 from .processes import run_side_by_side
-from .simulate import simulate
+from .simulate import MODES, simulate
 from .systems import LineServoSystem
 
 __all__ = [
@@ -507,6 +509,12 @@ def run_controllers(config, settings, modes=("continuous", "sampled"), durations
         record's status (for `vslib.figures.plot_controller_comparison`).
     """
     config = load_config(config)
+    modes = _names(modes, "modes", MODES)
+    if durations is not None and not isinstance(durations, Mapping):
+        raise SimulationInputError(
+            f"durations: a mapping of mode to seconds (e.g. {{'sampled': 2.0}}), got"
+            f" {type(durations).__name__}"
+        )
     evaluator = Evaluator(config, settings.held_out_poses, seed)
     durations = durations or {}
     records, curves = {}, {}
@@ -529,6 +537,7 @@ def gamma_sweep(config, settings, Gammas=None, duration=None, seed=0, evaluator=
     evaluator = evaluator or Evaluator(config, settings.held_out_poses, seed)
     if Gammas is None:
         Gammas = [10.0**exponent for exponent in settings.gamma_sweep.exponents[::stride]]
+    Gammas = _numbers(Gammas, "Gammas")
     duration = settings.gamma_sweep.duration if duration is None else duration
     rows = []
     for Gamma in Gammas:
@@ -542,6 +551,7 @@ def policy_runs(config, settings, Gammas, duration=None, seed=0, evaluator=None)
     """The adaptive controller with each frame policy of ``settings.policies`` at each of
     ``Gammas`` (continuous): ``{(policy, Gamma): run_record}`` as a list of dicts."""
     config = load_config(config)
+    Gammas = _numbers(Gammas, "Gammas")
     evaluator = evaluator or Evaluator(config, settings.held_out_poses, seed)
     rows = []
     for policy in settings.policies:
@@ -550,6 +560,29 @@ def policy_runs(config, settings, Gammas, duration=None, seed=0, evaluator=None)
             record, _ = evaluator.run(system, "continuous", duration)
             rows.append({"policy": policy, "Gamma": float(Gamma), **record})
     return rows
+
+
+def _names(value, what, allowed):
+    """``value`` as a list of names of ``allowed``; a bare string (which would be read as
+    its letters) or a name not allowed is refused, naming ``what``."""
+    if isinstance(value, str):
+        raise SimulationInputError(
+            f"{what}: a list of names, got the string {value!r} (give [{value!r}])"
+        )
+    names = list(value)
+    unknown = [name for name in names if name not in allowed]
+    if unknown:
+        raise SimulationInputError(
+            f"{what}: {', '.join(map(repr, unknown))}: not one of {', '.join(allowed)}"
+        )
+    return names
+
+
+def _numbers(value, what):
+    """``value`` as a list of floats; a single number is refused, naming ``what``."""
+    if isinstance(value, (str, numbers.Number)) or not hasattr(value, "__iter__"):
+        raise SimulationInputError(f"{what}: a list of numbers, got {value!r} (give [{value!r}])")
+    return [float(item) for item in value]
 
 
 # -- region of attraction in the initial estimate (experiment A) --------------------------
@@ -610,6 +643,13 @@ def region_of_attraction(config, settings, duration=None, stride=1, slices=None)
         ``{slice, value, controller, success, status, final_error_px, time_to_1px_s}``.
     """
     config = load_config(config)
+    if config.kind != "points":
+        raise SimulationInputError(
+            f"region_of_attraction: its slices perturb a point's estimate (x_hat), and"
+            f" {config.source} is a line"
+        )
+    if slices is not None:
+        slices = _names(slices, "slices", ROA_SLICES)
     roa = settings.roa
     roa = roa.model_copy(
         update={

@@ -1092,6 +1092,11 @@ def run_sweep(
     if overrides:
         spec = spec.replace(dict(overrides))
     if controllers is not None:
+        if isinstance(controllers, str):
+            raise ConfigError(
+                f"controllers: a list of variant labels, got the string {controllers!r}"
+                f" (give [{controllers!r}])"
+            )
         spec = _only(spec, controllers)
     job = make_job(spec)
     n_params = len(_prepare(job).base.theta)
@@ -1346,7 +1351,15 @@ def read_table(path):
 
 # -- reading a table (notebook 07) ------------------------------------------------------
 def _started(table, label):
-    return (np.asarray(table["variant"]) == label) & (np.asarray(table["status"]) != NOT_STARTED)
+    """The rows of ``label``'s runs that started; a label the table does not hold is
+    refused (a misspelled one gave empty results)."""
+    variants = np.asarray(table["variant"])
+    known = list(dict.fromkeys(variants.tolist()))
+    if label not in known:
+        raise ConfigError(
+            f"{label!r}: not a variant of this table (its variants: {', '.join(known)})"
+        )
+    return (variants == label) & (np.asarray(table["status"]) != NOT_STARTED)
 
 
 def success_by_size(table, quantity, label, bins=6, high=None):
@@ -1360,6 +1373,8 @@ def success_by_size(table, quantity, label, bins=6, high=None):
         Bin centres (the quantity's unit), success rates (NaN for an empty bin) and the
         number of runs in each bin.
     """
+    if quantity not in UNCERTAINTIES:
+        raise ConfigError(f"quantity: {quantity!r} is not one of {', '.join(UNCERTAINTIES)}")
     rows = _started(table, label)
     axis = np.asarray(table["axis"])
     rows &= (axis == quantity) | (axis == "all")
