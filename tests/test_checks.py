@@ -429,6 +429,24 @@ def test_final_window_median_takes_the_worst_feature_over_the_last_seconds():
     assert final_window_median(t[:10], error[:10], 2.0) == 100.0  # shorter: all of it
 
 
+def test_a_gain_scale_is_a_positive_number():
+    """build_system(config, gain_scale="0.1") raised "'>' not supported"."""
+    from vslib.errors import GainError
+
+    path = REPO_ROOT / "data" / "experiments" / "one_point.yaml"
+    for value, words in (
+        ("0.1", "expected a positive number, got str"),
+        (0.0, "positive"),
+        (float("nan"), "finite"),
+    ):
+        with pytest.raises(GainError, match=f"gain scale: .*{words}"):
+            build_system(path, gain_scale=value)
+    system = build_system(path)
+    with pytest.raises(GainError, match="gain scale: must be positive"):
+        system.with_visual_gains(-2.0)
+    assert build_system(path, gain_scale=2).controller.K1 == pytest.approx(2 * system.controller.K1)
+
+
 def test_a_run_is_summarized_with_the_system_that_made_it():
     """A run of one experiment passed with another's system (or a configuration, or the
     wrong kind of system) raised from numpy's reshape or from pydantic; a tolerance that

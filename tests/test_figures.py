@@ -353,6 +353,19 @@ def test_a_figure_reaching_past_its_edge_is_saved_whole(tmp_path):
     plt.close(fig)
 
 
+def test_save_figure_names_a_bad_name_or_folder(tmp_path):
+    """ "x.png" wrote x.png.pdf and x.png.png; "a/b" and a file as the folder raised from
+    PIL and pathlib."""
+    fig, _ = plt.subplots()
+    for name in ("x.png", "x.PDF", "a/b", ""):
+        with pytest.raises(ValueError, match="name: a file stem, without folder or extension"):
+            figures.save_figure(fig, name, tmp_path)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="output_dir: .*file' is a file, not a folder"):
+        figures.save_figure(fig, "x", tmp_path / "file")
+    assert figures.save_figure(fig, "x.v2", tmp_path).png.name == "x.v2.png"
+
+
 def test_outside_a_notebook_the_figure_stays_open(tmp_path):
     fig, ax = plt.subplots()
     figures.save_figure(fig, "fig99_open", output_dir=tmp_path)

@@ -273,6 +273,28 @@ def test_a_configuration_or_its_sensing_section_is_named(sampled_system, cfg):
         simulate_pybullet(sampled_system, duration=0.03, sensing=cfg.sensing)
 
 
+def test_a_closed_scene_or_one_of_another_system_or_a_bad_seed_is_refused(
+    sampled_system, line_system
+):
+    """A line system in a points scene ran until it reported the line "lost"; a closed
+    scene raised "'NoneType' object cannot be interpreted as an integer"; seed="a" failed
+    in numpy."""
+    from vslib.errors import SimulationInputError
+
+    with Scene.for_system(sampled_system) as world:
+        with pytest.raises(SimulationInputError, match=r"scene: built for a 3-joint arm with 1"):
+            simulate_pybullet(line_system, duration=0.03, scene=world)
+    with pytest.raises(SimulationInputError, match="scene: it is closed"):
+        simulate_pybullet(sampled_system, duration=0.03, scene=world)
+    for seed in ("a", -1, 1.5, True):
+        with pytest.raises(SimulationInputError, match="seed: must be a non-negative integer"):
+            simulate_pybullet(sampled_system, duration=0.03, seed=seed)
+    with pytest.raises(ValueError, match=r"pixel_noise_std: must be a finite number >= 0, got -1"):
+        SensingOptions.ideal().replace(pixel_noise_std=-1)
+    with pytest.raises(ValueError, match=r"velocity_filter_time_constant: must be a finite"):
+        SensingOptions.ideal().replace(velocity_filter_time_constant=float("nan"))
+
+
 def test_a_lost_feature_stops_the_run_with_a_status(sampled_system):
     with Scene.for_system(sampled_system) as world:
         world.set_marker_position(0, [-1.0, 0.0, 0.1])  # behind the arm, out of view

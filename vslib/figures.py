@@ -293,7 +293,19 @@ def save_figure(fig, name, output_dir="figures"):
         ``(pdf_path, png_path)``, a named tuple (None for a format not written).
     """
     formats = figure_formats()
+    if (
+        not isinstance(name, str)
+        or not name
+        or Path(name).name != name
+        or (Path(name).suffix.lower() in (".pdf", ".png"))
+    ):
+        raise ValueError(
+            f"name: a file stem, without folder or extension (save_figure writes"
+            f" <name>.pdf and <name>.png into output_dir), got {name!r}"
+        )
     directory = Path(output_dir)
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"output_dir: {os.fspath(directory)!r} is a file, not a folder")
     directory.mkdir(parents=True, exist_ok=True)
     pdf_path, png_path = directory / f"{name}.pdf", directory / f"{name}.png"
     width = _PAPER_WIDTH.get()

@@ -9,12 +9,14 @@ leaving the image; the simulators (`vslib.simulate`, `vslib.plant_pybullet`) run
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera import Camera
-from .errors import ShapeError
+from .errors import GainError, ShapeError
 from .imagelines import chord_length
 from .linalg import cross_rows
 from .protocols import Arm, Controller, FramePolicy
@@ -94,12 +96,17 @@ class ServoSystem:
 
         Multiplying every gain by ``s`` gives the closed loop of the literal gains on an
         arm whose inertia is divided by ``s`` (``V / s`` is its Lyapunov function).
+
+        Raises
+        ------
+        GainError
+            If ``scale`` is not a positive, finite number.
         """
-        return replace(self, controller=self.controller.with_gains(scale))
+        return replace(self, controller=self.controller.with_gains(_scale(scale)))
 
     def with_visual_gains(self, scale):
         """A copy with ``B``, ``K3`` and ``Gamma`` multiplied by ``scale`` and ``K1`` kept."""
-        return replace(self, controller=self.controller.with_visual_gains(scale))
+        return replace(self, controller=self.controller.with_visual_gains(_scale(scale)))
 
     def with_policy(self, policy):
         """A copy with another frame-selection policy."""
@@ -116,6 +123,15 @@ class ServoSystem:
             ctrl.feature, ctrl.yd, ctrl.K1, ctrl.B, ctrl.K3, law, gravity=ctrl.gravity
         )
         return replace(self, controller=controller)
+
+
+def _scale(value):
+    """A gain scale: a positive, finite number (a string is refused: "0.1" is text)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise GainError(f"gain scale: expected a positive number, got {type(value).__name__}")
+    if not (math.isfinite(value) and value > 0):
+        raise GainError(f"gain scale: must be positive and finite, got {value}")
+    return float(value)
 
 
 @dataclass(kw_only=True)

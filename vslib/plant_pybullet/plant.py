@@ -8,6 +8,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -373,6 +374,8 @@ def simulate_pybullet(
         ``mode`` is ``"pybullet"``.
     """
     check_system(system)
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise SimulationInputError(f"seed: must be a non-negative integer, got {seed!r}")
     duration = resolve_duration(system, "pybullet", duration)
     sensing = SensingOptions.ideal(features="rendered") if sensing is None else sensing
     if not isinstance(sensing, SensingOptions):
@@ -383,6 +386,8 @@ def simulate_pybullet(
     own_scene = scene is None
     if own_scene:
         scene = Scene.for_system(system)
+    else:
+        _check_scene(scene, system)
     try:
         return _run(
             system, duration, sensing, scene, seed, tracker_options or {}, loop, joint_period
@@ -390,6 +395,25 @@ def simulate_pybullet(
     finally:
         if own_scene:
             scene.close()
+
+
+def _check_scene(scene, system):
+    """Refuse a scene that is closed, or that was not built for ``system``'s arm and kind
+    of feature (a line system in a points scene ran until the line was "lost")."""
+    if getattr(scene, "client", None) is None:
+        raise SimulationInputError(
+            "scene: it is closed (a with block closes it); build another with"
+            " Scene.for_system(system)"
+        )
+    lines = isinstance(system, LineServoSystem)
+    count = 0 if lines else system.feature.n_points
+    points = len(scene.point_bodies)
+    if scene.n != system.arm.n or points != count or (lines and not scene.line_bodies):
+        raise SimulationInputError(
+            f"scene: built for a {scene.n}-joint arm with {len(scene.point_bodies)} point(s)"
+            f" and {len(scene.line_bodies)} line(s), not for this system ({system.arm.n} joints,"
+            f" {'a line' if lines else f'{count} point(s)'}): use Scene.for_system(system)"
+        )
 
 
 def _run_variant(system, duration, sensing, seed):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,8 +108,10 @@ class SensingOptions:
             raise ValueError(f"features must be one of {SENSING_FEATURES}, got {self.features!r}")
         if self.velocity not in VELOCITY_METHODS:
             raise ValueError(f"velocity must be one of {VELOCITY_METHODS}, got {self.velocity!r}")
-        if self.velocity_filter_time_constant < 0 or self.pixel_noise_std < 0:
-            raise ValueError("filter time constant and pixel noise must be >= 0")
+        for name in ("velocity_filter_time_constant", "pixel_noise_std"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
         if int(self.camera_latency_frames) != self.camera_latency_frames or (
             self.camera_latency_frames < 0
         ):
