@@ -88,10 +88,11 @@ class SensingOptions:
         Symmetric limits (N m) on the applied torque (`torque_limits_from_power`).
     render_windows : bool
         With rendered point features, render only a window around each marker
-        (`vslib.plant_pybullet.Scene.render_markers`) instead of the whole image: about
-        ten times cheaper, the same pixels but for a rare edge pixel of a marker (a
-        0.02 px change of one centroid now and then). Off by default; the one-option
-        runs of `sensing_variants` use it. A line is always measured on the whole image.
+        (`vslib.plant_pybullet.Scene.render_markers`) instead of the whole image: much
+        cheaper (notebook 05 prints the ratio), the same pixels but for a rare edge pixel
+        of a marker (a 0.02 px change of one centroid now and then). Off by default; the
+        one-option runs of `sensing_variants` use it. A line is always measured on the
+        whole image.
     """
 
     features: str = "rendered"
