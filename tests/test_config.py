@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from pydantic import ValidationError
 
 import vslib.config
 from vslib.config import (
@@ -149,9 +148,12 @@ def test_sensing_defaults_of_another_robot_are_disabled():
 
 
 def test_sections_and_arrays_are_frozen(config):
-    with pytest.raises(ValidationError):
+    """Assigning says how to change a copy (it was pydantic's "Instance is frozen")."""
+    with pytest.raises(
+        ConfigError, match=r"duration: ExperimentConfig is frozen: .*replace\(duration="
+    ):
         config.duration = 1.0
-    with pytest.raises(ValidationError):
+    with pytest.raises(ConfigError, match=r"K1: GainsConfig is frozen: .*'<section>.K1'"):
         config.gains.K1 = 1.0
     with pytest.raises(ValueError, match="read-only"):
         config.joints.initial[0] = 1.0

@@ -539,6 +539,18 @@ class _Section(BaseModel):
         """Fill defaults that depend on other keys (subclasses)."""
         return section
 
+    def __setattr__(self, name, value):
+        if name in type(self).model_fields:
+            if type(self).__name__ in ("ExperimentConfig", "SweepSpec"):
+                how = f"replace({name}=...)"
+            else:  # a section: the copy is made of the whole file's configuration
+                how = f"replace(**{{'<section>.{name}': ...}}) on the whole configuration"
+            raise ConfigError(
+                f"{name}: {type(self).__name__} is frozen: make a changed copy with {how}"
+                " (validated again)"
+            )
+        super().__setattr__(name, value)
+
     def to_dict(self):
         """The section as nested plain dicts (arrays stay read-only arrays)."""
         return {
