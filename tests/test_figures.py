@@ -805,6 +805,13 @@ def test_time_to_tolerance_steps_to_the_fraction_that_got_there_and_marks_the_de
     assert "latest time of a success" in [t.get_text() for t in fig.legends[0].get_texts()]
 
 
+def test_success_by_size_without_curves_says_so():
+    """An empty mapping failed in numpy ("number sections must be larger than 0")."""
+    for curves in ({}, {"intrinsics_pct": {}}):
+        with pytest.raises(ValueError, match="curves: no quantity with a controller's curve"):
+            figures.plot_success_by_size(curves)
+
+
 def test_success_by_size_bars_each_rate_s_interval_and_says_the_runs_per_bin():
     from matplotlib.collections import LineCollection
 

@@ -1843,6 +1843,8 @@ def plot_success_by_size(curves, *, title="Success rate against the size of each
     matplotlib.figure.Figure
     """
     names = list(curves)
+    if not names or not any(curves[name] for name in names):
+        raise ValueError("curves: no quantity with a controller's curve: nothing to draw")
     ncols = min(4, max(1, len(names)))
     nrows = max(1, math.ceil(len(names) / ncols))
     fig, axes = _grid(nrows, ncols, 3.0, 2.6, bottom=0.9, top=0.7, wspace=0.15, sharey=True)
