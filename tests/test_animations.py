@@ -360,3 +360,15 @@ def test_mp4_where_ffmpeg_is_available(tmp_path):
     )
     width, height, frames = (int(v) for v in probe.stdout.strip().split(","))
     assert (width, height) == anim.size and frames == anim.n_frames
+
+
+def test_save_refuses_a_name_with_a_folder_or_an_extension(tmp_path):
+    """ "x.gif" wrote x.gif.gif."""
+    from vslib.animations import animate_frames
+
+    frames = [np.zeros((8, 8, 3), dtype=np.uint8)] * 2
+    animation = animate_frames(frames, np.arange(2.0), max_frames=2)
+    for name in ("x.gif", "a/b", ""):
+        with pytest.raises(ValueError, match="name: a file stem, without folder or extension"):
+            animation.save(name, tmp_path)
+    assert not list(tmp_path.iterdir())

@@ -503,6 +503,12 @@ def test_the_studies_name_a_string_a_single_number_a_misspelled_slice_and_a_line
             "durations: a mapping of mode to seconds",
         ),
         (lambda: vb.gamma_sweep(A, small, Gammas=1e3), r"Gammas: a list of numbers, got 1000.0"),
+        (lambda: vb.run_controllers(A, small, durations={"sampeld": 2.0}), "durations: 'sampeld'"),
+        (lambda: vb.gamma_sweep(A, small, Gammas=np.array(5.0)), r"Gammas: a list of numbers"),
+        (
+            lambda: vb.region_of_attraction(A, small, duration="0.5", slices=["rotation"]),
+            "duration: expected a number",
+        ),
         (lambda: vb.policy_runs(A, small, Gammas=5.0), r"Gammas: a list of numbers"),
         (
             lambda: vb.region_of_attraction(A, small, slices=("rot",)),

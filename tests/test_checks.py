@@ -434,6 +434,9 @@ def test_a_gain_scale_is_a_positive_number():
     from vslib.errors import GainError
 
     path = REPO_ROOT / "data" / "experiments" / "one_point.yaml"
+    assert build_system(path, gain_scale=1).controller is not None
+    with pytest.raises(GainError, match="gain scale: expected a positive number, got bool"):
+        build_system(path, gain_scale=True)  # True == 1.0: it ran unscaled
     for value, words in (
         ("0.1", "expected a positive number, got str"),
         (0.0, "positive"),
@@ -478,10 +481,12 @@ def test_a_run_is_summarized_with_the_system_that_made_it():
         simulate(config, duration=0.05)
     with pytest.raises(SimulationInputError, match="pybullet plant is vslib.simulate_pybullet"):
         simulate(one, mode="pybullet", duration=0.05)
-    from vslib.lyapunov import lyapunov_terms
+    from vslib.animations import predicted_features
+    from vslib.lyapunov import lyapunov_along, lyapunov_terms
 
-    with pytest.raises(ShapeError, match="result: theta_hat has shape"):
-        lyapunov_terms(line, run_one)
+    for function in (lyapunov_terms, lyapunov_along, predicted_features):
+        with pytest.raises(ShapeError, match="result: theta_hat has shape"):
+            function(line, run_one)
     for bad, words in (
         (float("nan"), "positive and finite"),
         (0.0, "positive"),

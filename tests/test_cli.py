@@ -178,6 +178,16 @@ def test_run_that_stops_exits_3_with_its_status(tmp_path, capsys):
         pytest.param(
             lambda tmp: ["run", str(ONE_POINT), "--duration", "-1"], "--duration", id="negative"
         ),
+        pytest.param(  # the file's own sampled.duration: named as the key, not as --duration
+            lambda tmp: [
+                "run",
+                str(mutated(tmp, "  duration: 8.0", "  duration: 0.01")),
+                "--mode",
+                "sampled",
+            ],
+            "mutated.yaml: sampled.duration: 0.01 s is shorter than one sampling period",
+            id="file-sampled-duration-shorter-than-a-period",
+        ),
         pytest.param(
             lambda tmp: ["run", str(mutated(tmp, "  K1: ", "  K1: 40\n  K9: 1"))],
             "gains.K9",

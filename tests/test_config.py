@@ -202,6 +202,18 @@ def test_a_sampled_duration_left_out_follows_duration_in_changed_copies(config):
     assert given.to_dict()["sampled"]["duration"] == 4.0
     # a file that writes it keeps it
     assert config.sampled.duration == 8.0 and config.replace(duration=1.0).sampled.duration == 8.0
+    # however the config is validated (model_validate too, not only validate_config)
+    again = vslib.config.ExperimentConfig.model_validate(line.to_dict())
+    assert again.replace(duration=1.0).sampled.duration == 1.0
+    # shorter than one sampling period: the system is refused at build, by the key
+    for changes, extra in (
+        ({"sampled.duration": 0.01}, ""),
+        ({"duration": 0.01}, "duration's value"),
+    ):
+        with pytest.raises(
+            ConfigError, match=f"line.yaml: sampled.duration: 0.01 s is shorter.*{extra}"
+        ):
+            build_system(line.replace(**changes))
 
 
 def test_a_numpy_integer_is_an_integer(config):

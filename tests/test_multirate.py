@@ -472,3 +472,16 @@ def test_the_chart_with_latency_predicts_the_pybullet_loop(system, goal):
     assert growth[0.7] < 1.0 < growth[1.5]
     on_time = multirate.stability_chart(system, [K1], [0.015], joint_period=1e-3, q=goal)
     assert largest < 0.5 * on_time["max_visual_scale"][0, 0]
+
+
+def test_a_string_or_a_configuration_where_a_list_or_a_system_is_meant_is_named(rescaled):
+    """controllers="adaptive" and extra_readings="hybrid_15ms_analog" were read as their
+    letters; simulate_hybrid(config) raised from dataclasses.replace."""
+    from vslib.config import load_config
+
+    with pytest.raises(ConfigError, match=r"controllers: .*got the string 'adaptive'"):
+        multirate.noise_latency_study(ONE_POINT, [0.0], [0], controllers="adaptive")
+    with pytest.raises(ConfigError, match=r"extra_readings: a list of names, got the string"):
+        multirate.timing_study(ONE_POINT, duration=0.03, extra_readings="hybrid_15ms_analog")
+    with pytest.raises(SimulationInputError, match="system: expected a servo system"):
+        multirate.simulate_hybrid(load_config(ONE_POINT), duration=0.03, camera_period=0.015)

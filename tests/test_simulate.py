@@ -209,6 +209,10 @@ def test_a_duration_that_is_no_number_or_no_step_is_refused(system):
         simulate(system, mode="sampled", duration=0.01)
     assert simulate(system, mode="continuous", duration=0.01).t[-1] == pytest.approx(0.01)
     assert simulate(system, mode="sampled", duration=0.015).t.size == 2  # one whole step
+    # a default that comes from the system is named as the system's, not as the argument
+    short = dataclasses.replace(system, sampled_duration=0.01)
+    with pytest.raises(SimulationInputError, match=r"system.sampled_duration: 0.01 s is shorter"):
+        simulate(short, mode="sampled")
 
 
 def test_non_finite_initial_state_is_refused(system):

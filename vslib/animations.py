@@ -236,6 +236,16 @@ class ImageAnimation:
     def save(self, name, output_dir="figures"):
         """Write ``name.gif`` (and ``name.mp4`` where ffmpeg is available); see
         `save_animation`."""
+        if (
+            not isinstance(name, str)
+            or not name
+            or Path(name).name != name
+            or (Path(name).suffix.lower() in (".gif", ".mp4"))
+        ):
+            raise ValueError(
+                f"name: a file stem, without folder or extension (save writes <name>.gif"
+                f" and <name>.mp4 into output_dir), got {name!r}"
+            )
         output_dir = Path(output_dir)
         output_dir.mkdir(parents=True, exist_ok=True)
         gif = output_dir / f"{name}.gif"
@@ -372,6 +382,7 @@ def predicted_features(system, result):
     result : SimulationResult
         A run of ``system`` (``q`` and ``theta_hat`` are used).
     """
+    system.check_run(result)
     feature = system.feature
     q = np.asarray(result.q, dtype=float)
     theta_hat = np.asarray(result.theta_hat, dtype=float)

@@ -46,7 +46,7 @@ from .experiments import build_system, estimated_intrinsics
 from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
 from .processes import run_side_by_side
-from .simulate import MODES, simulate
+from .simulate import MODES, resolve_duration, simulate
 from .systems import LineServoSystem
 
 __all__ = [
@@ -515,6 +515,8 @@ def run_controllers(config, settings, modes=("continuous", "sampled"), durations
             f"durations: a mapping of mode to seconds (e.g. {{'sampled': 2.0}}), got"
             f" {type(durations).__name__}"
         )
+    if durations is not None:
+        _names(list(durations), "durations", modes)
     evaluator = Evaluator(config, settings.held_out_poses, seed)
     durations = durations or {}
     records, curves = {}, {}
@@ -580,7 +582,7 @@ def _names(value, what, allowed):
 
 def _numbers(value, what):
     """``value`` as a list of floats; a single number is refused, naming ``what``."""
-    if isinstance(value, (str, numbers.Number)) or not hasattr(value, "__iter__"):
+    if isinstance(value, (str, numbers.Number)) or np.ndim(value) == 0:
         raise SimulationInputError(f"{what}: a list of numbers, got {value!r} (give [{value!r}])")
     return [float(item) for item in value]
 
@@ -660,6 +662,8 @@ def region_of_attraction(config, settings, duration=None, stride=1, slices=None)
     )
     duration = roa.duration if duration is None else duration
     scale = config.sampled.gain_scale if roa.mode == "sampled" else 1.0
+    # a bad duration is the caller's, not a start that cannot begin: refused here, once
+    resolve_duration(build_system(config, gain_scale=scale), roa.mode, duration)
     rows = []
     for slice_name, value, estimate in roa_estimates(config, roa):
         if slices is not None and slice_name not in slices:

@@ -544,7 +544,7 @@ class _Section(BaseModel):
             if type(self).__name__ in ("ExperimentConfig", "SweepSpec"):
                 how = f"replace({name}=...)"
             else:  # a section: the copy is made of the whole file's configuration
-                how = f"replace(**{{'<section>.{name}': ...}}) on the whole configuration"
+                how = f"replace(**{{'<section>.{name}': ...}}) on what the file gave"
             raise ConfigError(
                 f"{name}: {type(self).__name__} is frozen: make a changed copy with {how}"
                 " (validated again)"
@@ -824,6 +824,18 @@ class ExperimentConfig(_Section):
     #: True where the file left ``sampled.duration`` out: it then follows ``duration``,
     #: in the changed copies of `replace` too.
     _sampled_follows: bool = PrivateAttr(default=False)
+
+    @_model_validator(mode="wrap")
+    @classmethod
+    def _record_follows(cls, data, handler):
+        """Record whether ``sampled.duration`` was left out (it then follows
+        ``duration`` in `replace`), however the config is validated."""
+        if isinstance(data, _Section):
+            data = data.to_dict()
+        sampled = data.get("sampled", {}) if isinstance(data, Mapping) else None
+        config = handler(data)
+        config._sampled_follows = isinstance(sampled, Mapping) and "duration" not in sampled
+        return config
 
     @classmethod
     def _prepare(cls, section):
@@ -1171,8 +1183,6 @@ def validate_config(raw, source="<dict>"):
     except ValidationError as error:
         raise config_error(error, source) from None
     config._source = source
-    sampled = raw.get("sampled", {}) if isinstance(raw, Mapping) else None
-    config._sampled_follows = isinstance(sampled, Mapping) and "duration" not in sampled
     return config
 
 

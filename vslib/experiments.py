@@ -36,6 +36,7 @@ from .gains import as_gain
 from .lines import LineFeature
 from .points import PointFeature
 from .robots import ROBOT_MODELS
+from .simulate import step_problem
 from .systems import LineServoSystem, PointServoSystem
 
 __all__ = [
@@ -258,6 +259,12 @@ def _check_start(config, system):
             f" non-positive depth ({np.min(depth_hat):.3g}) at the initial joints: the"
             " controller cannot start"
         )
+    # the sampled and pybullet plants step whole periods: less than one is no run
+    problem = step_problem(config.sampled.duration, config.sampling_period)
+    if problem:
+        if config.sampled.duration == config.duration:
+            problem += " (sampled.duration is duration's value where the file leaves it out)"
+        raise ConfigError(f"{config.source}: sampled.duration: {problem}")
 
 
 def build_system(config, **options):
@@ -355,7 +362,8 @@ def build_point_system(config, policy=None, gain_scale=1.0, shared=True):
     )
     _check_start(config, system)
     system = _identification(config, system)
-    return system.with_gains(gain_scale) if gain_scale != 1.0 else system
+    unscaled = gain_scale == 1.0 and not isinstance(gain_scale, bool)
+    return system if unscaled else system.with_gains(gain_scale)
 
 
 # -- line features (Sec. V.C) ---------------------------------------------------------
@@ -436,4 +444,5 @@ def build_line_system(
     )
     _check_start(config, system)
     system = _identification(config, system)
-    return system.with_gains(gain_scale) if gain_scale != 1.0 else system
+    unscaled = gain_scale == 1.0 and not isinstance(gain_scale, bool)
+    return system if unscaled else system.with_gains(gain_scale)

@@ -255,6 +255,7 @@ def lyapunov_along(system, result, terms=None):
     -------
     V, Vdot, Vdot_predicted : ndarray, shape (T,)
     """
+    system.check_run(result)
     feature, ctrl, arm = system.feature, system.controller, system.arm
     count = result.t.size
     if count == 0:

@@ -76,6 +76,7 @@ from .simulate import (
     ExactPlant,
     assemble_result,
     check_start,
+    check_system,
     resolve_duration,
     run_sampled,
     simulate,
@@ -356,6 +357,7 @@ def simulate_hybrid(
         that of the camera instants too, and ``info["torque_saturated_samples"]`` counts
         servo ticks at which a torque limit cut the torque.
     """
+    check_system(system)
     if camera_period is not None:
         camera_period = float(camera_period)
         if not (math.isfinite(camera_period) and camera_period > 0):
@@ -485,6 +487,11 @@ def timing_study(
         ``t`` and ``image_error``), or None for a reading not run.
     """
     cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
+    if isinstance(extra_readings, str):
+        raise ConfigError(
+            f"extra_readings: a list of names, got the string {extra_readings!r}"
+            f" (give [{extra_readings!r}])"
+        )
     unknown = [name for name in extra_readings if name not in EXTRA_READINGS]
     if unknown:
         raise ConfigError(f"extra_readings: unknown {unknown}; known {list(EXTRA_READINGS)}")
@@ -974,6 +981,11 @@ def load_timing_grids(path=TIMING_GRIDS):
 
 def _controller_factories(controllers):
     """``{label: system -> system}`` from names, callables or a mapping."""
+    if isinstance(controllers, str):
+        raise ConfigError(
+            f"controllers: a list or mapping of controllers, got the string {controllers!r}"
+            f" (give [{controllers!r}])"
+        )
     if isinstance(controllers, dict):
         items = list(controllers.items())
     else:

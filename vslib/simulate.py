@@ -325,21 +325,22 @@ def resolve_duration(system, mode, duration):
         for the sampled and pybullet plants (any ``mode`` but ``"continuous"``), shorter
         than one sampling period: such a run would take no step (`step_problem`).
     """
+    key = "duration"  # the argument, or the system's own default below
     if duration is None:
-        duration = system.duration
+        duration, key = system.duration, "system.duration"
         if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
-            duration = system.sampled_duration
+            duration, key = system.sampled_duration, "system.sampled_duration"
     if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
         raise SimulationInputError(
-            f"duration: expected a number of seconds, got {type(duration).__name__}"
+            f"{key}: expected a number of seconds, got {type(duration).__name__}"
         )
     duration = float(duration)
     if not (math.isfinite(duration) and duration > 0):
-        raise SimulationInputError(f"duration: must be positive and finite, got {duration}")
+        raise SimulationInputError(f"{key}: must be positive and finite, got {duration}")
     if mode != "continuous":
         problem = step_problem(duration, system.sampling_period, mode)
         if problem:
-            raise SimulationInputError(f"duration: {problem}")
+            raise SimulationInputError(f"{key}: {problem}")
     return duration
 
 

@@ -628,7 +628,12 @@ def make_job(spec):
     check_run_length(duration, config.sampling_period, key=f"{spec.source}: duration")
     problem = step_problem(duration, config.sampling_period)  # the sweeps' loop is sampled
     if problem:
-        raise ConfigError(f"{spec.source}: duration: {problem}")
+        where = (
+            f"{spec.source}: duration"
+            if spec.duration is not None
+            else (f"{config.source}: sampled.duration")
+        )
+        raise ConfigError(f"{where}: {problem}")
     base = build_system(config, gain_scale=config.sampled.gain_scale)
     try:
         check_start(base)
