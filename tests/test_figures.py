@@ -465,6 +465,10 @@ def test_image_error_refuses_a_line_run_a_mismatch_and_non_finite_samples(run, l
     tl, n, nd, _, _ = line_run
     with pytest.raises(ShapeError, match="yd has 3 values, not pairs .*plot_normal_error"):
         figures.plot_image_error(tl, n, nd)
+    with pytest.raises(ShapeError, match="plot_image_trajectory: yd has 3 values"):
+        figures.plot_image_trajectory(n, nd, 640, 480)
+    with pytest.raises(ShapeError, match="plot_initial_desired: yd has 3 values"):
+        figures.plot_initial_desired(n[0], nd, 640, 480)
     with pytest.raises(ShapeError, match=r"y has shape \(21, 4\): expected \(20, 4\)"):
         figures.plot_image_error(t[:-1], y, yd)
     broken = y.copy()

@@ -625,6 +625,7 @@ def plot_initial_desired(y0, yd, width, height):
         One axes: the border, then per point its start and its goal (``1 + 2 S`` lines);
         ``S`` pairs of number labels when ``S > 1``.
     """
+    _check_pairs(yd, "plot_initial_desired")
     start, goal = _points(y0), _points(yd)
     colours = [_colour(s) for s in range(len(start))]
     fig, ax = _subplots(size=(5.0, 4.6))
@@ -710,18 +711,26 @@ def plot_image_error(t, y, yd, *, threshold=1.0, log=True):
     return fig
 
 
+def _check_pairs(yd, function):
+    """Refuse desired features that are not pairs (u, v) of image points (a line's normal
+    has 3 values: its figures are `plot_line_initial_desired`, `plot_normal_error` and
+    `plot_line_trajectory`)."""
+    size = np.size(yd)
+    if size == 0 or size % 2:
+        raise ShapeError(
+            f"{function}: yd has {size} value{'' if size == 1 else 's'}, not pairs (u, v) of"
+            " image points (a line's normal has 3: plot_line_initial_desired,"
+            " plot_normal_error and plot_line_trajectory draw a line run)"
+        )
+
+
 def _image_point_run(t, y, yd, function):
     """``(t (T,), y (T, 2 S), yd (2 S,))`` as float arrays, or a `ShapeError` naming what
     does not fit: image points come in pairs (a line's normal has 3 values: its figures
     are `plot_normal_error` and `plot_line_trajectory`), and every value is finite."""
+    _check_pairs(yd, function)
     t, yd = np.asarray(t, dtype=float), np.ravel(np.asarray(yd, dtype=float))
     y = np.asarray(y, dtype=float)
-    if yd.size == 0 or yd.size % 2:
-        raise ShapeError(
-            f"{function}: yd has {yd.size} value{'' if yd.size == 1 else 's'}, not pairs (u, v)"
-            " of image points (a line's"
-            " normal has 3: plot_normal_error draws a line run)"
-        )
     if t.ndim != 1 or y.size != t.size * yd.size:
         raise ShapeError(
             f"{function}: y has shape {y.shape}: expected ({t.size}, {yd.size}), one row of"
@@ -808,6 +817,7 @@ def plot_image_trajectory(y, yd, width, height):
         One axes: the border, then per point its path, its start and its goal
         (``1 + 3 S`` lines); number labels when ``S > 1``.
     """
+    _check_pairs(yd, "plot_image_trajectory")
     y = np.asarray(y, dtype=float)
     path = y.reshape(y.shape[0], -1, 2)
     goal = _points(yd)
