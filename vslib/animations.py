@@ -34,6 +34,7 @@ from matplotlib.lines import Line2D
 from PIL import Image
 
 from .errors import DegenerateLineError, ShapeError
+from .figures import check_file_stem
 from .imagelines import image_line_segment, line_errors
 
 __all__ = [
@@ -236,16 +237,7 @@ class ImageAnimation:
     def save(self, name, output_dir="figures"):
         """Write ``name.gif`` (and ``name.mp4`` where ffmpeg is available); see
         `save_animation`."""
-        if (
-            not isinstance(name, str)
-            or not name
-            or Path(name).name != name
-            or (Path(name).suffix.lower() in (".gif", ".mp4"))
-        ):
-            raise ValueError(
-                f"name: a file stem, without folder or extension (save writes <name>.gif"
-                f" and <name>.mp4 into output_dir), got {name!r}"
-            )
+        check_file_stem(name, ".gif", ".mp4", writer="save")
         output_dir = Path(output_dir)
         output_dir.mkdir(parents=True, exist_ok=True)
         gif = output_dir / f"{name}.gif"

@@ -62,6 +62,7 @@ __all__ = [
     "SavedFigure",
     "paper_style",
     "save_figure",
+    "check_file_stem",
     "figure_formats",
     "FIGURE_FORMATS",
     "FIGURE_FORMATS_VARIABLE",
@@ -293,16 +294,7 @@ def save_figure(fig, name, output_dir="figures"):
         ``(pdf_path, png_path)``, a named tuple (None for a format not written).
     """
     formats = figure_formats()
-    if (
-        not isinstance(name, str)
-        or not name
-        or Path(name).name != name
-        or (Path(name).suffix.lower() in (".pdf", ".png"))
-    ):
-        raise ValueError(
-            f"name: a file stem, without folder or extension (save_figure writes"
-            f" <name>.pdf and <name>.png into output_dir), got {name!r}"
-        )
+    check_file_stem(name, ".pdf", ".png", writer="save_figure")
     directory = Path(output_dir)
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"output_dir: {os.fspath(directory)!r} is a file, not a folder")
@@ -328,6 +320,25 @@ def save_figure(fig, name, output_dir="figures"):
     return SavedFigure(
         pdf_path if "pdf" in formats else None, png_path if "png" in formats else None
     )
+
+
+def check_file_stem(name, *extensions, writer):
+    """Refuse a ``name`` that is no plain file stem: empty, with a folder, or ending in
+    one of ``extensions`` (the files ``writer`` adds them to: ``"x.png"`` would give
+    ``x.png.png``).
+
+    Raises
+    ------
+    ValueError
+        ``"name: ..."``, saying which files ``writer`` writes.
+    """
+    path = Path(name) if isinstance(name, str) else None
+    if path is None or not name or path.name != name or path.suffix.lower() in extensions:
+        files = " and ".join(f"<name>{extension}" for extension in extensions)
+        raise ValueError(
+            f"name: a file stem, without folder or extension ({writer} writes {files} into"
+            f" output_dir), got {name!r}"
+        )
 
 
 def _points(y):
