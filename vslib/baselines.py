@@ -868,7 +868,7 @@ TABLE_COLUMNS = {
     "reprojection_error_px_end": "reproj px",
     "parameter_error_end": "subspace err",
     "identifiable_error_end": "weighted err",
-    "estimate_change": "|dtheta|/|theta|",
+    "estimate_change": "estimate moved",
 }
 
 
