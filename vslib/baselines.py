@@ -41,7 +41,7 @@ from .control import (
     ClassicalIBVSController,
     FrozenEstimateController,
 )
-from .errors import ConfigError, SimulationInputError, VslibError
+from .errors import ConfigError, SimulationInputError, VslibError, refuse_string
 from .experiments import build_system, estimated_intrinsics
 from .identification import generic_regressor, identifiable_error_along
 from .imagelines import line_errors
@@ -567,10 +567,7 @@ def policy_runs(config, settings, Gammas, duration=None, seed=0, evaluator=None)
 def _names(value, what, allowed):
     """``value`` as a list of names of ``allowed``; a bare string (which would be read as
     its letters) or a name not allowed is refused, naming ``what``."""
-    if isinstance(value, str):
-        raise SimulationInputError(
-            f"{what}: a list of names, got the string {value!r} (give [{value!r}])"
-        )
+    refuse_string(value, what, error=SimulationInputError)
     names = list(value)
     unknown = [name for name in names if name not in allowed]
     if unknown:

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import copy
 import math
-import numbers
 import statistics
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
-from .errors import GainError, ShapeError, SimulationInputError
+from .errors import GainError, ShapeError, SimulationInputError, positive_number
 from .imagelines import line_errors
 from .linalg import RANK_RTOL, numerical_rank, singular_values
 from .lines import DEFAULT_FIXED, LineFeature, lift_line_pose, lift_line_pose_batch
@@ -361,17 +360,6 @@ def _check_pair(system, result, function, lines):
     system.check_run(result)
 
 
-def _tolerance(value):
-    """``tolerance_px`` as a float: a positive, finite number of pixels."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise SimulationInputError(
-            f"tolerance_px: expected a number of pixels, got {type(value).__name__}"
-        )
-    if not (math.isfinite(value) and value > 0):
-        raise SimulationInputError(f"tolerance_px: must be positive and finite, got {value}")
-    return float(value)
-
-
 def ranks_along(system, result):
     """Ranks of ``A`` (Property 3) and ``d(R x + xi)/dq`` (Prop. 1) at each logged sample.
 
@@ -686,7 +674,7 @@ def summarize(system, result, tolerance_px=1.0, rtol=RANK_RTOL):
     if isinstance(system, LineServoSystem):
         return summarize_line(system, result, tolerance_px, rtol)
     _check_pair(system, result, "summarize", lines=False)
-    tolerance_px = _tolerance(tolerance_px)
+    tolerance_px = positive_number(tolerance_px, "tolerance_px", "a number of pixels")
     if result.t.size == 0:
         return _empty_record(system, result, ("min_rank_A", "min_rank_dXdq"))
     rank_a, rank_x = ranks_along(system, result)
@@ -851,7 +839,7 @@ def summarize_line(system, result, tolerance_px=1.0, rtol=RANK_RTOL, audit=None)
     ``n_params_paper, rank_paper, n_params_minimal, rank_minimal``.
     """
     _check_pair(system, result, "summarize_line", lines=True)
-    tolerance_px = _tolerance(tolerance_px)
+    tolerance_px = positive_number(tolerance_px, "tolerance_px", "a number of pixels")
     if result.t.size == 0:
         keys = [f"{when}_{name}" for when in ("final", "initial") for name in LINE_ERROR_KEYS]
         record = _empty_record(system, result, (*keys, "min_rank_L", "min_rank_invariant_matrix"))

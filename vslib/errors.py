@@ -1,8 +1,12 @@
-"""Exceptions raised by vslib.
+"""Exceptions raised by vslib, and the two checks of plain arguments that every layer
+shares (`positive_number`, `refuse_string`).
 
 Every error names the problem (a wrong shape, a non-positive gain, a feature behind
 the camera, ...) so that a notebook or a simulation never goes on with a silent NaN.
 """
+
+import math
+import numbers
 
 __all__ = [
     "VslibError",
@@ -15,6 +19,8 @@ __all__ = [
     "DegenerateLineError",
     "SimulationInputError",
     "MissingExtraError",
+    "positive_number",
+    "refuse_string",
 ]
 
 
@@ -73,3 +79,39 @@ class MissingExtraError(VslibError, ImportError):
         return cls(
             f"{package} is not installed{needed}: pip install -e '.[{extra}]' (make installs it)"
         )
+
+
+def positive_number(value, key, what="a positive number", error=None):
+    """``value`` as a float if it is a positive, finite real number, else ``error``
+    (default `SimulationInputError`) naming ``key``: a bool or a string is no number
+    (``float("0.1")`` would take text).
+
+    >>> positive_number(2, "duration")
+    2.0
+    >>> positive_number("0.1", "duration", "a number of seconds")
+    Traceback (most recent call last):
+    ...
+    vslib.errors.SimulationInputError: duration: expected a number of seconds, got str
+    """
+    error = SimulationInputError if error is None else error
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise error(f"{key}: expected {what}, got {type(value).__name__}")
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise error(f"{key}: must be positive and finite, got {value}")
+    return value
+
+
+def refuse_string(value, key, what="a list of names", error=None):
+    """Refuse a bare string where a sequence is meant (it would be read as its letters),
+    with ``error`` (default `ConfigError`) naming ``key``.
+
+    >>> refuse_string(["frozen"], "controllers")
+    >>> refuse_string("frozen", "controllers")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    vslib.errors.ConfigError: controllers: a list of names, got the string 'frozen' (give ...)
+    """
+    if isinstance(value, str):
+        error = ConfigError if error is None else error
+        raise error(f"{key}: {what}, got the string {value!r} (give [{value!r}])")

@@ -267,6 +267,13 @@ def _check_start(config, system):
         raise ConfigError(f"{config.source}: sampled.duration: {problem}")
 
 
+def _scaled(system, gain_scale):
+    """``system`` with its gains times ``gain_scale`` (itself where that is 1; a bool is
+    no scale: `ServoSystem.with_gains` refuses it)."""
+    unscaled = gain_scale == 1.0 and not isinstance(gain_scale, bool)
+    return system if unscaled else system.with_gains(gain_scale)
+
+
 def build_system(config, **options):
     """A point or line servo system, whichever the configuration describes.
 
@@ -362,8 +369,7 @@ def build_point_system(config, policy=None, gain_scale=1.0, shared=True):
     )
     _check_start(config, system)
     system = _identification(config, system)
-    unscaled = gain_scale == 1.0 and not isinstance(gain_scale, bool)
-    return system if unscaled else system.with_gains(gain_scale)
+    return _scaled(system, gain_scale)
 
 
 # -- line features (Sec. V.C) ---------------------------------------------------------
@@ -444,5 +450,4 @@ def build_line_system(
     )
     _check_start(config, system)
     system = _identification(config, system)
-    unscaled = gain_scale == 1.0 and not isinstance(gain_scale, bool)
-    return system if unscaled else system.with_gains(gain_scale)
+    return _scaled(system, gain_scale)

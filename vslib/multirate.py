@@ -66,7 +66,7 @@ from scipy.integrate import solve_ivp
 
 from .checks import final_window_max, final_window_median, summarize
 from .config import ExperimentConfig, check_file_kind, load_config, read_yaml
-from .errors import ConfigError, SimulationInputError, VslibError
+from .errors import ConfigError, SimulationInputError, VslibError, refuse_string
 from .experiments import build_point_system
 from .kernels import compiled
 from .ode import Radau
@@ -487,11 +487,7 @@ def timing_study(
         ``t`` and ``image_error``), or None for a reading not run.
     """
     cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
-    if isinstance(extra_readings, str):
-        raise ConfigError(
-            f"extra_readings: a list of names, got the string {extra_readings!r}"
-            f" (give [{extra_readings!r}])"
-        )
+    refuse_string(extra_readings, "extra_readings")
     unknown = [name for name in extra_readings if name not in EXTRA_READINGS]
     if unknown:
         raise ConfigError(f"extra_readings: unknown {unknown}; known {list(EXTRA_READINGS)}")
@@ -981,11 +977,7 @@ def load_timing_grids(path=TIMING_GRIDS):
 
 def _controller_factories(controllers):
     """``{label: system -> system}`` from names, callables or a mapping."""
-    if isinstance(controllers, str):
-        raise ConfigError(
-            f"controllers: a list or mapping of controllers, got the string {controllers!r}"
-            f" (give [{controllers!r}])"
-        )
+    refuse_string(controllers, "controllers", "a list or mapping of controllers")
     if isinstance(controllers, dict):
         items = list(controllers.items())
     else:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import numbers
 import os
 import shutil
 import tempfile
@@ -40,6 +39,7 @@ from .plant_pybullet import SensingOptions, simulate_pybullet
 from .simulate import (
     MODES,
     STOP_STATUSES,
+    check_seed,
     resolve_duration,
     simulate,
     strict_json,
@@ -342,10 +342,8 @@ def run_experiment(
         raise SimulationInputError(
             f"seed: only the pybullet plant draws pixel noise; a {mode} run is deterministic"
         )
-    if seed is not None and (
-        isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0
-    ):
-        raise SimulationInputError(f"seed: must be a non-negative integer, got {seed!r}")
+    if seed is not None:
+        check_seed(seed)
     if mode == "pybullet" and seed is None:
         seed = 0
     if not hasattr(config, "gains"):

@@ -68,6 +68,7 @@ from .errors import (
     ShapeError,
     SimulationInputError,
     SingularEstimateError,
+    positive_number,
 )
 from .estimation import FrameSet
 from .lyapunov import controller_gravity, lyapunov_along, sample_terms
@@ -84,6 +85,7 @@ __all__ = [
     "sampling_instant",
     "check_start",
     "check_system",
+    "check_seed",
     "assemble_result",
     "strict_json",
     "resolve_duration",
@@ -290,6 +292,19 @@ def check_system(system):
         )
 
 
+def check_seed(seed):
+    """Refuse a seed of the pixel noise that is not a non-negative integer (numpy's
+    generators take no other).
+
+    Raises
+    ------
+    SimulationInputError
+        ``"seed: must be a non-negative integer, got ..."``.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise SimulationInputError(f"seed: must be a non-negative integer, got {seed!r}")
+
+
 def check_start(system):
     """Refuse a system that cannot start: a non-finite initial state, a feature behind
     the camera or outside the image, or an initial estimate with a non-positive depth.
@@ -330,13 +345,7 @@ def resolve_duration(system, mode, duration):
         duration, key = system.duration, "system.duration"
         if mode != "continuous" and getattr(system, "sampled_duration", None) is not None:
             duration, key = system.sampled_duration, "system.sampled_duration"
-    if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
-        raise SimulationInputError(
-            f"{key}: expected a number of seconds, got {type(duration).__name__}"
-        )
-    duration = float(duration)
-    if not (math.isfinite(duration) and duration > 0):
-        raise SimulationInputError(f"{key}: must be positive and finite, got {duration}")
+    duration = positive_number(duration, key, "a number of seconds")
     if mode != "continuous":
         problem = step_problem(duration, system.sampling_period, mode)
         if problem:

@@ -109,7 +109,13 @@ from .config import (
     validate_config,
     with_changes,
 )
-from .errors import ConfigError, MissingExtraError, SingularEstimateError, VslibError
+from .errors import (
+    ConfigError,
+    MissingExtraError,
+    SingularEstimateError,
+    VslibError,
+    refuse_string,
+)
 from .experiments import build_system, estimated_intrinsics
 from .linalg import skew
 from .outputs import (
@@ -626,14 +632,11 @@ def make_job(spec):
     config = load_config(spec.experiment_path)
     duration = spec.duration if spec.duration is not None else config.sampled.duration
     check_run_length(duration, config.sampling_period, key=f"{spec.source}: duration")
-    problem = step_problem(duration, config.sampling_period)  # the sweeps' loop is sampled
+    # the sweeps' loop is sampled: the spec's duration must take a step (build_system,
+    # below, refuses an experiment's own sampled.duration that takes none)
+    problem = None if spec.duration is None else step_problem(duration, config.sampling_period)
     if problem:
-        where = (
-            f"{spec.source}: duration"
-            if spec.duration is not None
-            else (f"{config.source}: sampled.duration")
-        )
-        raise ConfigError(f"{where}: {problem}")
+        raise ConfigError(f"{spec.source}: duration: {problem}")
     base = build_system(config, gain_scale=config.sampled.gain_scale)
     try:
         check_start(base)
@@ -1097,11 +1100,7 @@ def run_sweep(
     if overrides:
         spec = spec.replace(dict(overrides))
     if controllers is not None:
-        if isinstance(controllers, str):
-            raise ConfigError(
-                f"controllers: a list of variant labels, got the string {controllers!r}"
-                f" (give [{controllers!r}])"
-            )
+        refuse_string(controllers, "controllers", "a list of variant labels")
         spec = _only(spec, controllers)
     job = make_job(spec)
     n_params = len(_prepare(job).base.theta)

@@ -9,14 +9,12 @@ leaving the image; the simulators (`vslib.simulate`, `vslib.plant_pybullet`) run
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera import Camera
-from .errors import GainError, ShapeError
+from .errors import GainError, ShapeError, positive_number
 from .imagelines import chord_length
 from .linalg import cross_rows
 from .protocols import Arm, Controller, FramePolicy
@@ -77,7 +75,7 @@ class ServoSystem:
             ``"<what>: ..."``, naming the first array that does not fit.
         """
         n, p, k = self.arm.n, int(np.size(self.theta_hat0)), int(np.size(self.yd))
-        kind = "a line's normal" if k == 3 and isinstance(self, LineServoSystem) else "points"
+        kind = "a line's normal" if isinstance(self, LineServoSystem) else "points"
         for name, size, of in (
             ("q", n, "joints"),
             ("qd", n, "joints"),
@@ -127,11 +125,7 @@ class ServoSystem:
 
 def _scale(value):
     """A gain scale: a positive, finite number (a string is refused: "0.1" is text)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise GainError(f"gain scale: expected a positive number, got {type(value).__name__}")
-    if not (math.isfinite(value) and value > 0):
-        raise GainError(f"gain scale: must be positive and finite, got {value}")
-    return float(value)
+    return positive_number(value, "gain scale", error=GainError)
 
 
 @dataclass(kw_only=True)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -21,6 +20,7 @@ from ..simulate import (
     SensorReading,
     SimulationResult,
     assemble_result,
+    check_seed,
     check_start,
     check_system,
     resolve_duration,
@@ -374,8 +374,7 @@ def simulate_pybullet(
         ``mode`` is ``"pybullet"``.
     """
     check_system(system)
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-        raise SimulationInputError(f"seed: must be a non-negative integer, got {seed!r}")
+    check_seed(seed)
     duration = resolve_duration(system, "pybullet", duration)
     sensing = SensingOptions.ideal(features="rendered") if sensing is None else sensing
     if not isinstance(sensing, SensingOptions):
@@ -410,7 +409,7 @@ def _check_scene(scene, system):
     points = len(scene.point_bodies)
     if scene.n != system.arm.n or points != count or (lines and not scene.line_bodies):
         raise SimulationInputError(
-            f"scene: built for a {scene.n}-joint arm with {len(scene.point_bodies)} point(s)"
+            f"scene: built for a {scene.n}-joint arm with {points} point(s)"
             f" and {len(scene.line_bodies)} line(s), not for this system ({system.arm.n} joints,"
             f" {'a line' if lines else f'{count} point(s)'}): use Scene.for_system(system)"
         )
